@@ -1,0 +1,1 @@
+//! Exploration maths (f64): Gaussian helpers, OAC (eq. 10) and OAC2 (eq. 14, Prop. 2).

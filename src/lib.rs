@@ -1,0 +1,12 @@
+//! # oac2
+//!
+//! Verified optimistic exploration for off-policy actor-critic RL: SAC, OAC and OAC2 on
+//! batched MuJoCo environments, with exact critic Hessians from a small autodiff tape.
+//!
+//! Rooms, in data-flow order: [`env`] → [`explore`] → `agent` → `train`.
+
+#![forbid(unsafe_op_in_unsafe_fn)]
+
+pub mod env;
+pub mod explore;
+pub mod rng;
