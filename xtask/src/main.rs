@@ -1,7 +1,7 @@
 //! The project's two entry points, doing all set-up first:
 //!
 //! - `cargo xtask run -- <oac2 arguments>`: builds and runs the `oac2` tool (release).
-//! - `cargo xtask test`: runs the whole test suite.
+//! - `cargo xtask test`: runs the whole test suite (release build: the tests are numerically heavy).
 
 use std::process::{Command, ExitCode};
 
@@ -18,7 +18,7 @@ fn main() -> ExitCode {
         .collect();
     let result = match task {
         "run" => cargo(&["run", "--release", "--bin", "oac2", "--"], &rest),
-        "test" => cargo(&["test", "--workspace"], &rest),
+        "test" => cargo(&["test", "--release", "--workspace"], &rest),
         _ => {
             eprintln!(
                 "usage: cargo xtask run -- <oac2 arguments>   build and run the oac2 tool\n       cargo xtask test [cargo test arguments]   run the test suite"
