@@ -11,6 +11,9 @@
 
 use thiserror::Error;
 
+#[cfg(feature = "mujoco")]
+pub mod mujoco;
+
 /// What one call of [`VecEnv::step`] reports, one entry (or row) per instance.
 #[derive(Clone, Debug, Default, PartialEq)]
 pub struct StepOut {

@@ -2,8 +2,22 @@
 //!
 //! - `cargo xtask run -- <oac2 arguments>`: builds and runs the `oac2` tool (release).
 //! - `cargo xtask test`: runs the whole test suite (release build: the tests are numerically heavy).
+//! - `cargo xtask provision`: only the set-up (MuJoCo 3.17.0 into `<workspace>/.mujoco/`).
+//!
+//! Set-up: MuJoCo 3.17.0 comes from the official `mujoco==3.17.0` wheel on PyPI, fetched with
+//! `python3 -m pip download` and unpacked (a wheel is a zip) into
+//! `<workspace>/.mujoco/mujoco-3.17.0/{lib,include}` with the `libmujoco.so` link the linker
+//! needs. `.cargo/config.toml` points `MUJOCO_DYNAMIC_LINK_DIR` (read by mujoco-rs' build
+//! script) at that `lib/`, and our `build.rs` puts it into the binaries' rpath.
 
+use std::path::{Path, PathBuf};
 use std::process::{Command, ExitCode};
+
+/// The MuJoCo release mujoco-rs 7 binds.
+const MUJOCO_VERSION: &str = "3.17.0";
+/// Environment variable mujoco-rs' build script reads: absolute path of the folder holding
+/// `libmujoco.so`.
+const LINK_DIR_VAR: &str = "MUJOCO_DYNAMIC_LINK_DIR";
 
 fn main() -> ExitCode {
     let args: Vec<String> = std::env::args().skip(1).collect();
@@ -17,11 +31,20 @@ fn main() -> ExitCode {
         .skip_while(|a| *a == "--")
         .collect();
     let result = match task {
-        "run" => cargo(&["run", "--release", "--bin", "oac2", "--"], &rest),
-        "test" => cargo(&["test", "--release", "--workspace"], &rest),
+        "run" => provision()
+            .and_then(|lib| cargo(&["run", "--release", "--bin", "oac2", "--"], &rest, &lib)),
+        "test" => {
+            provision().and_then(|lib| cargo(&["test", "--release", "--workspace"], &rest, &lib))
+        }
+        "provision" => provision().map(|lib| {
+            println!("MuJoCo {MUJOCO_VERSION} is ready in {}", lib.display());
+            true
+        }),
         _ => {
             eprintln!(
-                "usage: cargo xtask run -- <oac2 arguments>   build and run the oac2 tool\n       cargo xtask test [cargo test arguments]   run the test suite"
+                "usage: cargo xtask run -- <oac2 arguments>   build and run the oac2 tool\n       \
+                 cargo xtask test [cargo test arguments]   run the test suite\n       \
+                 cargo xtask provision                     only fetch MuJoCo {MUJOCO_VERSION} into .mujoco/"
             );
             return if task == "help" {
                 ExitCode::SUCCESS
@@ -40,23 +63,169 @@ fn main() -> ExitCode {
     }
 }
 
-/// Runs `cargo <fixed> <extra>` in the workspace root; `Ok(success)`.
-fn cargo(fixed: &[&str], extra: &[&str]) -> Result<bool, String> {
+/// Runs `cargo <fixed> <extra>` in the workspace root with the MuJoCo link dir set; `Ok(success)`.
+fn cargo(fixed: &[&str], extra: &[&str], mujoco_lib: &Path) -> Result<bool, String> {
     let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".into());
     let root = workspace_root();
     let status = Command::new(&cargo)
         .args(fixed)
         .args(extra)
         .current_dir(&root)
+        .env(LINK_DIR_VAR, mujoco_lib)
         .status()
         .map_err(|e| format!("could not start `{cargo}`: {e}"))?;
     Ok(status.success())
 }
 
 /// The workspace root: the parent of this crate's manifest directory.
-fn workspace_root() -> std::path::PathBuf {
-    std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+fn workspace_root() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
         .parent()
         .expect("xtask lives one level below the workspace root")
         .to_path_buf()
+}
+
+/// Makes sure `<workspace>/.mujoco/mujoco-3.17.0/lib/libmujoco.so` (a link to the versioned
+/// library) and the headers exist, fetching the wheel when they do not. Returns the `lib/` dir.
+fn provision() -> Result<PathBuf, String> {
+    let base = workspace_root().join(".mujoco");
+    let home = base.join(format!("mujoco-{MUJOCO_VERSION}"));
+    let lib = home.join("lib");
+    let versioned = format!("libmujoco.so.{MUJOCO_VERSION}");
+    let ready = lib.join(&versioned).is_file()
+        && lib.join("libmujoco.so").is_file()
+        && home.join("include/mujoco/mujoco.h").is_file();
+    if ready {
+        return Ok(lib);
+    }
+    if !(cfg!(target_os = "linux") && cfg!(target_arch = "x86_64")) {
+        return Err(format!(
+            "automatic MuJoCo set-up supports Linux x86_64 only; install MuJoCo {MUJOCO_VERSION} \
+             yourself and set {LINK_DIR_VAR} to the absolute path of the folder holding libmujoco.so"
+        ));
+    }
+    let python = std::env::var("PYTHON").unwrap_or_else(|_| "python3".into());
+    let pip_ok = Command::new(&python)
+        .args(["-m", "pip", "--version"])
+        .output()
+        .map(|o| o.status.success())
+        .unwrap_or(false);
+    if !pip_ok {
+        return Err(format!(
+            "MuJoCo {MUJOCO_VERSION} is not set up yet, and fetching it needs Python 3 with pip \
+             (`{python} -m pip` did not run). Install them (e.g. `apt-get install python3 \
+             python3-pip`, or set PYTHON=/path/to/python3 for one that has pip) and run the \
+             command again."
+        ));
+    }
+
+    eprintln!(
+        "xtask: fetching MuJoCo {MUJOCO_VERSION} (the PyPI wheel) into {}",
+        base.display()
+    );
+    let wheel_dir = base.join("wheel");
+    let _ = std::fs::remove_dir_all(&wheel_dir);
+    std::fs::create_dir_all(&wheel_dir)
+        .map_err(|e| format!("cannot create {}: {e}", wheel_dir.display()))?;
+    let spec = format!("mujoco=={MUJOCO_VERSION}");
+    let fixed = [
+        "-m",
+        "pip",
+        "download",
+        &spec,
+        "--no-deps",
+        "--only-binary=:all:",
+        "-d",
+    ];
+    // First a wheel for this Python; if there is none (a Python newer than the release), any
+    // CPython 3.12 manylinux wheel: the C library inside is the same in all of them.
+    let mut ok = run_shown(Command::new(&python).args(fixed).arg(&wheel_dir))?;
+    if !ok {
+        ok = run_shown(
+            Command::new(&python)
+                .args(fixed)
+                .arg(&wheel_dir)
+                .args(["--python-version", "3.12", "--implementation", "cp"])
+                .args(["--abi", "cp312", "--platform", "manylinux_2_28_x86_64"]),
+        )?;
+    }
+    if !ok {
+        return Err(format!(
+            "`{python} -m pip download {spec}` failed (see its output above); PyPI must be reachable"
+        ));
+    }
+    let wheel = std::fs::read_dir(&wheel_dir)
+        .map_err(|e| format!("cannot read {}: {e}", wheel_dir.display()))?
+        .filter_map(Result::ok)
+        .map(|e| e.path())
+        .find(|p| p.extension().is_some_and(|x| x == "whl"))
+        .ok_or_else(|| format!("pip left no .whl file in {}", wheel_dir.display()))?;
+
+    // Unpack into a staging folder, then move it into place, so a cut-off run leaves no
+    // half-made folder that looks ready.
+    let staging = base.join(format!("staging-{MUJOCO_VERSION}"));
+    let _ = std::fs::remove_dir_all(&staging);
+    let script = format!(
+        r#"
+import os, sys, zipfile
+wheel, out = sys.argv[1], sys.argv[2]
+lib = os.path.join(out, "lib")
+os.makedirs(lib)
+found = False
+with zipfile.ZipFile(wheel) as z:
+    for name in z.namelist():
+        if name == "mujoco/{versioned}":
+            with open(os.path.join(lib, "{versioned}"), "wb") as f:
+                f.write(z.read(name))
+            os.chmod(os.path.join(lib, "{versioned}"), 0o755)
+            found = True
+        elif name.startswith("mujoco/include/") and not name.endswith("/"):
+            dest = os.path.join(out, name[len("mujoco/"):])
+            os.makedirs(os.path.dirname(dest), exist_ok=True)
+            with open(dest, "wb") as f:
+                f.write(z.read(name))
+sys.exit(0 if found else 3)
+"#
+    );
+    let ok = Command::new(&python)
+        .args(["-c", &script])
+        .arg(&wheel)
+        .arg(&staging)
+        .status()
+        .map_err(|e| format!("could not start `{python}`: {e}"))?
+        .success();
+    if !ok {
+        return Err(format!(
+            "could not unpack {versioned} and the headers from {}",
+            wheel.display()
+        ));
+    }
+    symlink(&versioned, &staging.join("lib/libmujoco.so"))?;
+    let _ = std::fs::remove_dir_all(&home);
+    std::fs::rename(&staging, &home)
+        .map_err(|e| format!("cannot move {} into place: {e}", staging.display()))?;
+    let _ = std::fs::remove_dir_all(&wheel_dir);
+    eprintln!("xtask: MuJoCo {MUJOCO_VERSION} ready in {}", lib.display());
+    Ok(lib)
+}
+
+/// Runs a command with its output shown; `Ok(success)`.
+fn run_shown(cmd: &mut Command) -> Result<bool, String> {
+    cmd.status()
+        .map(|s| s.success())
+        .map_err(|e| format!("could not start {cmd:?}: {e}"))
+}
+
+#[cfg(unix)]
+fn symlink(target: &str, link: &Path) -> Result<(), String> {
+    std::os::unix::fs::symlink(target, link)
+        .map_err(|e| format!("cannot create the link {}: {e}", link.display()))
+}
+
+#[cfg(not(unix))]
+fn symlink(_target: &str, link: &Path) -> Result<(), String> {
+    Err(format!(
+        "cannot create {}: unsupported platform",
+        link.display()
+    ))
 }
