@@ -1,0 +1,68 @@
+<!-- Walker2d-v5: authored for oac2 from the compiled-model facts (Walker2d-v5.facts.json,
+     MuJoCo 3.17.0). Every physics number is the compiled value;
+     see models/author_mjcf.py and models/check_facts.py. -->
+<mujoco model="Walker2d-v5">
+  <compiler angle="radian" inertiafromgeom="false" autolimits="true"/>
+  <option integrator="RK4"/>
+  <default>
+    <joint damping="0.1" armature="0.01"/>
+    <geom friction="0.9 0.1 0.1" conaffinity="0" material="body"/>
+  </default>
+  <asset>
+    <texture name="sky" type="skybox" builtin="gradient" rgb1="0.4 0.6 0.8" rgb2="0 0 0" width="64" height="64"/>
+    <texture name="grid" type="2d" builtin="checker" rgb1="0.1 0.2 0.3" rgb2="0.2 0.3 0.4" width="64" height="64"/>
+    <texture name="skin" type="cube" builtin="flat" rgb1="0.8 0.6 0.4" width="16" height="16"/>
+    <material name="floor" texture="grid" texrepeat="20 20" reflectance="0.1"/>
+    <material name="body" texture="skin"/>
+  </asset>
+  <worldbody>
+    <geom name="floor" type="plane" size="40 40 40" friction="0.7 0.1 0.1" conaffinity="1" material="floor"/>
+    <light name="sun" pos="0 0 4" dir="0 0 -1" directional="true"/>
+    <body name="torso" pos="0 0 1.25">
+      <inertial pos="0 0 0" mass="3.6651914291880923" diaginertia="0.069245938072875 0.069245938072875 0.004450589592585541"/>
+      <joint name="rootx" type="slide" pos="0 0 -1.25" axis="1 0 0" damping="0" armature="0"/>
+      <joint name="rootz" type="slide" pos="0 0 -1.25" ref="1.25" damping="0" armature="0"/>
+      <joint name="rooty" axis="0 1 0" damping="0" armature="0"/>
+      <geom name="torso_geom" type="capsule" size="0.05 0.19999999999999996"/>
+      <camera name="track" mode="trackcom" pos="0 -4 0.5" xyaxes="1 0 0 0 0 1"/>
+      <body name="thigh" pos="0 0 -0.19999999999999996">
+        <inertial pos="0 0 -0.2250000000000001" mass="4.057890510886818" diaginertia="0.09329875682692194 0.09329875682692194 0.004941463444708948"/>
+        <joint name="thigh_joint" axis="0 -1 0" range="-2.6179938779914944 0"/>
+        <geom name="thigh_geom" type="capsule" size="0.05 0.22500000000000003" pos="0 0 -0.2250000000000001"/>
+        <body name="leg" pos="0 0 -0.7000000000000001">
+          <inertial pos="0 0 0" mass="2.7813566959781637" diaginertia="0.07230254017320971 0.07230254017320971 0.0021821921450855186"/>
+          <joint name="leg_joint" pos="0 0 0.25" axis="0 -1 0" range="-2.6179938779914944 0"/>
+          <geom name="leg_geom" type="capsule" size="0.04 0.25"/>
+          <body name="foot" pos="0.2 0 -0.35">
+            <inertial pos="-0.1 0 0.1" quat="0.7071067811865476 0 -0.7071067811865475 0" mass="3.1667253948185117" diaginertia="0.02399774663482943 0.02399774663482943 0.005374385384349131"/>
+            <joint name="foot_joint" pos="-0.2 0 0.1" axis="0 -1 0" range="-0.7853981633974483 0.7853981633974483"/>
+            <geom name="foot_geom" type="capsule" size="0.06 0.1" pos="-0.1 0 0.1" quat="0.7071067811865476 0 -0.7071067811865475 0" friction="1.9 0.1 0.1"/>
+          </body>
+        </body>
+      </body>
+      <body name="thigh_left" pos="0 0 -0.19999999999999996">
+        <inertial pos="0 0 -0.2250000000000001" mass="4.057890510886818" diaginertia="0.09329875682692194 0.09329875682692194 0.004941463444708948"/>
+        <joint name="thigh_left_joint" axis="0 -1 0" range="-2.6179938779914944 0"/>
+        <geom name="thigh_left_geom" type="capsule" size="0.05 0.22500000000000003" pos="0 0 -0.2250000000000001"/>
+        <body name="leg_left" pos="0 0 -0.7000000000000001">
+          <inertial pos="0 0 0" mass="2.7813566959781637" diaginertia="0.07230254017320971 0.07230254017320971 0.0021821921450855186"/>
+          <joint name="leg_left_joint" pos="0 0 0.25" axis="0 -1 0" range="-2.6179938779914944 0"/>
+          <geom name="leg_left_geom" type="capsule" size="0.04 0.25"/>
+          <body name="foot_left" pos="0.2 0 -0.35">
+            <inertial pos="-0.1 0 0.1" quat="0.7071067811865476 0 -0.7071067811865475 0" mass="3.1667253948185117" diaginertia="0.02399774663482943 0.02399774663482943 0.005374385384349131"/>
+            <joint name="foot_left_joint" pos="-0.2 0 0.1" axis="0 -1 0" range="-0.7853981633974483 0.7853981633974483"/>
+            <geom name="foot_left_geom" type="capsule" size="0.06 0.1" pos="-0.1 0 0.1" quat="0.7071067811865476 0 -0.7071067811865475 0" friction="1.9 0.1 0.1"/>
+          </body>
+        </body>
+      </body>
+    </body>
+  </worldbody>
+  <actuator>
+    <motor joint="thigh_joint" gear="100" ctrllimited="true" ctrlrange="-1 1"/>
+    <motor joint="leg_joint" gear="100" ctrllimited="true" ctrlrange="-1 1"/>
+    <motor joint="foot_joint" gear="100" ctrllimited="true" ctrlrange="-1 1"/>
+    <motor joint="thigh_left_joint" gear="100" ctrllimited="true" ctrlrange="-1 1"/>
+    <motor joint="leg_left_joint" gear="100" ctrllimited="true" ctrlrange="-1 1"/>
+    <motor joint="foot_left_joint" gear="100" ctrllimited="true" ctrlrange="-1 1"/>
+  </actuator>
+</mujoco>
