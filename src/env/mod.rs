@@ -9,6 +9,7 @@
 //! already the first observation of the next episode. Bootstrap through truncation, never
 //! through termination.
 
+use crate::rng::Purpose;
 use thiserror::Error;
 
 #[cfg(feature = "mujoco")]
@@ -71,6 +72,12 @@ pub enum EnvError {
         value: String,
         expected: &'static str,
     },
+    #[error("environment `{env}` has no option `{option}`; its options: {known}")]
+    UnknownOption {
+        env: String,
+        option: String,
+        known: String,
+    },
     #[error("environment backend failed: {0}")]
     Backend(String),
 }
@@ -92,6 +99,72 @@ pub trait VecEnv: Send {
     fn reset(&mut self, seed: u64, obs: &mut [f64]) -> Result<(), EnvError>;
     /// Steps every instance with `actions` (`N × act_dim`), auto-resetting finished episodes.
     fn step(&mut self, actions: &[f64], out: &mut StepOut) -> Result<(), EnvError>;
+}
+
+/// How [`make`] builds an environment: the reset-noise stream purpose and task options by
+/// name (Gymnasium keyword arguments such as `ctrl_cost_weight`, plus `frame_skip`,
+/// `max_episode_steps` and `xml_file` for a user MJCF model).
+#[derive(Clone, Debug, PartialEq)]
+pub struct EnvOptions {
+    /// Purpose of the per-instance reset streams: [`Purpose::EnvReset`] for training,
+    /// [`Purpose::EvalEnvReset`] for evaluation.
+    pub purpose: Purpose,
+    /// `(name, value)` pairs applied in order.
+    pub overrides: Vec<(String, String)>,
+}
+
+impl Default for EnvOptions {
+    fn default() -> Self {
+        EnvOptions {
+            purpose: Purpose::EnvReset,
+            overrides: Vec::new(),
+        }
+    }
+}
+
+impl EnvOptions {
+    /// Parses `name=value` strings (e.g. from `--env-opt`).
+    pub fn parse(pairs: &[String]) -> Result<Self, EnvError> {
+        let mut o = EnvOptions::default();
+        for p in pairs {
+            let (k, v) = p.split_once('=').ok_or_else(|| EnvError::InvalidOption {
+                field: "env option",
+                value: p.clone(),
+                expected: "name=value",
+            })?;
+            o.overrides
+                .push((k.trim().to_string(), v.trim().to_string()));
+        }
+        Ok(o)
+    }
+}
+
+/// Environment ids [`make`] knows.
+pub fn known_envs() -> Vec<&'static str> {
+    #[allow(unused_mut)]
+    let mut ids = Vec::new();
+    #[cfg(feature = "mujoco")]
+    ids.extend(mujoco::TASK_IDS);
+    ids
+}
+
+/// Builds `num_envs` instances of environment `name` (e.g. `"Hopper-v5"`).
+pub fn make(
+    name: &str,
+    num_envs: usize,
+    options: &EnvOptions,
+) -> Result<Box<dyn VecEnv>, EnvError> {
+    #[cfg(feature = "mujoco")]
+    if mujoco::TASK_IDS.contains(&name) {
+        let config = mujoco::MujocoConfig::from_options(name, &options.overrides)?;
+        let env = mujoco::BatchEnv::new(config, num_envs)?.with_purpose(options.purpose);
+        return Ok(Box::new(env));
+    }
+    let _ = (num_envs, options);
+    Err(EnvError::UnknownEnv {
+        name: name.to_string(),
+        known: known_envs().join(", "),
+    })
 }
 
 /// Checks an action buffer: right length, every entry finite.

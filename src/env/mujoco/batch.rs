@@ -1,0 +1,369 @@
+//! [`BatchEnv`]: one model, `N` data, stepped in parallel with rayon.
+//!
+//! Determinism: every instance is stepped by the same sequential code from its own state and
+//! its own reset stream `(seed, purpose, i)`; the parallel loop only maps independent blocks of
+//! instances, whose size depends on `N` alone (never on the thread count), and the only
+//! reduction (the count of unstable resets) runs serially in instance order. So every thread
+//! count and every blocking gives the same bits.
+
+use super::MujocoConfig;
+use super::task::Spec;
+use crate::env::{EnvError, StepOut, VecEnv, check_actions};
+use crate::rng::{Purpose, stream};
+use mujoco_rs::prelude::*;
+use rand_chacha::ChaCha8Rng;
+use rayon::prelude::*;
+use std::sync::Arc;
+
+/// Blocks of instances per parallel step (a function of nothing but this constant and `N`).
+const BLOCKS: usize = 64;
+
+/// One simulated instance.
+struct Instance {
+    data: MjData<Arc<MjModel>>,
+    rng: ChaCha8Rng,
+    elapsed: u32,
+}
+
+/// `N` instances of one MuJoCo task (see the module docs of [`crate::env::mujoco`]).
+pub struct BatchEnv {
+    spec: Spec,
+    model: Arc<MjModel>,
+    instances: Vec<Instance>,
+    purpose: Purpose,
+    low: Vec<f64>,
+    high: Vec<f64>,
+    /// Instances per parallel block.
+    block: usize,
+    auto_reset: bool,
+    unstable_resets: u64,
+}
+
+impl BatchEnv {
+    /// Builds `num_envs` instances; each starts reset from stream `(0, EnvReset, i)` — call
+    /// [`VecEnv::reset`] with the run's seed before use.
+    pub fn new(config: MujocoConfig, num_envs: usize) -> Result<Self, EnvError> {
+        if num_envs == 0 {
+            return Err(EnvError::InvalidOption {
+                field: "num_envs",
+                value: "0".into(),
+                expected: "at least 1",
+            });
+        }
+        let model = Arc::new(config.load_model()?);
+        let spec = Spec::new(
+            config.task,
+            &model,
+            config.frame_skip,
+            config.max_episode_steps,
+        )?;
+        let limited = model.actuator_ctrllimited();
+        let range = model.actuator_ctrlrange();
+        let (low, high) = (0..spec.nu)
+            .map(|a| {
+                if limited[a] {
+                    (range[a][0], range[a][1])
+                } else {
+                    (f64::NEG_INFINITY, f64::INFINITY)
+                }
+            })
+            .unzip();
+        let mut instances = Vec::with_capacity(num_envs);
+        for i in 0..num_envs {
+            let data = MjData::try_new(model.clone())
+                .map_err(|e| EnvError::Backend(format!("cannot allocate MjData: {e}")))?;
+            instances.push(Instance {
+                data,
+                rng: stream(0, Purpose::EnvReset, i as u64),
+                elapsed: 0,
+            });
+        }
+        let mut env = BatchEnv {
+            block: num_envs.div_ceil(BLOCKS),
+            spec,
+            model,
+            instances,
+            purpose: Purpose::EnvReset,
+            low,
+            high,
+            auto_reset: true,
+            unstable_resets: 0,
+        };
+        let mut obs = vec![0.0; num_envs * env.spec.obs_dim];
+        env.reset(0, &mut obs)?;
+        Ok(env)
+    }
+
+    /// Draws reset noise from streams of `purpose` (e.g. [`Purpose::EvalEnvReset`]).
+    pub fn with_purpose(mut self, purpose: Purpose) -> Self {
+        self.purpose = purpose;
+        self
+    }
+
+    /// The Gymnasium id of the task.
+    pub fn env_id(&self) -> &'static str {
+        self.spec.config.id()
+    }
+
+    /// Physics steps (`mj_step` calls) per environment step.
+    pub fn frame_skip(&self) -> usize {
+        self.spec.frame_skip
+    }
+
+    /// The shared compiled model.
+    pub fn model(&self) -> &MjModel {
+        &self.model
+    }
+
+    /// Instances reset because MuJoCo flagged them unstable, since construction.
+    pub fn unstable_resets(&self) -> u64 {
+        self.unstable_resets
+    }
+
+    /// Switches auto-reset off (for replaying recorded episodes past their end).
+    pub(crate) fn set_auto_reset(&mut self, on: bool) {
+        self.auto_reset = on;
+    }
+
+    /// `qpos` of instance `i`.
+    pub fn qpos(&self, i: usize) -> &[f64] {
+        self.instances[i].data.qpos()
+    }
+
+    /// `qvel` of instance `i`.
+    pub fn qvel(&self, i: usize) -> &[f64] {
+        self.instances[i].data.qvel()
+    }
+
+    /// Puts instance `i` in state `(qpos, qvel)` the way Gymnasium's reset does
+    /// (`mj_resetData`, set, `mj_forward`) and restarts its episode clock.
+    pub fn set_state(&mut self, i: usize, qpos: &[f64], qvel: &[f64]) -> Result<(), EnvError> {
+        let (nq, nv) = (self.spec.nq, self.spec.nv);
+        if i >= self.instances.len() {
+            return Err(EnvError::InvalidOption {
+                field: "instance",
+                value: i.to_string(),
+                expected: "an index below num_envs",
+            });
+        }
+        for (field, v, n) in [("qpos", qpos, nq), ("qvel", qvel, nv)] {
+            if v.len() != n {
+                return Err(EnvError::InvalidOption {
+                    field,
+                    value: format!("{} values", v.len()),
+                    expected: "one value per model coordinate (nq for qpos, nv for qvel)",
+                });
+            }
+            if let Some(k) = v.iter().position(|x| !x.is_finite()) {
+                return Err(EnvError::InvalidOption {
+                    field,
+                    value: format!("[{k}] = {}", v[k]),
+                    expected: "finite numbers",
+                });
+            }
+        }
+        let inst = &mut self.instances[i];
+        let d = &mut inst.data;
+        d.reset();
+        d.qpos_mut().copy_from_slice(qpos);
+        d.qvel_mut().copy_from_slice(qvel);
+        d.forward();
+        inst.elapsed = 0;
+        Ok(())
+    }
+
+    /// Writes the current observation of instance `i` into `obs` (`obs_dim` long).
+    pub fn observe(&self, i: usize, obs: &mut [f64]) {
+        self.spec.observe(&self.instances[i].data, obs);
+    }
+}
+
+/// Gymnasium's reset of one instance: `mj_resetData`, noise from the instance's stream,
+/// `mj_forward`.
+fn reset_instance(spec: &Spec, inst: &mut Instance) {
+    let d = &mut inst.data;
+    d.reset();
+    spec.noise_qpos(&mut inst.rng, d.qpos_mut());
+    spec.noise_qvel(&mut inst.rng, d.qvel_mut());
+    d.forward();
+    inst.elapsed = 0;
+}
+
+/// Flags of one instance's step.
+#[derive(Clone, Copy, Default)]
+struct Flags {
+    terminated: bool,
+    truncated: bool,
+    unstable: bool,
+}
+
+/// One environment step of one instance; writes `obs`, `final_obs`, `terms`.
+fn step_instance(
+    spec: &Spec,
+    inst: &mut Instance,
+    action: &[f64],
+    obs: &mut [f64],
+    final_obs: &mut [f64],
+    terms: &mut [f64],
+    auto_reset: bool,
+) -> (f64, Flags) {
+    let d = &mut inst.data;
+    let before = spec.position(d);
+    // Out-of-range values go to MuJoCo as they are; it clamps them to ctrlrange.
+    d.ctrl_mut().copy_from_slice(action);
+    for _ in 0..spec.frame_skip {
+        d.step();
+    }
+    if spec.needs_rne_post {
+        d.rne_post_constraint();
+    }
+    spec.observe(d, obs);
+    let (mut reward, mut terminated) = spec.reward(d, before, action, obs, terms);
+    inst.elapsed += 1;
+    let mut truncated = inst.elapsed >= spec.max_episode_steps;
+    let finite = reward.is_finite()
+        && obs.iter().all(|v| v.is_finite())
+        && terms.iter().all(|v| v.is_finite());
+    let unstable = !finite || d.warning().iter().any(|w| w.number > 0);
+    if unstable {
+        // Never continued, never a NaN handed out: the episode is cut (bootstrap-able) and
+        // the instance reset below.
+        terminated = false;
+        truncated = true;
+        if !reward.is_finite() {
+            reward = 0.0;
+        }
+        for t in terms.iter_mut().filter(|t| !t.is_finite()) {
+            *t = 0.0;
+        }
+    }
+    final_obs.copy_from_slice(obs);
+    if (terminated || truncated || unstable) && (auto_reset || unstable) {
+        reset_instance(spec, inst);
+        spec.observe(&inst.data, obs);
+        if final_obs.iter().any(|v| !v.is_finite()) {
+            final_obs.copy_from_slice(obs);
+        }
+    }
+    (
+        reward,
+        Flags {
+            terminated,
+            truncated,
+            unstable,
+        },
+    )
+}
+
+impl VecEnv for BatchEnv {
+    fn num_envs(&self) -> usize {
+        self.instances.len()
+    }
+
+    fn obs_dim(&self) -> usize {
+        self.spec.obs_dim
+    }
+
+    fn act_dim(&self) -> usize {
+        self.spec.nu
+    }
+
+    fn action_bounds(&self) -> (&[f64], &[f64]) {
+        (&self.low, &self.high)
+    }
+
+    fn term_names(&self) -> &[&'static str] {
+        self.spec.config.term_names()
+    }
+
+    fn reset(&mut self, seed: u64, obs: &mut [f64]) -> Result<(), EnvError> {
+        let od = self.spec.obs_dim;
+        let n = self.instances.len();
+        if obs.len() != n * od {
+            return Err(EnvError::InvalidOption {
+                field: "obs",
+                value: format!("buffer of length {}", obs.len()),
+                expected: "num_envs × obs_dim",
+            });
+        }
+        let (spec, purpose, block) = (&self.spec, self.purpose, self.block);
+        self.instances
+            .par_chunks_mut(block)
+            .zip(obs.par_chunks_mut(block * od))
+            .enumerate()
+            .for_each(|(b, (insts, obs))| {
+                for (k, (inst, o)) in insts.iter_mut().zip(obs.chunks_mut(od)).enumerate() {
+                    inst.rng = stream(seed, purpose, (b * block + k) as u64);
+                    reset_instance(spec, inst);
+                    spec.observe(&inst.data, o);
+                }
+            });
+        Ok(())
+    }
+
+    fn step(&mut self, actions: &[f64], out: &mut StepOut) -> Result<(), EnvError> {
+        let (n, od, ad, nt) = (
+            self.instances.len(),
+            self.spec.obs_dim,
+            self.spec.nu,
+            self.spec.n_terms(),
+        );
+        check_actions(actions, n, ad)?;
+        if out.obs.len() != n * od
+            || out.final_obs.len() != n * od
+            || out.reward.len() != n
+            || out.terminated.len() != n
+            || out.truncated.len() != n
+            || out.unstable.len() != n
+            || out.terms.len() != n * nt
+        {
+            *out = StepOut::new(n, od, nt);
+        }
+        let (spec, block, auto_reset) = (&self.spec, self.block, self.auto_reset);
+        (
+            self.instances.par_chunks_mut(block),
+            actions.par_chunks(block * ad),
+            out.obs.par_chunks_mut(block * od),
+            out.final_obs.par_chunks_mut(block * od),
+            out.terms.par_chunks_mut(block * nt),
+            out.reward.par_chunks_mut(block),
+            out.terminated.par_chunks_mut(block),
+            out.truncated.par_chunks_mut(block),
+            out.unstable.par_chunks_mut(block),
+        )
+            .into_par_iter()
+            .for_each(|(insts, a, o, fo, t, r, te, tr, un)| {
+                for (k, inst) in insts.iter_mut().enumerate() {
+                    let (reward, f) = step_instance(
+                        spec,
+                        inst,
+                        &a[k * ad..(k + 1) * ad],
+                        &mut o[k * od..(k + 1) * od],
+                        &mut fo[k * od..(k + 1) * od],
+                        &mut t[k * nt..(k + 1) * nt],
+                        auto_reset,
+                    );
+                    r[k] = reward;
+                    te[k] = f.terminated;
+                    tr[k] = f.truncated;
+                    un[k] = f.unstable;
+                }
+            });
+        self.unstable_resets += out.unstable.iter().filter(|&&u| u).count() as u64;
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// `MjData<Arc<MjModel>>` must be `Send` for the rayon loop, and `BatchEnv` for `VecEnv`.
+    #[test]
+    fn instances_and_the_batch_are_send() {
+        fn assert_send<T: Send>() {}
+        assert_send::<MjData<Arc<MjModel>>>();
+        assert_send::<MjData<&MjModel>>();
+        assert_send::<BatchEnv>();
+    }
+}

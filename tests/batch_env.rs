@@ -1,0 +1,267 @@
+//! `BatchEnv`: determinism across thread counts and blockings, auto-reset, bad input, faults,
+//! reset noise.
+#![cfg(feature = "mujoco")]
+
+use oac2::env::mujoco::{BatchEnv, MujocoConfig};
+use oac2::env::{EnvError, EnvOptions, StepOut, VecEnv, make};
+use oac2::rng::{Purpose, stream, uniform};
+
+fn env(id: &str, n: usize, opts: &[(&str, &str)]) -> BatchEnv {
+    let o: Vec<(String, String)> = opts
+        .iter()
+        .map(|(k, v)| (k.to_string(), v.to_string()))
+        .collect();
+    BatchEnv::new(MujocoConfig::from_options(id, &o).unwrap(), n).unwrap()
+}
+
+/// Uniform actions in `scale·[-1, 1)` for step `t`, the same on every run.
+fn actions(t: u64, len: usize, scale: f64) -> Vec<f64> {
+    let mut rng = stream(7, Purpose::Testing, t);
+    (0..len).map(|_| uniform(&mut rng, -scale, scale)).collect()
+}
+
+/// Steps `e` for `steps` steps from reset with seed 3; returns every observation row and flag.
+fn rollout(e: &mut BatchEnv, steps: u64) -> (Vec<f64>, Vec<bool>) {
+    let (n, od, ad) = (e.num_envs(), e.obs_dim(), e.act_dim());
+    let mut obs = vec![0.0; n * od];
+    e.reset(3, &mut obs).unwrap();
+    let mut out = StepOut::new(n, od, e.term_names().len());
+    let (mut all, mut flags) = (obs.clone(), Vec::new());
+    for t in 0..steps {
+        e.step(&actions(t, n * ad, 1.0), &mut out).unwrap();
+        all.extend_from_slice(&out.obs);
+        all.extend_from_slice(&out.final_obs);
+        all.extend_from_slice(&out.reward);
+        flags.extend_from_slice(&out.terminated);
+        flags.extend_from_slice(&out.truncated);
+    }
+    (all, flags)
+}
+
+#[test]
+fn thread_count_determinism_64_hoppers_1000_steps() {
+    let mut runs = Vec::new();
+    for threads in [1, 2, 8] {
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(threads)
+            .build()
+            .unwrap();
+        let mut e = env("Hopper-v5", 64, &[]);
+        runs.push(pool.install(|| rollout(&mut e, 1000)));
+    }
+    // Random actions make hoppers fall within tens of steps: the run includes many resets.
+    let resets = runs[0].1.iter().filter(|&&f| f).count();
+    assert!(resets > 64, "only {resets} episode ends");
+    for r in &runs[1..] {
+        assert!(r.1 == runs[0].1, "flags differ");
+        let same =
+            r.0.iter()
+                .zip(&runs[0].0)
+                .all(|(a, b)| a.to_bits() == b.to_bits());
+        assert!(same && r.0.len() == runs[0].0.len(), "observations differ");
+    }
+}
+
+#[test]
+fn an_instance_is_the_same_bits_in_any_batch_size() {
+    // 130 instances are stepped in blocks of 3, 5 instances in blocks of 1.
+    let (big, small) = (130, 5);
+    let mut a = env("Ant-v5", big, &[]);
+    let mut b = env("Ant-v5", small, &[]);
+    let od = a.obs_dim();
+    let (mut oa, mut ob) = (vec![0.0; big * od], vec![0.0; small * od]);
+    a.reset(11, &mut oa).unwrap();
+    b.reset(11, &mut ob).unwrap();
+    assert_eq!(&oa[..small * od], &ob[..]);
+    let (mut sa, mut sb) = (
+        StepOut::new(big, od, a.term_names().len()),
+        StepOut::new(small, od, b.term_names().len()),
+    );
+    for t in 0..60 {
+        let act = actions(t, big * 8, 1.0);
+        a.step(&act, &mut sa).unwrap();
+        b.step(&act[..small * 8], &mut sb).unwrap();
+        assert_eq!(&sa.obs[..small * od], &sb.obs[..], "step {t}");
+        assert_eq!(&sa.reward[..small], &sb.reward[..]);
+    }
+}
+
+#[test]
+fn auto_reset_keeps_the_final_observation() {
+    // Large random torques topple a hopper quickly.
+    let mut e = env("Hopper-v5", 4, &[]);
+    let (n, od) = (4, e.obs_dim());
+    let mut obs = vec![0.0; n * od];
+    e.reset(1, &mut obs).unwrap();
+    let mut out = StepOut::new(n, od, e.term_names().len());
+    let mut ended = 0;
+    for t in 0..200 {
+        e.step(&actions(t, n * 3, 1.0), &mut out).unwrap();
+        for i in 0..n {
+            let (o, f) = (
+                &out.obs[i * od..(i + 1) * od],
+                &out.final_obs[i * od..(i + 1) * od],
+            );
+            if out.terminated[i] {
+                ended += 1;
+                // The terminal step is unhealthy, so it earned no survive reward.
+                assert_eq!(
+                    out.terms[i * 6 + 5],
+                    0.0,
+                    "reward_survive of a terminal step"
+                );
+                // The new episode starts near the initial pose (height 1.25 ± 0.005).
+                assert!((o[0] - 1.25).abs() <= 0.005, "reset height {}", o[0]);
+                assert_ne!(o, f);
+            } else {
+                assert_eq!(o, f);
+            }
+        }
+    }
+    assert!(ended > 0, "no episode ended");
+}
+
+#[test]
+fn episodes_are_truncated_at_max_episode_steps() {
+    // Without termination, the clock alone ends the episode, on step 1000 exactly.
+    let mut e = env("Hopper-v5", 2, &[("terminate_when_unhealthy", "false")]);
+    let od = e.obs_dim();
+    let mut obs = vec![0.0; 2 * od];
+    e.reset(0, &mut obs).unwrap();
+    let mut out = StepOut::new(2, od, 6);
+    let zeros = vec![0.0; 6];
+    for t in 1..=1001 {
+        e.step(&zeros, &mut out).unwrap();
+        assert_eq!(out.truncated, vec![t % 1000 == 0; 2], "step {t}");
+        assert_eq!(out.terminated, vec![false; 2]);
+    }
+}
+
+#[test]
+fn non_finite_actions_are_rejected_with_instance_and_component() {
+    let mut e = env("HalfCheetah-v5", 3, &[]);
+    let mut out = StepOut::default();
+    let mut a = vec![0.0; 3 * 6];
+    a[2 * 6 + 4] = f64::INFINITY;
+    match e.step(&a, &mut out) {
+        Err(EnvError::NonFiniteAction {
+            instance,
+            component,
+            ..
+        }) => assert_eq!((instance, component), (2, 4)),
+        other => panic!("unexpected {other:?}"),
+    }
+    assert!(matches!(
+        e.step(&a[..5], &mut out),
+        Err(EnvError::ActionLength { .. })
+    ));
+}
+
+#[test]
+fn out_of_range_actions_are_clamped_by_mujoco_but_cost_unclipped() {
+    let mut e = env("Hopper-v5", 2, &[]);
+    let od = e.obs_dim();
+    let mut obs = vec![0.0; 2 * od];
+    e.reset(5, &mut obs).unwrap();
+    // Both instances start from the same state; one gets 1.0, the other 3.0 (clamped to 1.0).
+    let (q, v) = (e.qpos(0).to_vec(), e.qvel(0).to_vec());
+    e.set_state(1, &q, &v).unwrap();
+    let mut out = StepOut::new(2, od, 6);
+    e.step(&[1.0, -1.0, 1.0, 3.0, -3.0, 3.0], &mut out).unwrap();
+    assert_eq!(&out.final_obs[..od], &out.final_obs[od..]);
+    // ctrl cost = 1e-3 · Σ a² with the action as given: 3e-3 and 27e-3.
+    assert!((out.terms[4] + 3e-3).abs() < 1e-15 && (out.terms[6 + 4] + 27e-3).abs() < 1e-15);
+}
+
+#[test]
+fn an_unstable_instance_is_reported_counted_and_reset() {
+    let mut e = env("Walker2d-v5", 2, &[]);
+    let od = e.obs_dim();
+    let mut obs = vec![0.0; 2 * od];
+    e.reset(2, &mut obs).unwrap();
+    // A velocity beyond MuJoCo's limit (1e10) makes it warn (bad qvel) in the next step.
+    let q = e.qpos(1).to_vec();
+    let mut v = e.qvel(1).to_vec();
+    v[3] = 1e12;
+    e.set_state(1, &q, &v).unwrap();
+    let mut out = StepOut::new(2, od, 6);
+    e.step(&[0.0; 12], &mut out).unwrap();
+    assert_eq!(out.unstable, vec![false, true]);
+    assert_eq!(out.truncated, vec![false, true]);
+    assert_eq!(e.unstable_resets(), 1);
+    assert!(
+        out.obs
+            .iter()
+            .chain(&out.final_obs)
+            .chain(&out.reward)
+            .all(|x| x.is_finite())
+    );
+    // Reset to a fresh start: velocities back within the noise scale.
+    assert!(e.qvel(1).iter().all(|x| x.abs() <= 0.005));
+    // The counters were cleared with the reset: the next step is clean.
+    e.step(&[0.0; 12], &mut out).unwrap();
+    assert_eq!(out.unstable, vec![false, false]);
+    assert_eq!(e.unstable_resets(), 1);
+}
+
+#[test]
+fn reset_noise_follows_the_v5_distributions() {
+    // HalfCheetah: qpos ~ qpos0 + U(-0.1, 0.1), qvel ~ 0.1·N(0, 1).
+    let n = 400;
+    let mut e = env("HalfCheetah-v5", n, &[]);
+    let mut obs = vec![0.0; n * e.obs_dim()];
+    e.reset(9, &mut obs).unwrap();
+    let vs: Vec<f64> = (0..n).flat_map(|i| e.qvel(i).to_vec()).collect();
+    let m = vs.len() as f64;
+    let mean = vs.iter().sum::<f64>() / m;
+    let var = vs.iter().map(|x| (x - mean) * (x - mean)).sum::<f64>() / m;
+    // m = 3600 draws: std error of the mean 0.1/60, of the variance 0.01·sqrt(2/3600).
+    assert!(mean.abs() < 0.006, "mean {mean}");
+    assert!((var - 0.01).abs() < 0.0012, "variance {var}");
+    let qmax = (0..n)
+        .flat_map(|i| e.qpos(i).to_vec())
+        .fold(0.0f64, |a, x| a.max(x.abs()));
+    assert!(qmax <= 0.1 && qmax > 0.09, "qpos noise bound {qmax}");
+
+    // Hopper: both uniform in ±0.005 around (qpos0, 0).
+    let mut h = env("Hopper-v5", 50, &[]);
+    let mut obs = vec![0.0; 50 * h.obs_dim()];
+    h.reset(9, &mut obs).unwrap();
+    for i in 0..50 {
+        assert!((h.qpos(i)[1] - 1.25).abs() <= 0.005);
+        assert!(h.qvel(i).iter().all(|v| v.abs() <= 0.005));
+    }
+    // Different seeds and purposes give different starts; the same seed the same.
+    let mut again = env("Hopper-v5", 50, &[]);
+    let mut obs2 = vec![0.0; obs.len()];
+    again.reset(9, &mut obs2).unwrap();
+    assert_eq!(obs, obs2);
+    let mut eval = env("Hopper-v5", 50, &[]).with_purpose(Purpose::EvalEnvReset);
+    eval.reset(9, &mut obs2).unwrap();
+    assert_ne!(obs, obs2);
+}
+
+#[test]
+fn make_builds_every_task_with_v5_shapes() {
+    // (id, obs_dim, act_dim) of Gymnasium v5.
+    for (id, od, ad) in [
+        ("Hopper-v5", 11, 3),
+        ("HalfCheetah-v5", 17, 6),
+        ("Ant-v5", 105, 8),
+        ("Walker2d-v5", 17, 6),
+        ("InvertedPendulum-v5", 4, 1),
+    ] {
+        let e = make(id, 2, &EnvOptions::default()).unwrap();
+        assert_eq!(
+            (e.num_envs(), e.obs_dim(), e.act_dim()),
+            (2, od, ad),
+            "{id}"
+        );
+    }
+    let opts = EnvOptions::parse(&["include_cfrc_ext_in_observation=false".into()]).unwrap();
+    assert_eq!(make("Ant-v5", 1, &opts).unwrap().obs_dim(), 27);
+    assert!(matches!(
+        make("Nope-v0", 1, &EnvOptions::default()),
+        Err(EnvError::UnknownEnv { .. })
+    ));
+}
