@@ -55,18 +55,22 @@ fn verify_golden(files: &[std::path::PathBuf], tol: f64) -> ExitCode {
             Ok(r) => {
                 let pass = r.passed(tol);
                 ok &= pass;
+                let worst = if r.worst_abs == 0.0 {
+                    "bit-exact".to_string()
+                } else {
+                    format!(
+                        "worst abs {:.3e} at {}; worst rel {:.3e} at {}",
+                        r.worst_abs, r.worst_abs_at, r.worst_rel, r.worst_rel_at
+                    )
+                };
                 println!(
-                    "{} {}: {} ({} episodes, {} steps, {} values) worst abs {:.3e} at {}; worst rel {:.3e} at {}; flags {}",
+                    "{} {}: {} ({} episodes, {} steps, {} values) {worst}; flags {}",
                     if pass { "PASS" } else { "FAIL" },
                     f.display(),
                     r.env_id,
                     r.episodes,
                     r.steps,
                     r.values,
-                    r.worst_abs,
-                    r.worst_abs_at,
-                    r.worst_rel,
-                    r.worst_rel_at,
                     if r.mismatches.is_empty() {
                         "all match"
                     } else {

@@ -786,7 +786,8 @@ impl Spec {
                 terms.copy_from_slice(&[
                     qpos[0],
                     qpos[1],
-                    (dx * dx + dy * dy).sqrt(),
+                    // np.linalg.norm → BLAS ddot, which fuses the second product.
+                    dy.mul_add(dy, dx * dx).sqrt(),
                     x_velocity,
                     y_velocity,
                     forward,
