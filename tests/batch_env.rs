@@ -265,3 +265,18 @@ fn make_builds_every_task_with_v5_shapes() {
         Err(EnvError::UnknownEnv { .. })
     ));
 }
+
+#[test]
+fn a_user_mjcf_file_loads_by_path_with_the_task_semantics() {
+    // The embedded Hopper model written to a file and loaded as a user model steps the same.
+    let path = std::env::temp_dir().join(format!("oac2-user-hopper-{}.xml", std::process::id()));
+    let embedded = MujocoConfig::new("Hopper-v5").unwrap();
+    std::fs::write(&path, embedded.task.embedded_model()).unwrap();
+    let mut user = embedded.clone();
+    user.set("xml_file", path.to_str().unwrap()).unwrap();
+    let mut a = BatchEnv::new(embedded, 3).unwrap();
+    let mut b = BatchEnv::new(user, 3).unwrap();
+    let _ = std::fs::remove_file(&path);
+    let (ra, rb) = (rollout(&mut a, 30), rollout(&mut b, 30));
+    assert!(ra == rb);
+}
