@@ -280,3 +280,28 @@ fn a_user_mjcf_file_loads_by_path_with_the_task_semantics() {
     let (ra, rb) = (rollout(&mut a, 30), rollout(&mut b, 30));
     assert!(ra == rb);
 }
+
+#[test]
+fn a_restored_snapshot_continues_bit_for_bit() {
+    // Ant: its velocity reads the lagged torso xpos, which the snapshot must carry.
+    for id in ["Ant-v5", "Hopper-v5"] {
+        let mut a = env(id, 6, &[]);
+        let (n, od, ad) = (6, a.obs_dim(), a.act_dim());
+        let mut obs = vec![0.0; n * od];
+        a.reset(4, &mut obs).unwrap();
+        let mut out = StepOut::new(n, od, a.term_names().len());
+        for t in 0..37 {
+            a.step(&actions(t, n * ad, 1.0), &mut out).unwrap();
+        }
+        let snap = a.snapshot();
+        let mut b = env(id, 6, &[]);
+        b.restore(&snap).unwrap();
+        let mut out_b = out.clone();
+        for t in 37..120 {
+            a.step(&actions(t, n * ad, 1.0), &mut out).unwrap();
+            b.step(&actions(t, n * ad, 1.0), &mut out_b).unwrap();
+            assert!(out == out_b, "{id}: step {t} differs after restore");
+        }
+        assert!(env("Hopper-v5", 5, &[]).restore(&snap).is_err());
+    }
+}

@@ -9,10 +9,11 @@
 use super::MujocoConfig;
 use super::task::Spec;
 use crate::env::{EnvError, StepOut, VecEnv, check_actions};
-use crate::rng::{Purpose, stream};
+use crate::rng::{Purpose, StreamState, stream};
 use mujoco_rs::prelude::*;
 use rand_chacha::ChaCha8Rng;
 use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
 use std::sync::Arc;
 
 /// Blocks of instances per parallel step (a function of nothing but this constant and `N`).
@@ -175,6 +176,83 @@ impl BatchEnv {
     /// Writes the current observation of instance `i` into `obs` (`obs_dim` long).
     pub fn observe(&self, i: usize, obs: &mut [f64]) {
         self.spec.observe(&self.instances[i].data, obs);
+    }
+}
+
+/// Everything needed to continue a [`BatchEnv`] bit for bit (for checkpoints).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct EnvSnapshot {
+    pub env_id: String,
+    pub instances: Vec<InstanceSnapshot>,
+    pub unstable_resets: u64,
+}
+
+/// One instance of an [`EnvSnapshot`].
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct InstanceSnapshot {
+    /// `mj_getState(mjSTATE_INTEGRATION)`: time, qpos, qvel, act, warm start, controls, ….
+    pub state: Vec<f64>,
+    /// `xpos` of the body the task measures its velocity from: after `mj_step` it lags qpos
+    /// by one substep, so it cannot be recomputed from the state.
+    pub xpos_main: [f64; 3],
+    /// The reset-noise stream.
+    pub rng: StreamState,
+    /// Steps in the current episode.
+    pub elapsed: u32,
+}
+
+const STATE_SPEC: u32 = MjtState::mjSTATE_INTEGRATION as u32;
+
+impl BatchEnv {
+    /// Captures every instance (see [`EnvSnapshot`]).
+    pub fn snapshot(&self) -> EnvSnapshot {
+        EnvSnapshot {
+            env_id: self.env_id().to_string(),
+            instances: self
+                .instances
+                .iter()
+                .map(|inst| InstanceSnapshot {
+                    state: inst.data.state(STATE_SPEC).into_vec(),
+                    xpos_main: inst.data.xpos()[self.spec.main_body],
+                    rng: StreamState::capture(&inst.rng),
+                    elapsed: inst.elapsed,
+                })
+                .collect(),
+            unstable_resets: self.unstable_resets,
+        }
+    }
+
+    /// Continues from `snap`, taken from a `BatchEnv` of the same task and size.
+    pub fn restore(&mut self, snap: &EnvSnapshot) -> Result<(), EnvError> {
+        if snap.env_id != self.env_id() || snap.instances.len() != self.instances.len() {
+            return Err(EnvError::InvalidOption {
+                field: "snapshot",
+                value: format!("{} × {}", snap.instances.len(), snap.env_id),
+                expected: "a snapshot of the same task and number of instances",
+            });
+        }
+        let size = self.model.state_size(STATE_SPEC);
+        if let Some(k) = snap.instances.iter().position(|s| s.state.len() != size) {
+            return Err(EnvError::InvalidOption {
+                field: "snapshot",
+                value: format!(
+                    "instance {k}: {} state values",
+                    snap.instances[k].state.len()
+                ),
+                expected: "mj_stateSize(mjSTATE_INTEGRATION) values per instance",
+            });
+        }
+        for (inst, s) in self.instances.iter_mut().zip(&snap.instances) {
+            inst.data.reset();
+            inst.data
+                .set_state(&s.state, STATE_SPEC)
+                .map_err(|e| EnvError::Backend(format!("cannot restore state: {e}")))?;
+            inst.data.xpos_mut()[self.spec.main_body] = s.xpos_main;
+            inst.rng = s.rng.restore();
+            inst.elapsed = s.elapsed;
+        }
+        self.unstable_resets = snap.unstable_resets;
+        Ok(())
     }
 }
 
