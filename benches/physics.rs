@@ -4,7 +4,10 @@
 //! of the same model. Measured: `BatchEnv::step` on N ∈ {1, 16, 64, 256} instances with uniform
 //! random actions (episodes end and auto-reset as in training), on rayon's global pool.
 //! Both are counted in physics steps (`mj_step` calls = env steps × frame_skip) per second; the
-//! table at the end prints the ratio. Goal on 2 cores: ≥ 1.9× at N ≥ 64.
+//! table at the end prints the ratio. Goal on 2 cores: ≥ 1.9× at N ≥ 64. The last column,
+//! physics steps per CPU-second of the process relative to the raw loop's, is the parallel
+//! efficiency (1.0 = no overhead); unlike the wall-clock ratio, it stays meaningful when other
+//! processes compete for the cores.
 //!
 //! `cargo bench --bench physics` (defaults: 1 s warm-up, 3 s measurement per case; criterion's
 //! `--warm-up-time` / `--measurement-time` override them).
@@ -17,14 +20,32 @@ use std::hint::black_box;
 use std::sync::Mutex;
 use std::time::{Duration, Instant};
 
-/// Every timed call: (task, case, physics steps, elapsed).
-static RECORDS: Mutex<Vec<(String, String, u64, Duration)>> = Mutex::new(Vec::new());
+/// Every timed call: (task, case, physics steps, elapsed, CPU ticks of the process).
+type Record = (String, String, u64, Duration, u64);
+static RECORDS: Mutex<Vec<Record>> = Mutex::new(Vec::new());
 
-fn record(task: &str, case: &str, steps: u64, t: Duration) {
+fn record(task: &str, case: &str, steps: u64, t: Duration, cpu: u64) {
     RECORDS
         .lock()
         .unwrap()
-        .push((task.into(), case.into(), steps, t));
+        .push((task.into(), case.into(), steps, t, cpu));
+}
+
+/// User + system CPU time of the whole process (all threads), in clock ticks, from
+/// `/proc/self/stat`; 0 where that is unavailable. Lets the table show the work per CPU
+/// second, which other processes on a shared machine do not distort.
+fn cpu_ticks() -> u64 {
+    let Ok(stat) = std::fs::read_to_string("/proc/self/stat") else {
+        return 0;
+    };
+    let after = stat.rsplit_once(')').map_or("", |(_, r)| r);
+    let f: Vec<u64> = after
+        .split_whitespace()
+        .skip(11)
+        .take(2)
+        .filter_map(|x| x.parse().ok())
+        .collect();
+    f.iter().sum()
 }
 
 const SIZES: [usize; 4] = [1, 16, 64, 256];
@@ -46,7 +67,7 @@ fn bench_task(c: &mut Criterion, id: &str) {
     group.throughput(Throughput::Elements(1));
     group.bench_function("raw_mj_step", |b| {
         b.iter_custom(|iters| {
-            let t = Instant::now();
+            let (t, c0) = (Instant::now(), cpu_ticks());
             for _ in 0..iters {
                 if t_raw.is_multiple_of(fs) {
                     let k = (t_raw / fs) % 16;
@@ -62,7 +83,7 @@ fn bench_task(c: &mut Criterion, id: &str) {
             }
             black_box(data.qpos()[0]);
             let e = t.elapsed();
-            record(id, "raw", iters, e);
+            record(id, "raw", iters, e, cpu_ticks() - c0);
             e
         })
     });
@@ -83,14 +104,20 @@ fn bench_task(c: &mut Criterion, id: &str) {
         group.throughput(Throughput::Elements(n as u64 * fs));
         group.bench_function(BenchmarkId::new("batch_env", n), |b| {
             b.iter_custom(|iters| {
-                let t = Instant::now();
+                let (t, c0) = (Instant::now(), cpu_ticks());
                 for _ in 0..iters {
                     env.step(&actions[k % 16], &mut out).unwrap();
                     k += 1;
                 }
                 black_box(&out.obs);
                 let e = t.elapsed();
-                record(id, &format!("N={n}"), iters * n as u64 * fs, e);
+                record(
+                    id,
+                    &format!("N={n}"),
+                    iters * n as u64 * fs,
+                    e,
+                    cpu_ticks() - c0,
+                );
                 e
             })
         });
@@ -98,8 +125,8 @@ fn bench_task(c: &mut Criterion, id: &str) {
     group.finish();
 }
 
-/// Median of per-call rates (physics steps per second) of one case.
-fn median_rate(records: &[(String, String, u64, Duration)], task: &str, case: &str) -> f64 {
+/// Median of per-call rates (physics steps per wall-clock second) of one case.
+fn median_rate(records: &[Record], task: &str, case: &str) -> f64 {
     let mut rates: Vec<f64> = records
         .iter()
         .filter(|r| r.0 == task && r.1 == case && r.3 > Duration::ZERO)
@@ -107,6 +134,15 @@ fn median_rate(records: &[(String, String, u64, Duration)], task: &str, case: &s
         .collect();
     rates.sort_by(f64::total_cmp);
     rates.get(rates.len() / 2).copied().unwrap_or(f64::NAN)
+}
+
+/// Physics steps per CPU tick over all calls of one case.
+fn per_cpu(records: &[Record], task: &str, case: &str) -> f64 {
+    let (steps, ticks) = records
+        .iter()
+        .filter(|r| r.0 == task && r.1 == case)
+        .fold((0u64, 0u64), |(s, t), r| (s + r.2, t + r.4));
+    steps as f64 / ticks as f64
 }
 
 fn main() {
@@ -125,14 +161,22 @@ fn main() {
         "\nphysics steps/s (median over criterion's samples), rayon threads = {}",
         rayon::current_num_threads()
     );
-    println!("| task | raw mj_step (1 thread) | N | BatchEnv | ratio |");
-    println!("|---|---|---|---|---|");
+    println!(
+        "| task | raw mj_step (1 thread) | N | BatchEnv | ratio | work per CPU-second vs raw |"
+    );
+    println!("|---|---|---|---|---|---|");
     for id in ["Hopper-v5", "Ant-v5"] {
         let raw = median_rate(&records, id, "raw");
+        let raw_cpu = per_cpu(&records, id, "raw");
         for n in SIZES {
-            let r = median_rate(&records, id, &format!("N={n}"));
+            let case = format!("N={n}");
+            let r = median_rate(&records, id, &case);
             if r.is_finite() {
-                println!("| {id} | {raw:.0} | {n} | {r:.0} | {:.2}× |", r / raw);
+                let eff = per_cpu(&records, id, &case) / raw_cpu;
+                println!(
+                    "| {id} | {raw:.0} | {n} | {r:.0} | {:.2}× | {eff:.2} |",
+                    r / raw
+                );
             }
         }
     }
