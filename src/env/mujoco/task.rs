@@ -419,7 +419,7 @@ impl TaskConfig {
 
 fn invalid(field: &str, value: &str, expected: &'static str) -> EnvError {
     EnvError::InvalidOption {
-        field: leak_name(field),
+        field: static_name(field),
         value: value.to_string(),
         expected,
     }
@@ -427,7 +427,7 @@ fn invalid(field: &str, value: &str, expected: &'static str) -> EnvError {
 
 /// `InvalidOption::field` is `&'static str`; option names are from a fixed set, so map the
 /// name back onto the static one.
-fn leak_name(field: &str) -> &'static str {
+fn static_name(field: &str) -> &'static str {
     const NAMES: [&str; 13] = [
         "forward_reward_weight",
         "ctrl_cost_weight",
