@@ -10,3 +10,4 @@
 pub mod env;
 pub mod explore;
 pub mod rng;
+pub mod train;

@@ -1,0 +1,553 @@
+//! Versioned, checksummed, crash-safe checkpoint files holding any serde payload.
+//!
+//! A checkpoint is one file: a fixed 64-byte header followed by the payload encoded with
+//! [`postcard`] (compact, deterministic: the same value always gives the same bytes, provided
+//! the payload holds no hash maps — use `BTreeMap` or vectors). All integers little-endian.
+//!
+//! | offset | size | field |
+//! |-------:|-----:|-------|
+//! | 0      | 8    | magic `b"OAC2CKPT"` |
+//! | 8      | 4    | container format version, `u32` ([`FORMAT_VERSION`]) |
+//! | 12     | 4    | payload encoding, `u32` (1 = postcard 1.x, [`ENCODING_POSTCARD`]) |
+//! | 16     | 4    | payload schema, `u32`, chosen by the writer (what the payload type is) |
+//! | 20     | 4    | reserved, must be 0 |
+//! | 24     | 8    | payload length in bytes, `u64` |
+//! | 32     | 32   | SHA-256 of `payload ‖ header[0..32]` |
+//! | 64     | len  | payload |
+//!
+//! The checksum covers the payload *and* the header fields before it, so any corruption,
+//! including of the version, schema or length, is caught; a file decodes only when it is
+//! exactly `64 + len` bytes long and the checksum matches.
+//!
+//! [`write_atomic`] never leaves a half-written file under the target name: it writes a
+//! temporary file `.NAME.tmp.PID` in the same directory, fsyncs it, renames it over the target
+//! and fsyncs the directory. A crash (or SIGKILL) at any point leaves either the old or the new
+//! checkpoint, never a mix; temporary files left by a crash are removed by the next write.
+//! Reading never changes anything on disk.
+
+use std::fs::{self, File, OpenOptions};
+use std::io::{self, BufWriter, Seek, SeekFrom, Write};
+use std::path::{Path, PathBuf};
+
+use serde::Serialize;
+use serde::de::DeserializeOwned;
+use sha2::{Digest, Sha256};
+use thiserror::Error;
+
+/// First eight bytes of every checkpoint file.
+pub const MAGIC: [u8; 8] = *b"OAC2CKPT";
+/// The container format version this build writes and reads.
+pub const FORMAT_VERSION: u32 = 1;
+/// Payload encoding tag for postcard 1.x.
+pub const ENCODING_POSTCARD: u32 = 1;
+/// Length of the fixed header; the payload starts at this offset.
+pub const HEADER_LEN: usize = 64;
+
+/// Byte offsets of the header fields (see the module table).
+const OFF_VERSION: usize = 8;
+const OFF_ENCODING: usize = 12;
+const OFF_SCHEMA: usize = 16;
+const OFF_RESERVED: usize = 20;
+const OFF_LEN: usize = 24;
+const OFF_CHECKSUM: usize = 32;
+
+/// What is wrong with the bytes of a checkpoint (no path: see [`CheckpointError::Invalid`]).
+#[derive(Debug, Error)]
+#[non_exhaustive]
+pub enum FormatError {
+    #[error("truncated header: {needed} bytes needed at offset 0, only {len} present")]
+    TruncatedHeader { len: u64, needed: u64 },
+    #[error(
+        "not a checkpoint: magic at offset 0 is {}, expected {}",
+        show_bytes(found),
+        show_bytes(expected)
+    )]
+    BadMagic { expected: [u8; 8], found: [u8; 8] },
+    #[error("unsupported format version {found} at offset 8 (this build reads version {expected})")]
+    UnsupportedVersion { expected: u32, found: u32 },
+    #[error("unknown payload encoding {found} at offset 12 (known: 1 = postcard)")]
+    UnknownEncoding { found: u32 },
+    #[error("reserved header field at offset 20 is {found}, expected 0")]
+    ReservedNonZero { found: u32 },
+    #[error(
+        "truncated payload: header declares {declared} bytes at offset {offset}, only {available} present"
+    )]
+    TruncatedPayload {
+        offset: u64,
+        declared: u64,
+        available: u64,
+    },
+    #[error("{extra} unexpected bytes after the payload end at offset {offset}")]
+    TrailingBytes { offset: u64, extra: u64 },
+    #[error(
+        "checksum mismatch over header and payload ({len} payload bytes at offset {offset}): stored {stored}, computed {computed}"
+    )]
+    ChecksumMismatch {
+        offset: u64,
+        len: u64,
+        stored: String,
+        computed: String,
+    },
+    #[error("payload schema is {found}, expected {expected}")]
+    SchemaMismatch { expected: u32, found: u32 },
+    #[error(
+        "payload ({len} bytes at offset {offset}) does not decode as the expected type: {source}"
+    )]
+    Payload {
+        offset: u64,
+        len: u64,
+        source: postcard::Error,
+    },
+    #[error("payload decoding stopped at offset {offset}, {unread} of {len} payload bytes unread")]
+    PayloadTrailing { offset: u64, len: u64, unread: u64 },
+}
+
+/// Errors reading or writing a checkpoint file; every variant names the file.
+#[derive(Debug, Error)]
+#[non_exhaustive]
+pub enum CheckpointError {
+    /// The file exists and was read, but is not a valid checkpoint of the expected kind.
+    #[error("invalid checkpoint {}: {reason}", path.display())]
+    Invalid { path: PathBuf, reason: FormatError },
+    /// An operating-system error; `op` says what was being done.
+    #[error("checkpoint {}: could not {op}", path.display())]
+    Io {
+        path: PathBuf,
+        op: &'static str,
+        #[source]
+        source: io::Error,
+    },
+    /// The payload could not be encoded (a serde `Serialize` impl failed).
+    #[error("checkpoint {}: could not encode the payload", path.display())]
+    Encode {
+        path: PathBuf,
+        #[source]
+        source: postcard::Error,
+    },
+    /// The target path has no file-name component (e.g. `/` or `..`).
+    #[error("checkpoint path {} does not name a file", path.display())]
+    NotAFile { path: PathBuf },
+}
+
+/// The decoded header of a checkpoint.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct Header {
+    pub format_version: u32,
+    pub encoding: u32,
+    pub schema: u32,
+    pub payload_len: u64,
+    pub checksum: [u8; 32],
+}
+
+/// What [`write_atomic`] did.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct WriteInfo {
+    /// Size of the checkpoint file (header + payload), bytes.
+    pub file_len: u64,
+    /// Stale temporary files from earlier interrupted writes that were removed.
+    pub removed_stale: usize,
+}
+
+/// Encodes `payload` as a complete checkpoint (header + payload) in memory.
+pub fn encode<T: Serialize + ?Sized>(schema: u32, payload: &T) -> Result<Vec<u8>, postcard::Error> {
+    let mut bytes = vec![0u8; HEADER_LEN];
+    bytes = postcard::to_extend(payload, bytes)?;
+    let len = (bytes.len() - HEADER_LEN) as u64;
+    let mut hasher = Sha256::new();
+    hasher.update(&bytes[HEADER_LEN..]);
+    let header = header_bytes(schema, len, hasher);
+    bytes[..HEADER_LEN].copy_from_slice(&header);
+    Ok(bytes)
+}
+
+/// Checks the header, length and checksum of a complete checkpoint held in `bytes`, and
+/// returns the header and the payload bytes. Does not look at the schema or decode.
+pub fn verify(bytes: &[u8]) -> Result<(Header, &[u8]), FormatError> {
+    let len = bytes.len() as u64;
+    if bytes.len() < OFF_ENCODING {
+        // Too short even for magic + version: say what we can.
+        if bytes.len() >= MAGIC.len() && bytes[..MAGIC.len()] != MAGIC {
+            return Err(bad_magic(bytes));
+        }
+        return Err(FormatError::TruncatedHeader {
+            len,
+            needed: HEADER_LEN as u64,
+        });
+    }
+    if bytes[..MAGIC.len()] != MAGIC {
+        return Err(bad_magic(bytes));
+    }
+    let format_version = u32_at(bytes, OFF_VERSION);
+    if format_version != FORMAT_VERSION {
+        return Err(FormatError::UnsupportedVersion {
+            expected: FORMAT_VERSION,
+            found: format_version,
+        });
+    }
+    if bytes.len() < HEADER_LEN {
+        return Err(FormatError::TruncatedHeader {
+            len,
+            needed: HEADER_LEN as u64,
+        });
+    }
+    let encoding = u32_at(bytes, OFF_ENCODING);
+    if encoding != ENCODING_POSTCARD {
+        return Err(FormatError::UnknownEncoding { found: encoding });
+    }
+    let reserved = u32_at(bytes, OFF_RESERVED);
+    if reserved != 0 {
+        return Err(FormatError::ReservedNonZero { found: reserved });
+    }
+    let payload_len = u64::from_le_bytes(bytes[OFF_LEN..OFF_LEN + 8].try_into().unwrap());
+    let available = len - HEADER_LEN as u64;
+    if payload_len > available {
+        return Err(FormatError::TruncatedPayload {
+            offset: HEADER_LEN as u64,
+            declared: payload_len,
+            available,
+        });
+    }
+    if payload_len < available {
+        return Err(FormatError::TrailingBytes {
+            offset: HEADER_LEN as u64 + payload_len,
+            extra: available - payload_len,
+        });
+    }
+    let payload = &bytes[HEADER_LEN..];
+    let mut hasher = Sha256::new();
+    hasher.update(payload);
+    hasher.update(&bytes[..OFF_CHECKSUM]);
+    let computed: [u8; 32] = hasher.finalize().into();
+    let stored: [u8; 32] = bytes[OFF_CHECKSUM..HEADER_LEN].try_into().unwrap();
+    if computed != stored {
+        return Err(FormatError::ChecksumMismatch {
+            offset: HEADER_LEN as u64,
+            len: payload_len,
+            stored: hex(&stored),
+            computed: hex(&computed),
+        });
+    }
+    let header = Header {
+        format_version,
+        encoding,
+        schema: u32_at(bytes, OFF_SCHEMA),
+        payload_len,
+        checksum: stored,
+    };
+    Ok((header, payload))
+}
+
+/// Decodes a complete checkpoint held in `bytes`: [`verify`], then the schema check, then the
+/// postcard decode, which must consume the whole payload.
+pub fn decode<T: DeserializeOwned>(bytes: &[u8], schema: u32) -> Result<T, FormatError> {
+    let (header, payload) = verify(bytes)?;
+    if header.schema != schema {
+        return Err(FormatError::SchemaMismatch {
+            expected: schema,
+            found: header.schema,
+        });
+    }
+    let len = payload.len() as u64;
+    let (value, rest) =
+        postcard::take_from_bytes::<T>(payload).map_err(|source| FormatError::Payload {
+            offset: HEADER_LEN as u64,
+            len,
+            source,
+        })?;
+    if !rest.is_empty() {
+        return Err(FormatError::PayloadTrailing {
+            offset: HEADER_LEN as u64 + len - rest.len() as u64,
+            len,
+            unread: rest.len() as u64,
+        });
+    }
+    Ok(value)
+}
+
+/// Reads and decodes the checkpoint at `path`, expecting payload schema `schema`.
+/// Never modifies anything on disk.
+pub fn read<T: DeserializeOwned>(path: &Path, schema: u32) -> Result<T, CheckpointError> {
+    let bytes = fs::read(path).map_err(|source| CheckpointError::Io {
+        path: path.to_path_buf(),
+        op: "read the file",
+        source,
+    })?;
+    decode(&bytes, schema).map_err(|reason| CheckpointError::Invalid {
+        path: path.to_path_buf(),
+        reason,
+    })
+}
+
+/// Reads and checks only the header of the checkpoint at `path` (verifying the checksum, so the
+/// whole file is read), without decoding the payload.
+pub fn read_header(path: &Path) -> Result<Header, CheckpointError> {
+    let bytes = fs::read(path).map_err(|source| CheckpointError::Io {
+        path: path.to_path_buf(),
+        op: "read the file",
+        source,
+    })?;
+    verify(&bytes)
+        .map(|(h, _)| h)
+        .map_err(|reason| CheckpointError::Invalid {
+            path: path.to_path_buf(),
+            reason,
+        })
+}
+
+/// Writes `payload` to `path` atomically: either the previous file or the complete new one is
+/// there after any crash. Steps: remove stale temporaries of earlier interrupted writes, write
+/// the temporary `.NAME.tmp.PID` next to `path` (payload streamed to disk, hashed on the way),
+/// fill in the header, fsync, rename over `path`, fsync the directory.
+///
+/// On error the temporary file is removed and `path` is untouched.
+pub fn write_atomic<T: Serialize + ?Sized>(
+    path: &Path,
+    schema: u32,
+    payload: &T,
+) -> Result<WriteInfo, CheckpointError> {
+    let (dir, name) = split_path(path)?;
+    let removed_stale = remove_stale_temps(path)?;
+    let tmp = dir.join(format!("{}{}", temp_prefix(&name), std::process::id()));
+    let io_err = |op: &'static str, p: &Path| {
+        let p = p.to_path_buf();
+        move |source| CheckpointError::Io {
+            path: p,
+            op,
+            source,
+        }
+    };
+    let result = (|| {
+        let file = OpenOptions::new()
+            .write(true)
+            .create_new(true)
+            .open(&tmp)
+            .map_err(io_err("create the temporary file", &tmp))?;
+        let file_len = write_to(file, schema, payload, &tmp)?;
+        fs::rename(&tmp, path).map_err(io_err("rename the temporary file over it", path))?;
+        sync_dir(&dir).map_err(io_err("fsync its directory", &dir))?;
+        Ok(file_len)
+    })();
+    match result {
+        Ok(file_len) => Ok(WriteInfo {
+            file_len,
+            removed_stale,
+        }),
+        Err(e) => {
+            // Best effort: the write failed, the target is untouched; do not leave debris.
+            let _ = fs::remove_file(&tmp);
+            Err(e)
+        }
+    }
+}
+
+/// Temporary files left in `path`'s directory by interrupted writes of `path`.
+pub fn stale_temp_files(path: &Path) -> Result<Vec<PathBuf>, CheckpointError> {
+    let (dir, name) = split_path(path)?;
+    let prefix = temp_prefix(&name);
+    let entries = fs::read_dir(&dir).map_err(|source| CheckpointError::Io {
+        path: dir.clone(),
+        op: "list the directory",
+        source,
+    })?;
+    let mut found = Vec::new();
+    for entry in entries {
+        let entry = entry.map_err(|source| CheckpointError::Io {
+            path: dir.clone(),
+            op: "list the directory",
+            source,
+        })?;
+        let file_name = entry.file_name();
+        if let Some(s) = file_name.to_str()
+            && let Some(pid) = s.strip_prefix(&prefix)
+            && !pid.is_empty()
+            && pid.bytes().all(|b| b.is_ascii_digit())
+        {
+            found.push(entry.path());
+        }
+    }
+    found.sort();
+    Ok(found)
+}
+
+/// Streams header placeholder + payload into `file`, then writes the real header and fsyncs.
+fn write_to<T: Serialize + ?Sized>(
+    file: File,
+    schema: u32,
+    payload: &T,
+    tmp: &Path,
+) -> Result<u64, CheckpointError> {
+    let io_err = |op: &'static str| {
+        let p = tmp.to_path_buf();
+        move |source| CheckpointError::Io {
+            path: p,
+            op,
+            source,
+        }
+    };
+    let mut file = file;
+    file.write_all(&[0u8; HEADER_LEN])
+        .map_err(io_err("write the temporary file"))?;
+    // Buffer in front of the hasher so the hash sees large chunks, not 4-byte floats.
+    let hashing = HashingWriter {
+        inner: file,
+        hasher: Sha256::new(),
+        written: 0,
+        error: None,
+    };
+    let mut buffered = BufWriter::with_capacity(1 << 20, hashing);
+    let encoded = postcard::to_io(payload, &mut buffered).map(|_| ());
+    let flushed = buffered.flush();
+    let mut hashing = buffered
+        .into_inner()
+        .map_err(|e| e.into_error())
+        .map_err(io_err("write the temporary file"))?;
+    if let Some(source) = hashing.error.take() {
+        return Err(CheckpointError::Io {
+            path: tmp.to_path_buf(),
+            op: "write the temporary file",
+            source,
+        });
+    }
+    encoded.map_err(|source| CheckpointError::Encode {
+        path: tmp.to_path_buf(),
+        source,
+    })?;
+    flushed.map_err(io_err("write the temporary file"))?;
+    let HashingWriter {
+        inner: mut file,
+        hasher,
+        written,
+        ..
+    } = hashing;
+    let header = header_bytes(schema, written, hasher);
+    file.seek(SeekFrom::Start(0))
+        .and_then(|_| file.write_all(&header))
+        .map_err(io_err("write the temporary file"))?;
+    file.sync_all()
+        .map_err(io_err("fsync the temporary file"))?;
+    Ok(HEADER_LEN as u64 + written)
+}
+
+/// The 64 header bytes for a payload of `len` bytes already fed to `hasher`.
+fn header_bytes(schema: u32, len: u64, mut hasher: Sha256) -> [u8; HEADER_LEN] {
+    let mut h = [0u8; HEADER_LEN];
+    h[..OFF_VERSION].copy_from_slice(&MAGIC);
+    h[OFF_VERSION..OFF_ENCODING].copy_from_slice(&FORMAT_VERSION.to_le_bytes());
+    h[OFF_ENCODING..OFF_SCHEMA].copy_from_slice(&ENCODING_POSTCARD.to_le_bytes());
+    h[OFF_SCHEMA..OFF_RESERVED].copy_from_slice(&schema.to_le_bytes());
+    h[OFF_RESERVED..OFF_LEN].copy_from_slice(&0u32.to_le_bytes());
+    h[OFF_LEN..OFF_CHECKSUM].copy_from_slice(&len.to_le_bytes());
+    hasher.update(&h[..OFF_CHECKSUM]);
+    let digest: [u8; 32] = hasher.finalize().into();
+    h[OFF_CHECKSUM..].copy_from_slice(&digest);
+    h
+}
+
+/// Passes writes through to `inner`, hashing and counting what was accepted. Keeps the
+/// original I/O error (postcard only reports that the writer failed).
+struct HashingWriter {
+    inner: File,
+    hasher: Sha256,
+    written: u64,
+    error: Option<io::Error>,
+}
+
+impl Write for HashingWriter {
+    fn write(&mut self, buf: &[u8]) -> io::Result<usize> {
+        match self.inner.write(buf) {
+            Ok(n) => {
+                self.hasher.update(&buf[..n]);
+                self.written += n as u64;
+                Ok(n)
+            }
+            Err(e) if e.kind() == io::ErrorKind::Interrupted => Err(e),
+            Err(e) => {
+                let kind = e.kind();
+                self.error = Some(e);
+                Err(io::Error::new(kind, "checkpoint write failed"))
+            }
+        }
+    }
+
+    fn flush(&mut self) -> io::Result<()> {
+        self.inner.flush()
+    }
+}
+
+fn split_path(path: &Path) -> Result<(PathBuf, String), CheckpointError> {
+    let name =
+        path.file_name()
+            .and_then(|n| n.to_str())
+            .ok_or_else(|| CheckpointError::NotAFile {
+                path: path.to_path_buf(),
+            })?;
+    let dir = match path.parent() {
+        Some(p) if !p.as_os_str().is_empty() => p.to_path_buf(),
+        _ => PathBuf::from("."),
+    };
+    Ok((dir, name.to_string()))
+}
+
+fn temp_prefix(name: &str) -> String {
+    format!(".{name}.tmp.")
+}
+
+fn remove_stale_temps(path: &Path) -> Result<usize, CheckpointError> {
+    let stale = stale_temp_files(path)?;
+    for p in &stale {
+        match fs::remove_file(p) {
+            Ok(()) => {}
+            Err(e) if e.kind() == io::ErrorKind::NotFound => {}
+            Err(source) => {
+                return Err(CheckpointError::Io {
+                    path: p.clone(),
+                    op: "remove a stale temporary file",
+                    source,
+                });
+            }
+        }
+    }
+    Ok(stale.len())
+}
+
+#[cfg(unix)]
+fn sync_dir(dir: &Path) -> io::Result<()> {
+    File::open(dir)?.sync_all()
+}
+
+#[cfg(not(unix))]
+fn sync_dir(_dir: &Path) -> io::Result<()> {
+    // Directories cannot be opened for syncing on this platform; the rename is still atomic.
+    Ok(())
+}
+
+fn u32_at(bytes: &[u8], offset: usize) -> u32 {
+    u32::from_le_bytes(bytes[offset..offset + 4].try_into().unwrap())
+}
+
+fn bad_magic(bytes: &[u8]) -> FormatError {
+    let mut found = [0u8; 8];
+    found.copy_from_slice(&bytes[..8]);
+    FormatError::BadMagic {
+        expected: MAGIC,
+        found,
+    }
+}
+
+fn hex(bytes: &[u8]) -> String {
+    bytes.iter().map(|b| format!("{b:02x}")).collect()
+}
+
+/// `b"OAC2CKPT"` style rendering: printable ASCII as is, other bytes as `\xNN`.
+fn show_bytes(bytes: &[u8]) -> String {
+    let mut s = String::from("b\"");
+    for &b in bytes {
+        if b.is_ascii_graphic() && b != b'"' && b != b'\\' {
+            s.push(b as char);
+        } else {
+            s.push_str(&format!("\\x{b:02x}"));
+        }
+    }
+    s.push('"');
+    s
+}

@@ -1,0 +1,2 @@
+pub mod checkpoint_file;
+pub mod plot;

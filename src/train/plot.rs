@@ -1,0 +1,733 @@
+//! Learning curves from run folders, like the OAC paper's Figure 5, and the concave-fraction
+//! table, like its Table 1.
+//!
+//! Each run folder holds `metrics.csv` (one row per epoch; the columns used are `env_steps`,
+//! `eval_return_mean` and, when present, `concave_fraction`; others are ignored). Which
+//! environment, algorithm and seed a run belongs to is read from:
+//! 1. `run.json` in the folder, `{"env": "Hopper-v5", "algo": "oac2", "seed": 0}` (`seed`
+//!    optional), if present (to become the run's `config.toml`/`summary.json` once those exist);
+//! 2. otherwise the folder name, `ENV_ALGO_sSEED` or `ENV_ALGO` (split at the last one or two
+//!    underscores: `Hopper-v5_oac2_s3` → env `Hopper-v5`, algo `oac2`, seed 3).
+//!
+//! Runs are grouped by (env, algo). Each seed's curve is linearly interpolated onto a common
+//! grid of environment steps spanning the range all seeds of the group cover (no
+//! extrapolation: a group is cut to its shortest run), and the band is the mean ± one standard
+//! deviation across seeds at each grid point (population std, `ddof = 0`, as `numpy.std`).
+//! One panel per environment; the output format follows the extension (`.png` or `.svg`).
+//! Text uses an embedded DejaVu Sans font, so no system fonts are needed.
+
+use std::collections::BTreeMap;
+use std::fmt::Write as _;
+use std::fs;
+use std::path::{Path, PathBuf};
+use std::sync::Once;
+
+use plotters::coord::Shift;
+use plotters::prelude::*;
+use serde::Deserialize;
+use thiserror::Error;
+
+/// How to draw the curves.
+#[derive(Clone, Debug)]
+pub struct PlotOptions {
+    /// Image width in pixels (PNG) or user units (SVG).
+    pub width: u32,
+    /// Image height in pixels (PNG) or user units (SVG).
+    pub height: u32,
+    /// Number of points of the common environment-step grid per (env, algo) group.
+    pub grid_points: usize,
+    /// Optional overall title above the panels.
+    pub title: Option<String>,
+}
+
+impl Default for PlotOptions {
+    fn default() -> Self {
+        PlotOptions {
+            width: 1200,
+            height: 800,
+            grid_points: 200,
+            title: None,
+        }
+    }
+}
+
+/// Errors from loading runs and plotting; every variant names the file or group concerned.
+#[derive(Debug, Error)]
+#[non_exhaustive]
+pub enum PlotError {
+    #[error("no runs given to plot")]
+    NoRuns,
+    #[error("could not read {}", path.display())]
+    Io {
+        path: PathBuf,
+        #[source]
+        source: std::io::Error,
+    },
+    #[error("{}: missing column `{column}` in the header line", path.display())]
+    MissingColumn { path: PathBuf, column: &'static str },
+    #[error("{}: line {line} has {found} fields, the header has {expected}", path.display())]
+    RowLength {
+        path: PathBuf,
+        line: usize,
+        expected: usize,
+        found: usize,
+    },
+    #[error("{}: line {line}, column `{column}`: `{value}` is not a finite number", path.display())]
+    BadNumber {
+        path: PathBuf,
+        line: usize,
+        column: String,
+        value: String,
+    },
+    #[error("{}: no data rows", path.display())]
+    NoRows { path: PathBuf },
+    #[error(
+        "{}: line {line}: env_steps {value} does not increase (previous {previous})",
+        path.display()
+    )]
+    StepsNotIncreasing {
+        path: PathBuf,
+        line: usize,
+        previous: f64,
+        value: f64,
+    },
+    #[error("{}: invalid run.json", path.display())]
+    RunJson {
+        path: PathBuf,
+        #[source]
+        source: serde_json::Error,
+    },
+    #[error(
+        "{}: no run.json, and the folder name is not `ENV_ALGO` or `ENV_ALGO_sSEED`",
+        path.display()
+    )]
+    UnknownRunName { path: PathBuf },
+    #[error("runs of {env} / {algo} share no range of environment steps ({lo} > {hi})")]
+    NoCommonSteps {
+        env: String,
+        algo: String,
+        lo: f64,
+        hi: f64,
+    },
+    #[error("grid_points is {value}, need at least 2")]
+    GridTooSmall { value: usize },
+    #[error("image size {width}×{height} is too small (need at least 200×150)")]
+    ImageTooSmall { width: u32, height: u32 },
+    #[error("{}: unsupported output format `{extension}` (use .png or .svg)", path.display())]
+    UnsupportedFormat { path: PathBuf, extension: String },
+    #[error("{}: drawing failed: {message}", path.display())]
+    Draw { path: PathBuf, message: String },
+}
+
+/// Where a run's env/algo/seed came from.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum MetaSource {
+    RunJson,
+    FolderName,
+}
+
+/// Which experiment a run belongs to.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct RunMeta {
+    pub env: String,
+    pub algo: String,
+    pub seed: Option<u64>,
+    pub source: MetaSource,
+}
+
+/// One run's metrics, as read from its folder.
+#[derive(Clone, Debug)]
+pub struct RunData {
+    pub dir: PathBuf,
+    pub meta: RunMeta,
+    /// Strictly increasing.
+    pub env_steps: Vec<f64>,
+    pub eval_return_mean: Vec<f64>,
+    /// Per-row concave fraction, when the column exists (empty cells skipped).
+    pub concave_fraction: Option<Vec<f64>>,
+}
+
+/// The mean ± std band of one (env, algo) group on its common step grid.
+#[derive(Clone, Debug)]
+pub struct Curve {
+    pub env: String,
+    pub algo: String,
+    pub seeds: usize,
+    pub steps: Vec<f64>,
+    pub mean: Vec<f64>,
+    pub std: Vec<f64>,
+}
+
+/// One line of the concave-fraction table.
+#[derive(Clone, Debug)]
+pub struct ConcaveRow {
+    pub env: String,
+    pub algo: String,
+    /// Runs that have the column.
+    pub runs: usize,
+    /// Mean over runs of each run's mean concave fraction.
+    pub mean: f64,
+    /// Population std over runs of the per-run means.
+    pub std: f64,
+}
+
+/// What [`plot_runs`] drew.
+#[derive(Clone, Debug)]
+pub struct PlotReport {
+    pub out: PathBuf,
+    pub curves: Vec<Curve>,
+    pub concave: Vec<ConcaveRow>,
+    /// The concave table as aligned text (empty when no run has the column).
+    pub concave_table: String,
+}
+
+#[derive(Deserialize)]
+struct RunJson {
+    env: String,
+    algo: String,
+    #[serde(default)]
+    seed: Option<u64>,
+}
+
+/// Loads every run, groups them, draws the curves to `out` (`.png` or `.svg`), and computes
+/// the concave-fraction table.
+pub fn plot_runs(
+    runs: &[PathBuf],
+    out: &Path,
+    opts: &PlotOptions,
+) -> Result<PlotReport, PlotError> {
+    if runs.is_empty() {
+        return Err(PlotError::NoRuns);
+    }
+    if opts.width < 200 || opts.height < 150 {
+        return Err(PlotError::ImageTooSmall {
+            width: opts.width,
+            height: opts.height,
+        });
+    }
+    let format = OutputFormat::of(out)?;
+    let data = runs
+        .iter()
+        .map(|r| load_run(r))
+        .collect::<Result<Vec<_>, _>>()?;
+    let curves = aggregate(&data, opts.grid_points)?;
+    let concave = concave_table(&data);
+    draw(&curves, out, format, opts)?;
+    Ok(PlotReport {
+        out: out.to_path_buf(),
+        curves,
+        concave_table: format_concave_table(&concave),
+        concave,
+    })
+}
+
+/// Reads `dir/metrics.csv` and the run's identity (see the module docs).
+pub fn load_run(dir: &Path) -> Result<RunData, PlotError> {
+    let meta = run_meta(dir)?;
+    let path = dir.join("metrics.csv");
+    let text = fs::read_to_string(&path).map_err(|source| PlotError::Io {
+        path: path.clone(),
+        source,
+    })?;
+    let (env_steps, eval_return_mean, concave_fraction) = parse_metrics(&text, &path)?;
+    Ok(RunData {
+        dir: dir.to_path_buf(),
+        meta,
+        env_steps,
+        eval_return_mean,
+        concave_fraction,
+    })
+}
+
+fn run_meta(dir: &Path) -> Result<RunMeta, PlotError> {
+    let json_path = dir.join("run.json");
+    match fs::read_to_string(&json_path) {
+        Ok(text) => {
+            let j: RunJson = serde_json::from_str(&text).map_err(|source| PlotError::RunJson {
+                path: json_path.clone(),
+                source,
+            })?;
+            return Ok(RunMeta {
+                env: j.env,
+                algo: j.algo,
+                seed: j.seed,
+                source: MetaSource::RunJson,
+            });
+        }
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => {}
+        Err(source) => {
+            return Err(PlotError::Io {
+                path: json_path,
+                source,
+            });
+        }
+    }
+    let unknown = || PlotError::UnknownRunName {
+        path: dir.to_path_buf(),
+    };
+    // `canonicalize` would resolve `.`; use the last normal component as given.
+    let name = dir
+        .components()
+        .filter_map(|c| match c {
+            std::path::Component::Normal(s) => s.to_str(),
+            _ => None,
+        })
+        .next_back()
+        .ok_or_else(unknown)?;
+    parse_run_name(name).ok_or_else(unknown)
+}
+
+/// `ENV_ALGO_sSEED` or `ENV_ALGO` → meta; `None` if the name has neither shape.
+pub fn parse_run_name(name: &str) -> Option<RunMeta> {
+    let (rest, last) = name.rsplit_once('_')?;
+    let seed = last
+        .strip_prefix('s')
+        .filter(|d| !d.is_empty() && d.bytes().all(|b| b.is_ascii_digit()))
+        .and_then(|d| d.parse::<u64>().ok());
+    let (env, algo) = match seed {
+        Some(_) => rest.rsplit_once('_')?,
+        None => (rest, last),
+    };
+    if env.is_empty() || algo.is_empty() {
+        return None;
+    }
+    Some(RunMeta {
+        env: env.to_string(),
+        algo: algo.to_string(),
+        seed,
+        source: MetaSource::FolderName,
+    })
+}
+
+type Parsed = (Vec<f64>, Vec<f64>, Option<Vec<f64>>);
+
+fn parse_metrics(text: &str, path: &Path) -> Result<Parsed, PlotError> {
+    let mut lines = text
+        .lines()
+        .enumerate()
+        .filter(|(_, l)| !l.trim().is_empty());
+    let header: Vec<&str> = match lines.next() {
+        Some((_, h)) => h.split(',').map(str::trim).collect(),
+        None => {
+            return Err(PlotError::MissingColumn {
+                path: path.to_path_buf(),
+                column: "env_steps",
+            });
+        }
+    };
+    let col = |name: &'static str| header.iter().position(|h| *h == name);
+    let missing = |column| PlotError::MissingColumn {
+        path: path.to_path_buf(),
+        column,
+    };
+    let i_steps = col("env_steps").ok_or_else(|| missing("env_steps"))?;
+    let i_ret = col("eval_return_mean").ok_or_else(|| missing("eval_return_mean"))?;
+    let i_concave = col("concave_fraction");
+    let mut steps = Vec::new();
+    let mut ret = Vec::new();
+    let mut concave = i_concave.map(|_| Vec::new());
+    for (i, line) in lines {
+        let line_no = i + 1;
+        let fields: Vec<&str> = line.split(',').map(str::trim).collect();
+        if fields.len() != header.len() {
+            return Err(PlotError::RowLength {
+                path: path.to_path_buf(),
+                line: line_no,
+                expected: header.len(),
+                found: fields.len(),
+            });
+        }
+        let number = |idx: usize| -> Result<f64, PlotError> {
+            fields[idx]
+                .parse::<f64>()
+                .ok()
+                .filter(|v| v.is_finite())
+                .ok_or_else(|| PlotError::BadNumber {
+                    path: path.to_path_buf(),
+                    line: line_no,
+                    column: header[idx].to_string(),
+                    value: fields[idx].to_string(),
+                })
+        };
+        let s = number(i_steps)?;
+        if let Some(&previous) = steps.last()
+            && s <= previous
+        {
+            return Err(PlotError::StepsNotIncreasing {
+                path: path.to_path_buf(),
+                line: line_no,
+                previous,
+                value: s,
+            });
+        }
+        steps.push(s);
+        ret.push(number(i_ret)?);
+        if let (Some(ic), Some(c)) = (i_concave, concave.as_mut())
+            && !fields[ic].is_empty()
+        {
+            c.push(number(ic)?);
+        }
+    }
+    if steps.is_empty() {
+        return Err(PlotError::NoRows {
+            path: path.to_path_buf(),
+        });
+    }
+    Ok((steps, ret, concave))
+}
+
+/// Linear interpolation of the piecewise-linear curve through `(xs, ys)` (`xs` strictly
+/// increasing) at each of `grid`, which must lie within `[xs[0], xs[last]]`; values outside
+/// are clamped to the end values.
+pub fn interpolate(xs: &[f64], ys: &[f64], grid: &[f64]) -> Vec<f64> {
+    let mut out = Vec::with_capacity(grid.len());
+    let mut j = 0;
+    for &x in grid {
+        if x <= xs[0] {
+            out.push(ys[0]);
+            continue;
+        }
+        while j + 1 < xs.len() && xs[j + 1] < x {
+            j += 1;
+        }
+        if j + 1 >= xs.len() {
+            out.push(ys[xs.len() - 1]);
+            continue;
+        }
+        let t = (x - xs[j]) / (xs[j + 1] - xs[j]);
+        out.push(ys[j] + t * (ys[j + 1] - ys[j]));
+    }
+    out
+}
+
+/// Mean and population standard deviation across rows (`series[k][i]`: seed `k`, point `i`),
+/// summed in seed order.
+pub fn mean_std(series: &[Vec<f64>]) -> (Vec<f64>, Vec<f64>) {
+    let n = series.len() as f64;
+    let len = series.first().map_or(0, Vec::len);
+    let mut mean = vec![0.0; len];
+    let mut std = vec![0.0; len];
+    for i in 0..len {
+        let m = series.iter().map(|s| s[i]).sum::<f64>() / n;
+        let var = series.iter().map(|s| (s[i] - m).powi(2)).sum::<f64>() / n;
+        mean[i] = m;
+        std[i] = var.sqrt();
+    }
+    (mean, std)
+}
+
+/// Groups runs by (env, algo) (sorted by name) and computes each group's mean ± std band on a
+/// grid of `grid_points` evenly spaced steps over the range every run of the group covers.
+pub fn aggregate(runs: &[RunData], grid_points: usize) -> Result<Vec<Curve>, PlotError> {
+    if grid_points < 2 {
+        return Err(PlotError::GridTooSmall { value: grid_points });
+    }
+    let mut groups: BTreeMap<(String, String), Vec<&RunData>> = BTreeMap::new();
+    for r in runs {
+        groups
+            .entry((r.meta.env.clone(), r.meta.algo.clone()))
+            .or_default()
+            .push(r);
+    }
+    let mut curves = Vec::new();
+    for ((env, algo), members) in groups {
+        let lo = members
+            .iter()
+            .map(|r| r.env_steps[0])
+            .fold(f64::NEG_INFINITY, f64::max);
+        let hi = members
+            .iter()
+            .map(|r| r.env_steps[r.env_steps.len() - 1])
+            .fold(f64::INFINITY, f64::min);
+        if lo > hi {
+            return Err(PlotError::NoCommonSteps { env, algo, lo, hi });
+        }
+        let grid: Vec<f64> = if lo == hi {
+            vec![lo]
+        } else {
+            (0..grid_points)
+                .map(|i| lo + (hi - lo) * i as f64 / (grid_points - 1) as f64)
+                .collect()
+        };
+        let series: Vec<Vec<f64>> = members
+            .iter()
+            .map(|r| interpolate(&r.env_steps, &r.eval_return_mean, &grid))
+            .collect();
+        let (mean, std) = mean_std(&series);
+        curves.push(Curve {
+            env,
+            algo,
+            seeds: members.len(),
+            steps: grid,
+            mean,
+            std,
+        });
+    }
+    Ok(curves)
+}
+
+/// Per (env, algo): the mean over runs of each run's mean `concave_fraction` (runs without
+/// the column, or with no values in it, are left out).
+pub fn concave_table(runs: &[RunData]) -> Vec<ConcaveRow> {
+    let mut groups: BTreeMap<(String, String), Vec<f64>> = BTreeMap::new();
+    for r in runs {
+        if let Some(c) = &r.concave_fraction
+            && !c.is_empty()
+        {
+            let run_mean = c.iter().sum::<f64>() / c.len() as f64;
+            groups
+                .entry((r.meta.env.clone(), r.meta.algo.clone()))
+                .or_default()
+                .push(run_mean);
+        }
+    }
+    groups
+        .into_iter()
+        .map(|((env, algo), means)| {
+            let (m, s) = mean_std(&means.iter().map(|&v| vec![v]).collect::<Vec<_>>());
+            ConcaveRow {
+                env,
+                algo,
+                runs: means.len(),
+                mean: m[0],
+                std: s[0],
+            }
+        })
+        .collect()
+}
+
+/// The table as aligned text, fractions in percent.
+pub fn format_concave_table(rows: &[ConcaveRow]) -> String {
+    if rows.is_empty() {
+        return String::new();
+    }
+    let env_w = rows.iter().map(|r| r.env.len()).max().unwrap_or(0).max(3);
+    let algo_w = rows.iter().map(|r| r.algo.len()).max().unwrap_or(0).max(4);
+    let mut s = String::new();
+    let _ = writeln!(
+        s,
+        "{:<env_w$}  {:<algo_w$}  {:>4}  concave fraction (mean ± std over runs)",
+        "env", "algo", "runs"
+    );
+    for r in rows {
+        let _ = writeln!(
+            s,
+            "{:<env_w$}  {:<algo_w$}  {:>4}  {:.2} % ± {:.2} %",
+            r.env,
+            r.algo,
+            r.runs,
+            100.0 * r.mean,
+            100.0 * r.std
+        );
+    }
+    s
+}
+
+#[derive(Clone, Copy)]
+enum OutputFormat {
+    Png,
+    Svg,
+}
+
+impl OutputFormat {
+    fn of(out: &Path) -> Result<Self, PlotError> {
+        let ext = out
+            .extension()
+            .and_then(|e| e.to_str())
+            .unwrap_or("")
+            .to_ascii_lowercase();
+        match ext.as_str() {
+            "png" => Ok(OutputFormat::Png),
+            "svg" => Ok(OutputFormat::Svg),
+            _ => Err(PlotError::UnsupportedFormat {
+                path: out.to_path_buf(),
+                extension: ext,
+            }),
+        }
+    }
+}
+
+const FONT: &str = "sans-serif";
+
+fn register_fonts() {
+    static ONCE: Once = Once::new();
+    ONCE.call_once(|| {
+        // The embedded fonts are valid TrueType files; a failure would only mean no text.
+        let _ = plotters::style::register_font(FONT, FontStyle::Normal, dejavu::sans::regular());
+        let _ = plotters::style::register_font(FONT, FontStyle::Bold, dejavu::sans::bold());
+    });
+}
+
+/// Drawing and legend order: the paper's SAC, OAC, OAC2 first, then others by name.
+fn algo_rank(algo: &str) -> usize {
+    match algo.to_ascii_lowercase().as_str() {
+        "sac" => 0,
+        "oac" => 1,
+        "oac2" => 2,
+        _ => 3,
+    }
+}
+
+/// Colours for algorithms: the paper's three first, then a fixed palette.
+fn algo_color(algo: &str, index: usize) -> RGBColor {
+    const PALETTE: [RGBColor; 6] = [
+        RGBColor(31, 119, 180),
+        RGBColor(255, 127, 14),
+        RGBColor(44, 160, 44),
+        RGBColor(214, 39, 40),
+        RGBColor(148, 103, 189),
+        RGBColor(140, 86, 75),
+    ];
+    match algo.to_ascii_lowercase().as_str() {
+        "sac" => PALETTE[0],
+        "oac" => PALETTE[1],
+        "oac2" => PALETTE[2],
+        _ => PALETTE[3 + index % 3],
+    }
+}
+
+fn draw(
+    curves: &[Curve],
+    out: &Path,
+    format: OutputFormat,
+    opts: &PlotOptions,
+) -> Result<(), PlotError> {
+    register_fonts();
+    let size = (opts.width, opts.height);
+    let err = |e: String| PlotError::Draw {
+        path: out.to_path_buf(),
+        message: e,
+    };
+    match format {
+        OutputFormat::Png => {
+            let root = BitMapBackend::new(out, size).into_drawing_area();
+            draw_on(root, curves, opts).map_err(err)
+        }
+        OutputFormat::Svg => {
+            let root = SVGBackend::new(out, size).into_drawing_area();
+            draw_on(root, curves, opts).map_err(err)
+        }
+    }
+}
+
+/// `1500000` → `1.5M`, `250000` → `250k`.
+fn format_steps(x: f64) -> String {
+    let a = x.abs();
+    let (v, suffix) = if a >= 1e6 {
+        (x / 1e6, "M")
+    } else if a >= 1e3 {
+        (x / 1e3, "k")
+    } else {
+        (x, "")
+    };
+    let s = format!("{v:.2}");
+    let s = s.trim_end_matches('0').trim_end_matches('.');
+    format!("{s}{suffix}")
+}
+
+fn draw_on<DB: DrawingBackend>(
+    root: DrawingArea<DB, Shift>,
+    curves: &[Curve],
+    opts: &PlotOptions,
+) -> Result<(), String> {
+    let e = |x: DrawingAreaErrorKind<DB::ErrorType>| x.to_string();
+    root.fill(&WHITE).map_err(e)?;
+    let root = match &opts.title {
+        Some(t) => root.titled(t, (FONT, 28).into_font()).map_err(e)?,
+        None => root,
+    };
+    let mut envs: Vec<&str> = curves.iter().map(|c| c.env.as_str()).collect();
+    envs.dedup(); // curves are sorted by env
+    let n = envs.len().max(1);
+    let cols = (n as f64).sqrt().ceil() as usize;
+    let rows = n.div_ceil(cols);
+    let panels = root.split_evenly((rows, cols));
+    let mut algos: Vec<&str> = curves.iter().map(|c| c.algo.as_str()).collect();
+    algos.sort();
+    algos.dedup();
+    for (area, env) in panels.iter().zip(&envs) {
+        let mut group: Vec<&Curve> = curves.iter().filter(|c| c.env == *env).collect();
+        group.sort_by_key(|c| (algo_rank(&c.algo), c.algo.clone()));
+        let (mut x0, mut x1) = (f64::INFINITY, f64::NEG_INFINITY);
+        let (mut y0, mut y1) = (f64::INFINITY, f64::NEG_INFINITY);
+        for c in &group {
+            x0 = x0.min(c.steps[0]);
+            x1 = x1.max(c.steps[c.steps.len() - 1]);
+            for (m, s) in c.mean.iter().zip(&c.std) {
+                y0 = y0.min(m - s);
+                y1 = y1.max(m + s);
+            }
+        }
+        x0 = x0.min(0.0);
+        if x1 <= x0 {
+            x1 = x0 + 1.0;
+        }
+        let pad = if y1 > y0 { 0.05 * (y1 - y0) } else { 1.0 };
+        let (y0, y1) = (y0 - pad, y1 + pad);
+        let mut chart = ChartBuilder::on(area)
+            .caption(*env, (FONT, 24).into_font())
+            .margin(12)
+            .margin_right(30)
+            .x_label_area_size(50)
+            .y_label_area_size(75)
+            .build_cartesian_2d(x0..x1, y0..y1)
+            .map_err(e)?;
+        chart
+            .configure_mesh()
+            .x_desc("environment steps")
+            .y_desc("evaluation return")
+            .x_label_formatter(&|x| format_steps(*x))
+            .y_label_formatter(&|y| format!("{y:.0}"))
+            .label_style((FONT, 16))
+            .axis_desc_style((FONT, 18))
+            .light_line_style(RGBColor(235, 235, 235))
+            .bold_line_style(RGBColor(210, 210, 210))
+            .draw()
+            .map_err(e)?;
+        // Bands first, then lines, so no band veils another algorithm's line.
+        let styled: Vec<(&Curve, RGBColor)> = group
+            .iter()
+            .map(|c| {
+                let index = algos.iter().position(|a| *a == c.algo).unwrap_or(0);
+                (*c, algo_color(&c.algo, index))
+            })
+            .collect();
+        for &(c, color) in &styled {
+            let upper = c.steps.iter().zip(c.mean.iter().zip(&c.std));
+            let mut band: Vec<(f64, f64)> =
+                upper.clone().map(|(&x, (&m, &s))| (x, m + s)).collect();
+            band.extend(upper.rev().map(|(&x, (&m, &s))| (x, m - s)));
+            chart
+                .draw_series(std::iter::once(Polygon::new(band, color.mix(0.2).filled())))
+                .map_err(e)?;
+        }
+        for &(c, color) in &styled {
+            let label = format!(
+                "{} ({} seed{})",
+                c.algo,
+                c.seeds,
+                if c.seeds == 1 { "" } else { "s" }
+            );
+            chart
+                .draw_series(LineSeries::new(
+                    c.steps.iter().copied().zip(c.mean.iter().copied()),
+                    color.stroke_width(3),
+                ))
+                .map_err(e)?
+                .label(label)
+                .legend(move |(x, y)| {
+                    PathElement::new(vec![(x, y), (x + 24, y)], color.stroke_width(3))
+                });
+        }
+        chart
+            .configure_series_labels()
+            .position(SeriesLabelPosition::LowerRight)
+            .label_font((FONT, 16))
+            .background_style(WHITE.mix(0.85))
+            .border_style(RGBColor(120, 120, 120))
+            .draw()
+            .map_err(e)?;
+    }
+    root.present().map_err(e)?;
+    Ok(())
+}

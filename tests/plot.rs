@@ -1,0 +1,383 @@
+//! Learning-curve plots: loading run folders, the band maths on hand-computed inputs, typed
+//! errors naming file and column, and real images of the requested size.
+
+use std::fs;
+use std::path::{Path, PathBuf};
+
+use oac2::rng::{Purpose, standard_normal, stream};
+use oac2::train::plot::{
+    MetaSource, PlotError, PlotOptions, aggregate, concave_table, interpolate, load_run, mean_std,
+    parse_run_name, plot_runs,
+};
+
+const HEADER: &str = "epoch,env_steps,eval_return_mean,eval_return_std";
+
+/// Writes a run folder `root/name` with `metrics.csv` rows `(env_steps, return)` and, when
+/// given, a `concave_fraction` column and a `run.json`.
+fn write_run(
+    root: &Path,
+    name: &str,
+    rows: &[(f64, f64)],
+    concave: Option<&[f64]>,
+    run_json: Option<&str>,
+) -> PathBuf {
+    let dir = root.join(name);
+    fs::create_dir_all(&dir).unwrap();
+    let mut csv = String::from(HEADER);
+    if concave.is_some() {
+        csv.push_str(",concave_fraction");
+    }
+    csv.push('\n');
+    for (i, (s, r)) in rows.iter().enumerate() {
+        csv.push_str(&format!("{},{s},{r},1.0", i + 1));
+        if let Some(c) = concave {
+            csv.push_str(&format!(",{}", c[i]));
+        }
+        csv.push('\n');
+    }
+    fs::write(dir.join("metrics.csv"), csv).unwrap();
+    if let Some(j) = run_json {
+        fs::write(dir.join("run.json"), j).unwrap();
+    }
+    dir
+}
+
+#[test]
+fn interpolation_is_linear_between_samples() {
+    let xs = [0.0, 10.0, 30.0];
+    let ys = [0.0, 100.0, 60.0];
+    let got = interpolate(&xs, &ys, &[0.0, 2.5, 10.0, 20.0, 30.0]);
+    // 2.5 is a quarter of [0,10]: 25; 20 is half of [10,30]: (100+60)/2.
+    assert_eq!(got, vec![0.0, 25.0, 100.0, 80.0, 60.0]);
+}
+
+#[test]
+fn mean_std_is_the_population_formula() {
+    // Seeds 1, 2, 3 at one point: mean 2, variance ((1)+(0)+(1))/3.
+    let (m, s) = mean_std(&[vec![1.0, 10.0], vec![2.0, 10.0], vec![3.0, 10.0]]);
+    assert_eq!(m, vec![2.0, 10.0]);
+    assert!((s[0] - (2.0f64 / 3.0).sqrt()).abs() < 1e-15);
+    assert_eq!(s[1], 0.0);
+}
+
+#[test]
+fn band_is_mean_and_std_of_seeds_interpolated_onto_a_common_grid() {
+    let dir = tempfile::tempdir().unwrap();
+    // Seed A sampled at 0, 10, 20; seed B only at 0 and 20 (so B(10) = 20 by interpolation).
+    let a = write_run(
+        dir.path(),
+        "Hopper-v5_oac2_s0",
+        &[(0.0, 0.0), (10.0, 10.0), (20.0, 20.0)],
+        None,
+        None,
+    );
+    let b = write_run(
+        dir.path(),
+        "Hopper-v5_oac2_s1",
+        &[(0.0, 10.0), (20.0, 30.0)],
+        None,
+        None,
+    );
+    let runs = vec![load_run(&a).unwrap(), load_run(&b).unwrap()];
+    let curves = aggregate(&runs, 3).unwrap();
+    assert_eq!(curves.len(), 1);
+    let c = &curves[0];
+    assert_eq!(
+        (c.env.as_str(), c.algo.as_str(), c.seeds),
+        ("Hopper-v5", "oac2", 2)
+    );
+    assert_eq!(c.steps, vec![0.0, 10.0, 20.0]);
+    // A = (0, 10, 20), B = (10, 20, 30): mean (5, 15, 25), population std 5 everywhere.
+    assert_eq!(c.mean, vec![5.0, 15.0, 25.0]);
+    assert_eq!(c.std, vec![5.0, 5.0, 5.0]);
+}
+
+#[test]
+fn grid_spans_only_the_steps_every_seed_covers() {
+    let dir = tempfile::tempdir().unwrap();
+    let long = write_run(
+        dir.path(),
+        "Ant-v5_sac_s0",
+        &[(1000.0, 1.0), (2000.0, 2.0), (3000.0, 3.0), (4000.0, 4.0)],
+        None,
+        None,
+    );
+    let short = write_run(
+        dir.path(),
+        "Ant-v5_sac_s1",
+        &[(500.0, 1.0), (2500.0, 2.0)],
+        None,
+        None,
+    );
+    let runs = vec![load_run(&long).unwrap(), load_run(&short).unwrap()];
+    let c = &aggregate(&runs, 11).unwrap()[0];
+    assert_eq!(c.steps.len(), 11);
+    assert_eq!(c.steps[0], 1000.0);
+    assert_eq!(c.steps[10], 2500.0);
+    // Disjoint ranges are an error naming the group.
+    let late = write_run(
+        dir.path(),
+        "Ant-v5_sac_s2",
+        &[(5000.0, 1.0), (6000.0, 2.0)],
+        None,
+        None,
+    );
+    let runs = vec![load_run(&long).unwrap(), load_run(&late).unwrap()];
+    let err = aggregate(&runs, 11).unwrap_err();
+    assert!(
+        matches!(&err, PlotError::NoCommonSteps { env, algo, .. } if env == "Ant-v5" && algo == "sac"),
+        "{err:?}"
+    );
+}
+
+#[test]
+fn concave_table_averages_per_run_means() {
+    let dir = tempfile::tempdir().unwrap();
+    let rows = [(1000.0, 1.0), (2000.0, 2.0)];
+    let r1 = write_run(
+        dir.path(),
+        "Hopper-v5_oac2_s0",
+        &rows,
+        Some(&[0.1, 0.2]),
+        None,
+    );
+    let r2 = write_run(
+        dir.path(),
+        "Hopper-v5_oac2_s1",
+        &rows,
+        Some(&[0.3, 0.3]),
+        None,
+    );
+    let r3 = write_run(dir.path(), "Hopper-v5_sac_s0", &rows, None, None);
+    let runs: Vec<_> = [r1, r2, r3].iter().map(|p| load_run(p).unwrap()).collect();
+    let table = concave_table(&runs);
+    assert_eq!(table.len(), 1, "runs without the column are left out");
+    let row = &table[0];
+    assert_eq!(
+        (row.env.as_str(), row.algo.as_str(), row.runs),
+        ("Hopper-v5", "oac2", 2)
+    );
+    // Per-run means 0.15 and 0.3: mean 0.225, population std 0.075.
+    assert!((row.mean - 0.225).abs() < 1e-12, "{}", row.mean);
+    assert!((row.std - 0.075).abs() < 1e-12, "{}", row.std);
+}
+
+#[test]
+fn missing_column_error_names_file_and_column() {
+    let dir = tempfile::tempdir().unwrap();
+    let run = dir.path().join("Hopper-v5_sac_s0");
+    fs::create_dir_all(&run).unwrap();
+    fs::write(
+        run.join("metrics.csv"),
+        "epoch,env_steps,eval_return_std\n1,1000,3.0\n",
+    )
+    .unwrap();
+    let err = load_run(&run).unwrap_err();
+    match &err {
+        PlotError::MissingColumn { path, column } => {
+            assert_eq!(path, &run.join("metrics.csv"));
+            assert_eq!(*column, "eval_return_mean");
+        }
+        other => panic!("{other:?}"),
+    }
+    let msg = err.to_string();
+    assert!(
+        msg.contains("metrics.csv") && msg.contains("eval_return_mean"),
+        "{msg}"
+    );
+}
+
+#[test]
+fn bad_cells_name_line_and_column() {
+    let dir = tempfile::tempdir().unwrap();
+    let run = dir.path().join("Hopper-v5_sac_s0");
+    fs::create_dir_all(&run).unwrap();
+    fs::write(
+        run.join("metrics.csv"),
+        format!("{HEADER}\n1,1000,3.0,1.0\n2,2000,nan,1.0\n"),
+    )
+    .unwrap();
+    let err = load_run(&run).unwrap_err();
+    assert!(
+        matches!(&err, PlotError::BadNumber { line: 3, column, value, .. } if column == "eval_return_mean" && value == "nan"),
+        "{err:?}"
+    );
+    fs::write(
+        run.join("metrics.csv"),
+        format!("{HEADER}\n1,2000,3.0,1.0\n2,1000,4.0,1.0\n"),
+    )
+    .unwrap();
+    assert!(matches!(
+        load_run(&run).unwrap_err(),
+        PlotError::StepsNotIncreasing { line: 3, .. }
+    ));
+    fs::write(run.join("metrics.csv"), format!("{HEADER}\n1,1000,3.0\n")).unwrap();
+    assert!(matches!(
+        load_run(&run).unwrap_err(),
+        PlotError::RowLength {
+            line: 2,
+            expected: 4,
+            found: 3,
+            ..
+        }
+    ));
+    fs::write(run.join("metrics.csv"), format!("{HEADER}\n")).unwrap();
+    assert!(matches!(
+        load_run(&run).unwrap_err(),
+        PlotError::NoRows { .. }
+    ));
+}
+
+#[test]
+fn run_identity_from_run_json_or_folder_name() {
+    let m = parse_run_name("HalfCheetah-v5_oac_s12").unwrap();
+    assert_eq!(
+        (m.env.as_str(), m.algo.as_str(), m.seed),
+        ("HalfCheetah-v5", "oac", Some(12))
+    );
+    let m = parse_run_name("Pendulum-v1_sac").unwrap();
+    assert_eq!(
+        (m.env.as_str(), m.algo.as_str(), m.seed),
+        ("Pendulum-v1", "sac", None)
+    );
+    assert!(parse_run_name("justaname").is_none());
+    assert!(parse_run_name("_sac").is_none());
+
+    let dir = tempfile::tempdir().unwrap();
+    let rows = [(1.0, 1.0)];
+    let named = write_run(
+        dir.path(),
+        "whatever",
+        &rows,
+        None,
+        Some(r#"{"env": "Walker2d-v5", "algo": "oac2", "seed": 4}"#),
+    );
+    let r = load_run(&named).unwrap();
+    assert_eq!(r.meta.source, MetaSource::RunJson);
+    assert_eq!(
+        (r.meta.env.as_str(), r.meta.algo.as_str(), r.meta.seed),
+        ("Walker2d-v5", "oac2", Some(4))
+    );
+    let unnamed = write_run(dir.path(), "whatever2", &rows, None, None);
+    assert!(matches!(
+        load_run(&unnamed).unwrap_err(),
+        PlotError::UnknownRunName { path } if path == unnamed
+    ));
+    let broken = write_run(dir.path(), "x_sac", &rows, None, Some("{\"env\": 3}"));
+    assert!(matches!(
+        load_run(&broken).unwrap_err(),
+        PlotError::RunJson { path, .. } if path == broken.join("run.json")
+    ));
+}
+
+/// Three seeds each of SAC and OAC2 on one env, noisy saturating curves.
+fn synthetic_runs(root: &Path) -> Vec<PathBuf> {
+    let mut dirs = Vec::new();
+    for (k, (algo, scale)) in [("sac", 2500.0), ("oac2", 3100.0)].into_iter().enumerate() {
+        for seed in 0..3u64 {
+            let mut rng = stream(seed, Purpose::Testing, k as u64);
+            let rows: Vec<(f64, f64)> = (1..=50)
+                .map(|e| {
+                    let s = e as f64 * 5000.0 + seed as f64 * 300.0;
+                    let r =
+                        scale * (1.0 - (-s / 80_000.0).exp()) + 120.0 * standard_normal(&mut rng);
+                    (s, r)
+                })
+                .collect();
+            let concave: Vec<f64> = (0..50).map(|e| 0.15 + 0.001 * e as f64).collect();
+            dirs.push(write_run(
+                root,
+                &format!("Hopper-v5_{algo}_s{seed}"),
+                &rows,
+                Some(&concave),
+                None,
+            ));
+        }
+    }
+    dirs
+}
+
+/// Decodes a PNG: (width, height, RGB(A) bytes, bytes per pixel).
+fn decode_png(path: &Path) -> (u32, u32, Vec<u8>, usize) {
+    let decoder = png::Decoder::new(fs::File::open(path).unwrap());
+    let mut reader = decoder.read_info().unwrap();
+    let mut buf = vec![0; reader.output_buffer_size()];
+    let info = reader.next_frame(&mut buf).unwrap();
+    let bpp = info.color_type.samples();
+    buf.truncate(info.buffer_size());
+    (info.width, info.height, buf, bpp)
+}
+
+#[test]
+fn png_has_requested_size_and_shows_curves_and_bands() {
+    let dir = tempfile::tempdir().unwrap();
+    let runs = synthetic_runs(dir.path());
+    let out = dir.path().join("curves.png");
+    let opts = PlotOptions {
+        width: 900,
+        height: 600,
+        ..PlotOptions::default()
+    };
+    let report = plot_runs(&runs, &out, &opts).unwrap();
+    assert_eq!(report.curves.len(), 2);
+    assert!(report.curves.iter().all(|c| c.seeds == 3));
+    let (w, h, pixels, bpp) = decode_png(&out);
+    assert_eq!((w, h), (900, 600));
+    let px = |i: usize| (pixels[i * bpp], pixels[i * bpp + 1], pixels[i * bpp + 2]);
+    let n = (w * h) as usize;
+    let non_white = (0..n).filter(|&i| px(i) != (255, 255, 255)).count();
+    assert!(
+        non_white > n / 100,
+        "image nearly blank: {non_white} of {n} pixels drawn"
+    );
+    // The OAC2 line colour (44, 160, 44) and a light green band tint both appear.
+    let line = (0..n).filter(|&i| px(i) == (44, 160, 44)).count();
+    assert!(line > 500, "oac2 line barely visible: {line} pixels");
+    let band = (0..n)
+        .filter(|&i| {
+            let (r, g, b) = px(i);
+            g > 200 && r < 235 && b < 235 && g > r + 10 && (r as i32 - b as i32).abs() < 20
+        })
+        .count();
+    assert!(band > 500, "oac2 band barely visible: {band} pixels");
+    // Concave table: both algorithms had the column (0.15 + 0.001·e, e = 0..49 → mean 0.1745).
+    assert_eq!(report.concave.len(), 2);
+    for row in &report.concave {
+        assert!((row.mean - 0.1745).abs() < 1e-12, "{row:?}");
+    }
+    assert!(report.concave_table.contains("Hopper-v5"));
+    assert!(
+        report.concave_table.contains("17.45 %"),
+        "{}",
+        report.concave_table
+    );
+}
+
+#[test]
+fn svg_output_follows_the_extension() {
+    let dir = tempfile::tempdir().unwrap();
+    let runs = synthetic_runs(dir.path());
+    let out = dir.path().join("curves.svg");
+    plot_runs(&runs, &out, &PlotOptions::default()).unwrap();
+    let svg = fs::read_to_string(&out).unwrap();
+    assert!(svg.starts_with("<svg"), "{}", &svg[..svg.len().min(80)]);
+    assert!(svg.contains("width=\"1200\"") && svg.contains("height=\"800\""));
+    for text in [
+        "oac2 (3 seeds)",
+        "sac (3 seeds)",
+        "environment steps",
+        "Hopper-v5",
+    ] {
+        assert!(svg.contains(text), "missing `{text}`");
+    }
+    let bad = dir.path().join("curves.jpg");
+    assert!(matches!(
+        plot_runs(&runs, &bad, &PlotOptions::default()).unwrap_err(),
+        PlotError::UnsupportedFormat { extension, .. } if extension == "jpg"
+    ));
+    assert!(!bad.exists());
+    assert!(matches!(
+        plot_runs(&[], &out, &PlotOptions::default()).unwrap_err(),
+        PlotError::NoRuns
+    ));
+}
