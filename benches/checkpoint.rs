@@ -16,7 +16,7 @@ use std::time::{Duration, Instant};
 
 use criterion::{Criterion, SamplingMode, criterion_group, criterion_main};
 use oac2::rng::{Purpose, stream, uniform};
-use oac2::train::checkpoint_file::{read, write_atomic};
+use oac2::train::checkpoint_file::{f32_vec, read, write_atomic};
 use serde::{Deserialize, Serialize};
 
 const OBS_DIM: usize = 105;
@@ -56,10 +56,40 @@ impl Replay {
         }
     }
 
+    fn into_bulk(self) -> ReplayBulk {
+        ReplayBulk {
+            obs_dim: self.obs_dim,
+            act_dim: self.act_dim,
+            len: self.len,
+            obs: self.obs,
+            next_obs: self.next_obs,
+            action: self.action,
+            reward: self.reward,
+            terminated: self.terminated,
+        }
+    }
+
     fn raw_bytes(&self) -> usize {
         4 * (self.obs.len() + self.next_obs.len() + self.action.len() + self.reward.len())
             + self.terminated.len()
     }
+}
+
+/// The same arrays with the bulk `f32_vec` adapter on every float vector.
+#[derive(Serialize, Deserialize)]
+struct ReplayBulk {
+    obs_dim: u32,
+    act_dim: u32,
+    len: u64,
+    #[serde(with = "f32_vec")]
+    obs: Vec<f32>,
+    #[serde(with = "f32_vec")]
+    next_obs: Vec<f32>,
+    #[serde(with = "f32_vec")]
+    action: Vec<f32>,
+    #[serde(with = "f32_vec")]
+    reward: Vec<f32>,
+    terminated: Vec<bool>,
 }
 
 /// Per-iteration times of each benchmark, for the ratios printed at the end.
@@ -139,14 +169,40 @@ fn bench(c: &mut Criterion) {
     });
     g.finish();
 
+    let raw_len = replay.raw_bytes();
+    let bulk = replay.into_bulk();
+    let bulk_ckpt = dir.path().join("replay_bulk.ckpt");
+    let bulk_info = write_atomic(&bulk_ckpt, SCHEMA, &bulk).unwrap();
+    let mut g = c.benchmark_group(format!("checkpoint_{n}_transitions_f32_vec"));
+    g.sample_size(10)
+        .sampling_mode(SamplingMode::Flat)
+        .warm_up_time(Duration::from_secs(1))
+        .measurement_time(Duration::from_secs(if n >= 500_000 { 20 } else { 3 }));
+    g.bench_function("write_atomic", |b| {
+        b.iter_custom(|iters| {
+            timed("bulk_write_atomic", iters, || {
+                write_atomic(&bulk_ckpt, SCHEMA, &bulk).unwrap();
+            })
+        })
+    });
+    g.bench_function("read", |b| {
+        b.iter_custom(|iters| {
+            timed("bulk_read", iters, || {
+                let r: ReplayBulk = read(&bulk_ckpt, SCHEMA).unwrap();
+                assert_eq!(r.len as usize, n);
+            })
+        })
+    });
+    g.finish();
+
     let t = TIMES.lock().unwrap();
     let (w, rw) = (median(&t["write_atomic"]), median(&t["raw_write"]));
     let (r, rr) = (median(&t["read"]), median(&t["raw_read"]));
     let mb = info.file_len as f64 / 1e6;
     println!(
         "checkpoint of {n} Ant transitions: file {mb:.1} MB (raw arrays {:.1} MB, overhead {:.4} %)",
-        replay.raw_bytes() as f64 / 1e6,
-        100.0 * (info.file_len as f64 / replay.raw_bytes() as f64 - 1.0)
+        raw_len as f64 / 1e6,
+        100.0 * (info.file_len as f64 / raw_len as f64 - 1.0)
     );
     println!(
         "write_atomic {w:.3} s ({:.0} MB/s) = {:.2}× raw write+fsync of the same size ({rw:.3} s)",
@@ -157,6 +213,15 @@ fn bench(c: &mut Criterion) {
         "read+verify+decode {r:.3} s ({:.0} MB/s) = {:.2}× raw fs::read of the file ({rr:.3} s)",
         mb / r,
         r / rr
+    );
+    let (bw, br) = (median(&t["bulk_write_atomic"]), median(&t["bulk_read"]));
+    let bmb = bulk_info.file_len as f64 / 1e6;
+    println!(
+        "with f32_vec fields: file {bmb:.1} MB; write_atomic {bw:.3} s = {:.2}× raw write+fsync; read {br:.3} s = {:.2}× raw read; speed-up over element-wise: write {:.2}×, read {:.2}×",
+        bw / rw,
+        br / rr,
+        w / bw,
+        r / br
     );
 }
 

@@ -555,3 +555,43 @@ fn file_from_independent_python_writer_decodes() {
     let ours = encode(3, &(count, floats, text, pairs, flag, streams)).unwrap();
     assert_eq!(ours.as_slice(), &file[1..]);
 }
+
+// ---- the bulk f32 adapter -----------------------------------------------------------------
+
+#[derive(Debug, Serialize, Deserialize)]
+struct Bulk {
+    #[serde(with = "oac2::train::checkpoint_file::f32_vec")]
+    v: Vec<f32>,
+    tail: u8,
+}
+
+proptest! {
+    #[test]
+    fn f32_vec_round_trip_keeps_every_bit(bits in prop::collection::vec(any::<u32>(), 0..300)) {
+        let v: Vec<f32> = bits.iter().map(|&b| f32::from_bits(b)).collect();
+        let bytes = encode(SCHEMA, &Bulk { v, tail: 5 }).unwrap();
+        let back: Bulk = decode(&bytes, SCHEMA).unwrap();
+        prop_assert_eq!(back.v.iter().map(|x| x.to_bits()).collect::<Vec<_>>(), bits);
+        prop_assert_eq!(back.tail, 5);
+    }
+}
+
+#[test]
+fn f32_vec_wire_is_byte_length_then_little_endian_floats() {
+    let b = Bulk {
+        v: vec![1.0, -0.0],
+        tail: 9,
+    };
+    // 1.0f32 = 0x3F800000, -0.0f32 = 0x80000000; postcard bytes = varint length + raw.
+    assert_eq!(
+        postcard::to_allocvec(&b).unwrap(),
+        vec![8, 0, 0, 0x80, 0x3F, 0, 0, 0, 0x80, 9]
+    );
+    // A byte length that is not a multiple of 4 is a decode error, not a panic.
+    let odd = postcard::from_bytes::<Bulk>(&[3, 1, 2, 3, 9]);
+    assert!(odd.is_err());
+    // Self-describing formats work too.
+    let json = serde_json::to_string(&b).unwrap();
+    let back: Bulk = serde_json::from_str(&json).unwrap();
+    assert_eq!(back.v, b.v);
+}

@@ -538,6 +538,56 @@ fn hex(bytes: &[u8]) -> String {
     bytes.iter().map(|b| format!("{b:02x}")).collect()
 }
 
+/// Serde adapter for `Vec<f32>` fields of large payloads (replay buffers, weights):
+/// `#[serde(with = "oac2::train::checkpoint_file::f32_vec")]` stores the vector as one byte
+/// string of little-endian `f32`s (postcard: byte-length varint, then the raw bytes) instead of
+/// element by element — the same bits (NaN payloads and `-0.0` included), encoded and decoded
+/// in bulk. Also works with self-describing formats (JSON gives an array of bytes).
+pub mod f32_vec {
+    use serde::de::{self, SeqAccess, Visitor};
+    use serde::{Deserializer, Serializer};
+
+    pub fn serialize<S: Serializer>(v: &[f32], s: S) -> Result<S::Ok, S::Error> {
+        if cfg!(target_endian = "little") {
+            s.serialize_bytes(bytemuck::cast_slice(v))
+        } else {
+            let bytes: Vec<u8> = v.iter().flat_map(|x| x.to_le_bytes()).collect();
+            s.serialize_bytes(&bytes)
+        }
+    }
+
+    pub fn deserialize<'de, D: Deserializer<'de>>(d: D) -> Result<Vec<f32>, D::Error> {
+        d.deserialize_bytes(F32Bytes)
+    }
+
+    struct F32Bytes;
+
+    impl<'de> Visitor<'de> for F32Bytes {
+        type Value = Vec<f32>;
+
+        fn expecting(&self, f: &mut std::fmt::Formatter) -> std::fmt::Result {
+            f.write_str("a byte string of little-endian f32 values (length a multiple of 4)")
+        }
+
+        fn visit_bytes<E: de::Error>(self, b: &[u8]) -> Result<Vec<f32>, E> {
+            if !b.len().is_multiple_of(4) {
+                return Err(E::invalid_length(b.len(), &self));
+            }
+            Ok(b.chunks_exact(4)
+                .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
+                .collect())
+        }
+
+        fn visit_seq<A: SeqAccess<'de>>(self, mut seq: A) -> Result<Vec<f32>, A::Error> {
+            let mut bytes = Vec::new();
+            while let Some(b) = seq.next_element::<u8>()? {
+                bytes.push(b);
+            }
+            self.visit_bytes(&bytes)
+        }
+    }
+}
+
 /// `b"OAC2CKPT"` style rendering: printable ASCII as is, other bytes as `\xNN`.
 fn show_bytes(bytes: &[u8]) -> String {
     let mut s = String::from("b\"");
