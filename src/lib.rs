@@ -3,10 +3,13 @@
 //! Verified optimistic exploration for off-policy actor-critic RL: SAC, OAC and OAC2 on
 //! batched MuJoCo environments, with exact critic Hessians from a small autodiff tape.
 //!
-//! Rooms, in data-flow order: [`env`] → [`explore`] → `agent` → `train`.
+//! Rooms, in data-flow order: [`env`] → [`explore`] → `agent` → `train`; [`autodiff`] and [`nn`]
+//! serve the agent (networks, losses, exact critic Hessians).
 
 #![forbid(unsafe_op_in_unsafe_fn)]
 
+pub mod autodiff;
 pub mod env;
 pub mod explore;
+pub mod nn;
 pub mod rng;
