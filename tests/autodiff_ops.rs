@@ -147,6 +147,14 @@ fn cases() -> Vec<Case> {
             hi: 2.0,
         },
         Case {
+            name: "linear",
+            shapes: |r, c| vec![(r, c), (c, 3), (1, 3)],
+            pre: Unary::Tanh,
+            op: |t, v| t.linear(v[0], v[1], v[2]),
+            lo: -2.0,
+            hi: 2.0,
+        },
+        Case {
             name: "add_bias",
             shapes: |r, c| vec![(r, c), (1, c)],
             pre: Unary::Tanh,

@@ -217,7 +217,13 @@ impl<T: Real> Tape<'_, T> {
                             }
                         }
                     }
-                    Op::Mul(a, b) | Op::MatMul(a, b) => {
+                    Op::Mul(a, b) | Op::MatMul(a, b) | Op::Linear(a, b, _) => {
+                        if let Op::Linear(_, _, bias) = self.nodes[i].op
+                            && f[bias].adj
+                            && fi.atan_nz
+                        {
+                            f[bias].atan_nz = true;
+                        }
                         for (p, q) in [(a, b), (b, a)] {
                             if f[p].adj {
                                 if fi.atan_nz {
@@ -358,7 +364,7 @@ impl<T: Real> Tape<'_, T> {
                         }
                     }
                 }
-                Op::MatMul(a, b) => {
+                Op::MatMul(a, b) | Op::Linear(a, b, _) => {
                     let n = nodes[a].cols;
                     let mut first = true;
                     if nz(a) {
@@ -383,6 +389,18 @@ impl<T: Real> Tape<'_, T> {
                     }
                     if first {
                         out.fill(T::ZERO);
+                    }
+                    if let Op::Linear(_, _, bias) = nodes[i].op
+                        && nz(bias)
+                    {
+                        let tb = &tans[bias];
+                        for col in 0..c {
+                            for j in 0..k {
+                                let bj = tb[col * k + j];
+                                let o = (col * k + j) * r;
+                                out[o..o + r].iter_mut().for_each(|v| *v += bj);
+                            }
+                        }
                     }
                 }
                 Op::Concat(a, b) => {
@@ -502,14 +520,27 @@ impl<T: Real> Tape<'_, T> {
                     if flags[a].adj {
                         let (xv, yv) = (val(a), val(i));
                         let (dst, rep) = adj_of!(a, n);
-                        if let Unary::Relu = u {
-                            for e in 0..n {
-                                let g = if xv[e] > T::ZERO { ybar[e] } else { T::ZERO };
-                                acc(&mut dst[e], rep, g);
+                        let it = dst.iter_mut().zip(&xv[..n]).zip(&yv[..n]).zip(ybar);
+                        match (u, rep) {
+                            (Unary::Relu, true) => {
+                                for (((d, &x), _), &g) in it {
+                                    *d = if x > T::ZERO { g } else { T::ZERO };
+                                }
                             }
-                        } else {
-                            for e in 0..n {
-                                acc(&mut dst[e], rep, ops::d1(u, xv[e], yv[e]) * ybar[e]);
+                            (Unary::Relu, false) => {
+                                for (((d, &x), _), &g) in it {
+                                    *d += if x > T::ZERO { g } else { T::ZERO };
+                                }
+                            }
+                            (_, true) => {
+                                for (((d, &x), &y), &g) in it {
+                                    *d = ops::d1(u, x, y) * g;
+                                }
+                            }
+                            (_, false) => {
+                                for (((d, &x), &y), &g) in it {
+                                    *d += ops::d1(u, x, y) * g;
+                                }
                             }
                         }
                         let second = !u.is_piecewise_linear() && tnz!(a);
@@ -630,7 +661,7 @@ impl<T: Real> Tape<'_, T> {
                         }
                     }
                 }
-                Op::AddBias(xa, bias) => {
+                Op::AddBias(xa, _) => {
                     if flags[xa].adj {
                         let (dst, rep) = adj_of!(xa, n);
                         axpy(dst, rep, T::ONE, ybar);
@@ -639,23 +670,8 @@ impl<T: Real> Tape<'_, T> {
                             axpy(dst, rep, T::ONE, yt);
                         }
                     }
-                    if flags[bias].adj {
-                        let (dst, rep) = adj_of!(bias, c);
-                        for col in 0..c {
-                            acc(&mut dst[col], rep, sum_fixed(&ybar[col * r..(col + 1) * r]));
-                        }
-                        if has_yt && flags[bias].atan_nz {
-                            let (dst, rep) = atan_of!(bias, k * c);
-                            for col in 0..c {
-                                for j in 0..k {
-                                    let o = (col * k + j) * r;
-                                    acc(&mut dst[col * k + j], rep, sum_fixed(&yt[o..o + r]));
-                                }
-                            }
-                        }
-                    }
                 }
-                Op::MatMul(a, b) => {
+                Op::MatMul(a, b) | Op::Linear(a, b, _) => {
                     // y (r×c) = a (r×m) · b (m×c).
                     let m = nodes[a].cols;
                     let (av, bv) = (val(a), val(b));
@@ -796,6 +812,24 @@ impl<T: Real> Tape<'_, T> {
                                     axpy(&mut dst[o..o + r], rep, T::ONE, &yt[j * r..(j + 1) * r]);
                                 }
                             }
+                        }
+                    }
+                }
+            }
+            // Bias rule of AddBias / Linear: b̄ += colsum(ȳ), b̄'_j += colsum(ȳ'_j).
+            if let Op::AddBias(_, bias) | Op::Linear(_, _, bias) = nodes[i].op
+                && flags[bias].adj
+            {
+                let (dst, rep) = adj_of!(bias, c);
+                for col in 0..c {
+                    acc(&mut dst[col], rep, sum_fixed(&ybar[col * r..(col + 1) * r]));
+                }
+                if has_yt && flags[bias].atan_nz {
+                    let (dst, rep) = atan_of!(bias, k * c);
+                    for col in 0..c {
+                        for j in 0..k {
+                            let o = (col * k + j) * r;
+                            acc(&mut dst[col * k + j], rep, sum_fixed(&yt[o..o + r]));
                         }
                     }
                 }

@@ -36,8 +36,12 @@ pub enum Seed<'a, T> {
 
 #[derive(Clone, Copy, Debug)]
 pub(crate) enum Op {
-    Leaf { grad: bool },
+    Leaf {
+        grad: bool,
+    },
     MatMul(usize, usize),
+    /// `x·W + 1·bᵀ` (fused matmul and bias add).
+    Linear(usize, usize, usize),
     AddBias(usize, usize),
     Add(usize, usize),
     Sub(usize, usize),
@@ -54,25 +58,26 @@ pub(crate) enum Op {
 }
 
 impl Op {
-    /// The op's inputs (at most two).
-    pub(crate) fn inputs(&self) -> [Option<usize>; 2] {
+    /// The op's inputs (at most three).
+    pub(crate) fn inputs(&self) -> [Option<usize>; 3] {
         use Op::*;
         match *self {
-            Leaf { .. } => [None, None],
+            Leaf { .. } => [None, None, None],
+            Linear(a, b, c) => [Some(a), Some(b), Some(c)],
             MatMul(a, b)
             | AddBias(a, b)
             | Add(a, b)
             | Sub(a, b)
             | Mul(a, b)
             | Min(a, b)
-            | Concat(a, b) => [Some(a), Some(b)],
+            | Concat(a, b) => [Some(a), Some(b), None],
             Scale(a, _)
             | AddScalar(a, _)
             | Unary(a, _)
             | SliceCols(a, _)
             | Sum(a)
             | Mean(a)
-            | SumCols(a) => [Some(a), None],
+            | SumCols(a) => [Some(a), None, None],
         }
     }
 }
@@ -366,6 +371,32 @@ impl<'p, T: Real> Tape<'p, T> {
         })
     }
 
+    /// `x·W + 1·bᵀ` (a dense layer, fused): `(r × n)·(n × m)` plus the `1 × m` row `b` on
+    /// every row. Same derivatives as `add_bias(matmul(x, w), b)`, one node and no copies.
+    pub fn linear(&mut self, x: Var, w: Var, b: Var) -> Var {
+        let (r, n) = self.shape(x);
+        let (n2, m) = self.shape(w);
+        assert_eq!(n, n2, "linear of {r}×{n} by {n2}×{m}");
+        assert_eq!(
+            self.shape(b),
+            (1, m),
+            "bias {:?} for a {r}×{m} output",
+            self.shape(b)
+        );
+        self.compute(Op::Linear(x.0, w.0, b.0), r, m, |t, out| {
+            let bv = t.val(b.0);
+            for c in 0..m {
+                out[c * r..(c + 1) * r].fill(bv[c]);
+            }
+            gemm(
+                view_mut(out, r, m),
+                false,
+                view(t.val(x.0), r, n),
+                view(t.val(w.0), n, m),
+            )
+        })
+    }
+
     /// `x + 1·bᵀ`: adds the `1 × m` row `b` to every row of the `r × m` matrix `x`.
     pub fn add_bias(&mut self, x: Var, b: Var) -> Var {
         let (r, m) = self.shape(x);
@@ -586,11 +617,20 @@ impl<'p, T: Real> Tape<'p, T> {
     }
 }
 
-/// Sum in index order (fixed reduction order).
+/// Sum in a fixed order that does not depend on threads: eight interleaved partial sums
+/// (lane `i` takes entries `i, i+8, …`), combined pairwise, then the tail in index order.
 #[inline]
 pub(crate) fn sum_fixed<T: Real>(x: &[T]) -> T {
-    let mut s = T::ZERO;
-    for &v in x {
+    let mut acc = [T::ZERO; 8];
+    let chunks = x.chunks_exact(8);
+    let tail = chunks.remainder();
+    for c in chunks {
+        for i in 0..8 {
+            acc[i] += c[i];
+        }
+    }
+    let mut s = ((acc[0] + acc[4]) + (acc[2] + acc[6])) + ((acc[1] + acc[5]) + (acc[3] + acc[7]));
+    for &v in tail {
         s += v;
     }
     s

@@ -115,8 +115,7 @@ impl<T: Real> Linear<T> {
                 tape.constant(1, self.out_dim, &self.bias),
             )
         };
-        let z = tape.matmul(x, w);
-        (tape.add_bias(z, b), [w, b])
+        (tape.linear(x, w, b), [w, b])
     }
 
     /// Plain evaluation (no tape): `x·W + b`.
