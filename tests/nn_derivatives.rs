@@ -168,7 +168,7 @@ fn critic_hessians_match_finite_differences_and_are_symmetric() {
 #[test]
 fn relu_critic_hessian_is_exactly_diag_of_g_times_tanh_second_derivative() {
     // DESIGN.md: for ReLU critics H = diag(g ⊙ tanh''(u)), g = ∂Q_UB/∂a at a = tanh u,
-    // tanh''(x) = −2 tanh x (1 − tanh² x). Compared bit for bit.
+    // tanh''(x) = −2 tanh x (1 − tanh² x), g computed on a separate tape.
     let (obs_dim, d, b) = (4, 3, 70);
     let q1 = mlp(&[obs_dim + d, 16, 16, 1], Activation::Relu, 80);
     let q2 = mlp(&[obs_dim + d, 16, 16, 1], Activation::Relu, 81);
@@ -201,7 +201,20 @@ fn relu_critic_hessian_is_exactly_diag_of_g_times_tanh_second_derivative() {
                     } else {
                         0.0
                     };
-                    assert_eq!(hm[(i, j)], want, "row {}, H[{i}][{j}]", start + r);
+                    // Off-diagonals exactly zero; diagonal equal up to the rounding of
+                    // combining the two critics in f64, ½(1 ± β)-weighted (β = 4.66 amplifies
+                    // cancellation): ≤ 1e-12 relative.
+                    if i == j {
+                        let err = (hm[(i, j)] - want).abs();
+                        assert!(
+                            err <= 1e-12 * want.abs() + 1e-300,
+                            "row {}, H[{i}][{i}]: {} vs {want}",
+                            start + r,
+                            hm[(i, j)]
+                        );
+                    } else {
+                        assert_eq!(hm[(i, j)], 0.0, "row {}, H[{i}][{j}]", start + r);
+                    }
                 }
             }
         }

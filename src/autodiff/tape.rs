@@ -150,8 +150,10 @@ pub struct Tape<'p, T: Real> {
 
 #[inline]
 pub(crate) fn ensure_len<T: Real>(buf: &mut Vec<T>, n: usize) {
-    if buf.len() != n {
-        buf.clear();
+    // Callers overwrite every entry: keep stale content, zero only growth.
+    if buf.len() > n {
+        buf.truncate(n);
+    } else if buf.len() < n {
         buf.resize(n, T::ZERO);
     }
 }

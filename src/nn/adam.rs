@@ -10,7 +10,11 @@
 
 use super::NnError;
 use crate::autodiff::Real;
+use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
+
+/// Entries per parallel chunk of an Adam step.
+const ADAM_CHUNK: usize = 16 * 1024;
 
 /// Adam's hyperparameters; the default is PyTorch's with the paper's learning rate 3e-4.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
@@ -111,12 +115,27 @@ impl<T: Real> Adam<T> {
         for (i, (p, g)) in params.iter_mut().zip(grads).enumerate() {
             let (p, g) = (p.as_mut(), g.as_ref());
             let (m, v) = (&mut self.m[i], &mut self.v[i]);
-            for e in 0..p.len() {
-                let me = m[e];
-                m[e] = me + b1c * (g[e] - me);
-                v[e] = b2 * v[e] + b2c * g[e] * g[e];
-                let denom = v[e].sqrt() / bias2_sqrt + eps;
-                p[e] -= step_size * (m[e] / denom);
+            let update = |((p, g), (m, v)): ((&mut [T], &[T]), (&mut [T], &mut [T]))| {
+                for (((p, &g), m), v) in p.iter_mut().zip(g).zip(m.iter_mut()).zip(v.iter_mut()) {
+                    let mm = *m + b1c * (g - *m);
+                    let vv = b2 * *v + b2c * g * g;
+                    *m = mm;
+                    *v = vv;
+                    let denom = vv.sqrt() / bias2_sqrt + eps;
+                    *p -= step_size * (mm / denom);
+                }
+            };
+            if p.len() <= ADAM_CHUNK {
+                update(((p, g), (m, v)));
+            } else {
+                // Entrywise and independent: any split gives the same bits.
+                p.par_chunks_mut(ADAM_CHUNK)
+                    .zip(g.par_chunks(ADAM_CHUNK))
+                    .zip(
+                        m.par_chunks_mut(ADAM_CHUNK)
+                            .zip(v.par_chunks_mut(ADAM_CHUNK)),
+                    )
+                    .for_each(update);
             }
         }
         Ok(())

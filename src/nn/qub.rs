@@ -16,8 +16,10 @@
 //! action; smooth critics (tanh, ELU, SiLU, softplus) give full Hessians. At a kink of `|Q1−Q2|`
 //! (`Q1 = Q2`) the derivative of `|·|` is taken as 0.
 //!
-//! Rows are processed in fixed blocks of [`QUB_BLOCK_ROWS`] in parallel (rayon); each block is
-//! independent, so results are bit-identical for any thread count.
+//! Work is split into fixed jobs — one per (block of [`QUB_BLOCK_ROWS`] rows, critic) — run in
+//! parallel (rayon). Each job gives one critic's value, gradient and Hessian w.r.t. `u`; they are
+//! combined in f64 by `h = ½(g₁+g₂) + β_UB·½·sign(Q1−Q2)(g₁−g₂)` and likewise for `H` (`|·|''` is
+//! zero). Jobs are independent, so results are bit-identical for any thread count.
 
 use super::{Mlp, NnError, check_finite, mat_entries};
 use crate::autodiff::{Real, Seed, Tape, Workspace};
@@ -58,18 +60,25 @@ impl QubOutput {
     }
 }
 
+/// One job's buffers: a workspace and one critic's results for one block of rows (f64).
+#[derive(Default)]
+struct Job<T: Real> {
+    ws: Workspace<T>,
+    q: Vec<f64>,
+    g: Vec<f64>,
+    h: Vec<f64>,
+}
+
 /// Evaluates `Q_UB`, `h`, `H` for batches, reusing its buffers across calls (keep one per
 /// caller; nothing is allocated once warmed up for a given batch size).
 #[derive(Default)]
 pub struct QubEvaluator<T: Real> {
-    workspaces: Vec<Workspace<T>>,
+    jobs: Vec<Job<T>>,
 }
 
 impl<T: Real> QubEvaluator<T> {
     pub fn new() -> Self {
-        QubEvaluator {
-            workspaces: Vec::new(),
-        }
+        QubEvaluator { jobs: Vec::new() }
     }
 
     /// Fills `out` with `Q_UB`, `h` and (if `hessian`) `H` for every row.
@@ -130,53 +139,53 @@ impl<T: Real> QubEvaluator<T> {
         out.grad.resize(b * d, 0.0);
         out.hessian.resize(if hessian { b * d * d } else { 0 }, 0.0);
         let blocks = b.div_ceil(QUB_BLOCK_ROWS);
-        if self.workspaces.len() < blocks {
-            self.workspaces.resize_with(blocks, Workspace::new);
+        let njobs = 2 * blocks;
+        if self.jobs.len() < njobs {
+            self.jobs.resize_with(njobs, Job::default);
         }
-        let hd = if hessian { d * d } else { 0 };
-        let run = |(bi, ((ws, val), (grad, hess))): BlockJob<'_, T>| {
+        let critics = [q1, q2];
+        let run = |(ji, job): (usize, &mut Job<T>)| {
+            let (bi, ci) = (ji / 2, ji % 2);
             let start = bi * QUB_BLOCK_ROWS;
-            let rows = val.len();
-            qub_block(
-                q1,
-                q2,
+            let rows = QUB_BLOCK_ROWS.min(b - start);
+            critic_block(
+                critics[ci],
                 obs.subrows(start, rows),
                 u.subrows(start, rows),
-                beta_ub,
                 hessian,
-                ws,
-                val,
-                grad,
-                hess,
+                job,
             );
         };
-        let step = QUB_BLOCK_ROWS.max(1);
-        if blocks <= 1 {
-            if b > 0 {
-                run((
-                    0,
-                    (
-                        (&mut self.workspaces[0], &mut out.value[..]),
-                        (&mut out.grad[..], &mut out.hessian[..]),
-                    ),
-                ));
+        self.jobs[..njobs].par_iter_mut().enumerate().for_each(run);
+        // Combine the critics per row (f64).
+        let half_beta = 0.5 * beta_ub;
+        for bi in 0..blocks {
+            let (j1, j2) = (&self.jobs[2 * bi], &self.jobs[2 * bi + 1]);
+            let start = bi * QUB_BLOCK_ROWS;
+            let rows = QUB_BLOCK_ROWS.min(b - start);
+            for r in 0..rows {
+                let (a, c) = (j1.q[r], j2.q[r]);
+                let diff = a - c;
+                let s = if diff > 0.0 {
+                    1.0
+                } else if diff < 0.0 {
+                    -1.0
+                } else {
+                    0.0
+                };
+                let row = start + r;
+                out.value[row] = 0.5 * (a + c) + half_beta * diff.abs();
+                let (w1, w2) = (0.5 + half_beta * s, 0.5 - half_beta * s);
+                for i in 0..d {
+                    out.grad[row * d + i] = w1 * j1.g[r * d + i] + w2 * j2.g[r * d + i];
+                }
+                if hessian {
+                    let dd = d * d;
+                    for e in 0..dd {
+                        out.hessian[row * dd + e] = w1 * j1.h[r * dd + e] + w2 * j2.h[r * dd + e];
+                    }
+                }
             }
-        } else {
-            let hchunks: Vec<&mut [f64]> = if hessian {
-                out.hessian.chunks_mut(step * hd).collect()
-            } else {
-                (0..blocks).map(|_| &mut [][..]).collect()
-            };
-            self.workspaces[..blocks]
-                .par_iter_mut()
-                .zip(out.value.par_chunks_mut(step))
-                .zip(
-                    out.grad
-                        .par_chunks_mut(step * d)
-                        .zip(hchunks.into_par_iter()),
-                )
-                .enumerate()
-                .for_each(run);
         }
         check_finite("Q_UB", out.value.iter().copied())?;
         check_finite("h", out.grad.iter().copied())?;
@@ -185,71 +194,57 @@ impl<T: Real> QubEvaluator<T> {
     }
 }
 
-/// `(block index, ((workspace, values), (gradients, Hessians)))` of one parallel block.
-type BlockJob<'a, T> = (
-    usize,
-    (
-        (&'a mut Workspace<T>, &'a mut [f64]),
-        (&'a mut [f64], &'a mut [f64]),
-    ),
-);
-
-/// One block of rows on one tape.
-#[allow(clippy::too_many_arguments)]
-fn qub_block<T: Real>(
-    q1: &Mlp<T>,
-    q2: &Mlp<T>,
+/// One critic on one block of rows: `Q(s, tanh u)`, its gradient and (optionally) Hessian
+/// w.r.t. `u`, into the job's f64 buffers (row-major).
+fn critic_block<T: Real>(
+    q: &Mlp<T>,
     obs: MatRef<'_, T>,
     u: MatRef<'_, f64>,
-    beta_ub: f64,
     hessian: bool,
-    ws: &mut Workspace<T>,
-    val: &mut [f64],
-    grad: &mut [f64],
-    hess: &mut [f64],
+    job: &mut Job<T>,
 ) {
     let rows = obs.nrows();
     let d = u.ncols();
-    let mut tape = Tape::with_workspace(std::mem::take(ws));
+    let mut tape = Tape::with_workspace(std::mem::take(&mut job.ws));
     let s = tape.input(obs, false);
     let uv = tape.input(u, false);
     let a = tape.tanh(uv);
     let x = tape.concat_cols(s, a);
-    let o1 = q1.on_tape(&mut tape, x, false).out;
-    let o2 = q2.on_tape(&mut tape, x, false).out;
-    let sum = tape.add(o1, o2);
-    let mean = tape.scale(sum, 0.5);
-    let diff = tape.sub(o1, o2);
-    let spread = tape.abs(diff);
-    let bonus = tape.scale(spread, 0.5 * beta_ub);
-    let qub = tape.add(mean, bonus);
+    let out = q.on_tape(&mut tape, x, false).out;
     let res = if hessian {
-        tape.backward_hvp(qub, uv, Seed::Basis)
+        tape.backward_hvp(out, uv, Seed::Basis)
     } else {
-        tape.backward_hvp(qub, uv, Seed::Dirs { k: 0, data: &[] })
+        tape.backward_hvp(out, uv, Seed::Dirs { k: 0, data: &[] })
     };
-    res.expect("the Q_UB graph is well formed");
-    for (o, &q) in val.iter_mut().zip(tape.value(qub)) {
-        *o = q.to_f64();
-    }
-    let empty: &[T] = &[];
-    let g = tape.grad(uv).unwrap_or(empty);
-    for r in 0..rows {
-        for i in 0..d {
-            grad[r * d + i] = g.get(i * rows + r).map_or(0.0, |v| v.to_f64());
-        }
-    }
-    if hessian {
-        // Adjoint tangent of u: column i, block j, row r = H_r[i][j].
-        let ht = tape.grad_tangent(uv);
-        for r in 0..rows {
-            for i in 0..d {
-                for j in 0..d {
-                    hess[r * d * d + i * d + j] =
-                        ht.map_or(0.0, |h| h[(i * d + j) * rows + r].to_f64());
+    res.expect("the critic graph is well formed");
+    job.q.clear();
+    job.q.extend(tape.value(out).iter().map(|v| v.to_f64()));
+    job.g.resize(rows * d, 0.0);
+    match tape.grad(uv) {
+        Some(g) => {
+            for r in 0..rows {
+                for i in 0..d {
+                    job.g[r * d + i] = g[i * rows + r].to_f64();
                 }
             }
         }
+        None => job.g.fill(0.0),
     }
-    *ws = tape.into_workspace();
+    if hessian {
+        // Adjoint tangent of u: column i, block j, row r = H_r[i][j].
+        job.h.resize(rows * d * d, 0.0);
+        match tape.grad_tangent(uv) {
+            Some(ht) => {
+                for r in 0..rows {
+                    for i in 0..d {
+                        for j in 0..d {
+                            job.h[r * d * d + i * d + j] = ht[(i * d + j) * rows + r].to_f64();
+                        }
+                    }
+                }
+            }
+            None => job.h.fill(0.0),
+        }
+    }
+    job.ws = tape.into_workspace();
 }

@@ -198,7 +198,9 @@ pub struct ActorGrads<'a, T> {
 /// Evaluates the SAC losses and their gradients over a batch, reusing buffers across calls.
 #[derive(Default)]
 pub struct SacLosses<T: Real> {
-    workspaces: Vec<Workspace<T>>,
+    /// One set of block workspaces per loss graph (target, critic, actor), so each graph
+    /// finds its own buffer sizes again on the next call.
+    workspaces: [Vec<Workspace<T>>; 3],
     grads: Vec<Vec<T>>,
     extra: Vec<T>,
 }
@@ -225,7 +227,7 @@ fn check_rows(what: &'static str, expected: usize, got: usize) -> Result<(), NnE
 impl<T: Real> SacLosses<T> {
     pub fn new() -> Self {
         SacLosses {
-            workspaces: Vec::new(),
+            workspaces: [Vec::new(), Vec::new(), Vec::new()],
             grads: Vec::new(),
             extra: Vec::new(),
         }
@@ -234,13 +236,21 @@ impl<T: Real> SacLosses<T> {
     /// Runs `build` on every block of `rows` in parallel, back-propagates each block's loss, and
     /// sums losses and gradients in block order into `self.grads` (one entry per returned
     /// parameter, lengths `lens`); extra values go to `self.extra` (row order).
-    fn run_blocks<'m, F>(&mut self, rows: usize, lens: &[usize], backward: bool, build: F) -> f64
+    fn run_blocks<'m, F>(
+        &mut self,
+        graph: usize,
+        rows: usize,
+        lens: &[usize],
+        backward: bool,
+        build: F,
+    ) -> f64
     where
         F: Fn(&mut Tape<'m, T>, usize, usize) -> BlockOut + Sync,
     {
         let blocks = rows.div_ceil(LOSS_BLOCK_ROWS).max(1);
-        if self.workspaces.len() < blocks {
-            self.workspaces.resize_with(blocks, Workspace::new);
+        let wss = &mut self.workspaces[graph];
+        if wss.len() < blocks {
+            wss.resize_with(blocks, Workspace::new);
         }
         let one = |(bi, ws): (usize, &mut Workspace<T>)| -> (f64, BlockOut) {
             let start = bi * LOSS_BLOCK_ROWS;
@@ -256,30 +266,29 @@ impl<T: Real> SacLosses<T> {
             (loss, out)
         };
         let results: Vec<(f64, BlockOut)> = if blocks == 1 {
-            vec![one((0, &mut self.workspaces[0]))]
+            vec![one((0, &mut wss[0]))]
         } else {
-            self.workspaces[..blocks]
-                .par_iter_mut()
-                .enumerate()
-                .map(one)
-                .collect()
+            wss[..blocks].par_iter_mut().enumerate().map(one).collect()
         };
-        // Fixed-order reduction.
+        // Fixed-order reduction: block 0 is copied, later blocks added in order.
         self.grads.resize_with(lens.len(), Vec::new);
         for (g, &n) in self.grads.iter_mut().zip(lens) {
-            g.clear();
             g.resize(n, T::ZERO);
         }
         self.extra.clear();
         let mut loss = 0.0;
         for (bi, (l, out)) in results.iter().enumerate() {
             loss += l;
-            let ws = &self.workspaces[bi];
+            let ws = &self.workspaces[graph][bi];
             if backward {
                 for (g, p) in self.grads.iter_mut().zip(&out.params) {
-                    let src = &ws.adjs[p.0];
-                    for (d, &s) in g.iter_mut().zip(src) {
-                        *d += s;
+                    let src = &ws.adjs[p.0][..g.len()];
+                    if bi == 0 {
+                        g.copy_from_slice(src);
+                    } else {
+                        for (d, &s) in g.iter_mut().zip(src) {
+                            *d += s;
+                        }
                     }
                 }
             }
@@ -316,7 +325,7 @@ impl<T: Real> SacLosses<T> {
         check_finite("next_obs", mat_entries(next_obs))?;
         check_finite("next_noise", mat_entries(next_noise))?;
         check_finite("reward", reward.iter().copied())?;
-        self.run_blocks(b, &[], false, |tape, start, len| {
+        self.run_blocks(0, b, &[], false, |tape, start, len| {
             let s = tape.input(next_obs.subrows(start, len), false);
             let e = tape.input(next_noise.subrows(start, len), false);
             let ps = policy_sample(tape, policy, s, e, false);
@@ -363,7 +372,7 @@ impl<T: Real> SacLosses<T> {
         let mut lens = q1.param_lens();
         let n1 = lens.len();
         lens.extend(q2.param_lens());
-        let loss = self.run_blocks(b, &lens, true, |tape, start, len| {
+        let loss = self.run_blocks(1, b, &lens, true, |tape, start, len| {
             let s = tape.input(obs.subrows(start, len), false);
             let a = tape.input(action.subrows(start, len), false);
             let y = tape.input_slice(len, 1, &target[start..start + len], false);
@@ -407,7 +416,7 @@ impl<T: Real> SacLosses<T> {
             check_finite(what, [v])?;
         }
         let lens = policy.param_lens();
-        let loss = self.run_blocks(b, &lens, true, |tape, start, len| {
+        let loss = self.run_blocks(2, b, &lens, true, |tape, start, len| {
             let s = tape.input(obs.subrows(start, len), false);
             let e = tape.input(noise.subrows(start, len), false);
             let (loss, ps) = actor_loss(tape, policy, q1, q2, s, e, alpha, beta_lb, b);
