@@ -13,6 +13,9 @@ use crate::autodiff::Real;
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
+/// `((param, grad), (m, v))` slices of one chunk.
+type AdamChunk<'a, T> = ((&'a mut [T], &'a [T]), (&'a mut [T], &'a mut [T]));
+
 /// Entries per parallel chunk of an Adam step.
 const ADAM_CHUNK: usize = 16 * 1024;
 
@@ -115,7 +118,7 @@ impl<T: Real> Adam<T> {
         for (i, (p, g)) in params.iter_mut().zip(grads).enumerate() {
             let (p, g) = (p.as_mut(), g.as_ref());
             let (m, v) = (&mut self.m[i], &mut self.v[i]);
-            let update = |((p, g), (m, v)): ((&mut [T], &[T]), (&mut [T], &mut [T]))| {
+            let update = |((p, g), (m, v)): AdamChunk<'_, T>| {
                 for (((p, &g), m), v) in p.iter_mut().zip(g).zip(m.iter_mut()).zip(v.iter_mut()) {
                     let mm = *m + b1c * (g - *m);
                     let vv = b2 * *v + b2c * g * g;
