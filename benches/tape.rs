@@ -53,10 +53,15 @@ enum Mm {
     Tn(usize, usize, usize),
 }
 
-/// Buffers for a plan (per block).
+/// Buffers for a plan (per job): column-major `Vec`s viewed like the tape's buffers.
 struct Plan {
     mms: Vec<Mm>,
-    bufs: Vec<(Mat<f32>, Mat<f32>, Mat<f32>)>,
+    bufs: Vec<(Vec<f32>, Vec<f32>, Vec<f32>)>,
+}
+
+fn buf(n: usize, seed: u64) -> Vec<f32> {
+    let mut g = rng::stream(seed, Purpose::Testing, 2);
+    (0..n).map(|_| rng::uniform(&mut g, -1.0, 1.0) as f32).collect()
 }
 
 impl Plan {
@@ -64,9 +69,9 @@ impl Plan {
         let bufs = mms
             .iter()
             .map(|&m| match m {
-                Mm::Nn(a, k, b) => (mat_f32(a, k, 1), mat_f32(k, b, 2), Mat::zeros(a, b)),
-                Mm::Nt(a, k, b) => (mat_f32(a, k, 1), mat_f32(b, k, 2), Mat::zeros(a, b)),
-                Mm::Tn(a, k, b) => (mat_f32(k, a, 1), mat_f32(k, b, 2), Mat::zeros(a, b)),
+                Mm::Nn(a, k, b) | Mm::Nt(a, k, b) | Mm::Tn(a, k, b) => {
+                    (buf(a * k, 1), buf(k * b, 2), vec![0.0; a * b])
+                }
             })
             .collect();
         Plan { mms, bufs }
@@ -74,12 +79,27 @@ impl Plan {
 
     fn run(&mut self) {
         for (m, (a, b, c)) in self.mms.iter().zip(&mut self.bufs) {
-            let (a, b): (MatRef<'_, f32>, MatRef<'_, f32>) = match m {
-                Mm::Nn(..) => (a.as_ref(), b.as_ref()),
-                Mm::Nt(..) => (a.as_ref(), b.as_ref().transpose()),
-                Mm::Tn(..) => (a.as_ref().transpose(), b.as_ref()),
+            let (a, b, r, n): (MatRef<'_, f32>, MatRef<'_, f32>, usize, usize) = match *m {
+                Mm::Nn(r, k, n) => (
+                    MatRef::from_column_major_slice(a, r, k),
+                    MatRef::from_column_major_slice(b, k, n),
+                    r,
+                    n,
+                ),
+                Mm::Nt(r, k, n) => (
+                    MatRef::from_column_major_slice(a, r, k),
+                    MatRef::from_column_major_slice(b, n, k).transpose(),
+                    r,
+                    n,
+                ),
+                Mm::Tn(r, k, n) => (
+                    MatRef::from_column_major_slice(a, k, r).transpose(),
+                    MatRef::from_column_major_slice(b, k, n),
+                    r,
+                    n,
+                ),
             };
-            let c: MatMut<'_, f32> = c.as_mut();
+            let c = MatMut::from_column_major_slice_mut(c, r, n);
             faer::linalg::matmul::matmul(c, Accum::Replace, a, b, 1.0, Par::Seq);
         }
     }
@@ -120,8 +140,9 @@ fn blocks_of(b: usize, f: impl Fn(usize) -> Vec<Mm>) -> Vec<Plan> {
         .collect()
 }
 
-/// Median of `n` timings of `f`, in seconds.
-fn median_time(n: usize, mut f: impl FnMut()) -> f64 {
+/// `(min, median)` of `n` timings of `f`, in seconds. The minimum is the least disturbed by
+/// other processes on a shared machine.
+fn times(n: usize, mut f: impl FnMut()) -> (f64, f64) {
     let mut ts: Vec<f64> = (0..n)
         .map(|_| {
             let t = Instant::now();
@@ -130,17 +151,36 @@ fn median_time(n: usize, mut f: impl FnMut()) -> f64 {
         })
         .collect();
     ts.sort_by(|a, b| a.partial_cmp(b).unwrap());
-    ts[n / 2]
+    (ts[0], ts[n / 2])
 }
 
-fn report(name: &str, tape: f64, bare: f64) {
+/// Interleaves tape and bare runs (so both see the same machine load) and prints the ratio.
+fn compare(name: &str, n: usize, mut tape: impl FnMut(), mut bare: impl FnMut()) -> f64 {
+    let (mut t, mut b) = ((f64::INFINITY, 0.0), (f64::INFINITY, 0.0));
+    let mut tm = Vec::new();
+    let mut bm = Vec::new();
+    for _ in 0..4 {
+        let x = times(n / 4, &mut tape);
+        let y = times(n / 4, &mut bare);
+        t.0 = f64::min(t.0, x.0);
+        b.0 = f64::min(b.0, y.0);
+        tm.push(x.1);
+        bm.push(y.1);
+    }
+    tm.sort_by(|a, b| a.partial_cmp(b).unwrap());
+    bm.sort_by(|a, b| a.partial_cmp(b).unwrap());
+    (t.1, b.1) = (tm[2], bm[2]);
     println!(
-        "RATIO {name}: tape {:.1} µs, bare faer matmuls {:.1} µs, ratio {:.3} (overhead {:+.1} %)",
-        tape * 1e6,
-        bare * 1e6,
-        tape / bare,
-        (tape / bare - 1.0) * 100.0
+        "RATIO {name}: tape min {:.1} µs (median {:.1}), bare faer matmuls min {:.1} µs (median {:.1}), \
+         ratio of minima {:.3} (overhead {:+.1} %)",
+        t.0 * 1e6,
+        t.1 * 1e6,
+        b.0 * 1e6,
+        b.1 * 1e6,
+        t.0 / b.0,
+        (t.0 / b.0 - 1.0) * 100.0
     );
+    t.0
 }
 
 fn qub_benches(c: &mut Criterion) {
@@ -164,21 +204,20 @@ fn qub_benches(c: &mut Criterion) {
                 c.bench_function(&id, |bch| bch.iter(&mut call));
                 // Bare matmuls of a gradient through both critics (ReLU: the Hessian adds no
                 // matmul).
-                let mut plans = blocks_of(b, |rows| {
-                    let mut v = Vec::new();
-                    for _ in 0..2 {
-                        v.extend(mlp_fwd(rows, &sizes));
-                        v.extend(mlp_bwd(rows, &sizes, false, true));
-                    }
+                // One job per (block, critic), as the evaluator splits the work.
+                let mut plans: Vec<Plan> = blocks_of(b, |rows| {
+                    let mut v = mlp_fwd(rows, &sizes);
+                    v.extend(mlp_bwd(rows, &sizes, false, true));
                     v
-                });
+                })
+                .into_iter()
+                .flat_map(|p| [Plan::new(p.mms.clone()), p])
+                .collect();
                 c.bench_function(&format!("{id}/bare_matmuls"), |bch| {
                     bch.iter(|| run_blocks(&mut plans))
                 });
                 let n = if b == 1 { 20_000 } else { 400 };
-                let bare = median_time(n, || run_blocks(&mut plans));
-                let tape = median_time(n, &mut call);
-                report(&id, tape, bare);
+                compare(&id, n, &mut call, || run_blocks(&mut plans));
             }
         }
     }
@@ -313,13 +352,13 @@ fn sac_bench(c: &mut Criterion) {
     c.bench_function("sac_update/halfcheetah/B256/bare_matmuls", |bch| {
         bch.iter(|| run_blocks(&mut plans))
     });
-    let bare = median_time(200, || run_blocks(&mut plans));
-    let tape = median_time(200, || up.step());
-    report("sac_update/halfcheetah/B256", tape, bare);
-    println!(
-        "RATE sac_update/halfcheetah/B256: {:.0} updates/s",
-        1.0 / tape
+    let tape = compare(
+        "sac_update/halfcheetah/B256",
+        200,
+        || up.step(),
+        || run_blocks(&mut plans),
     );
+    println!("RATE sac_update/halfcheetah/B256: {:.0} updates/s (from the minimum)", 1.0 / tape);
 }
 
 criterion_group!(benches, qub_benches, sac_bench);
