@@ -61,7 +61,9 @@ struct Plan {
 
 fn buf(n: usize, seed: u64) -> Vec<f32> {
     let mut g = rng::stream(seed, Purpose::Testing, 2);
-    (0..n).map(|_| rng::uniform(&mut g, -1.0, 1.0) as f32).collect()
+    (0..n)
+        .map(|_| rng::uniform(&mut g, -1.0, 1.0) as f32)
+        .collect()
 }
 
 impl Plan {
@@ -358,7 +360,10 @@ fn sac_bench(c: &mut Criterion) {
         || up.step(),
         || run_blocks(&mut plans),
     );
-    println!("RATE sac_update/halfcheetah/B256: {:.0} updates/s (from the minimum)", 1.0 / tape);
+    println!(
+        "RATE sac_update/halfcheetah/B256: {:.0} updates/s (from the minimum)",
+        1.0 / tape
+    );
 }
 
 criterion_group!(benches, qub_benches, sac_bench);
