@@ -676,17 +676,31 @@ impl<T: Real> Tape<'_, T> {
                     let m = nodes[a].cols;
                     let (av, bv) = (val(a), val(b));
                     if flags[a].adj {
+                        // If `a` is a concat with one undifferentiated part (observation ‖
+                        // action), only the other part's columns of ā are computed; the rest
+                        // of the buffer is never read.
+                        let (lo, hi) = match nodes[a].op {
+                            Op::Concat(p1, _) if !flags[p1].adj => (nodes[p1].cols, m),
+                            Op::Concat(p1, p2) if !flags[p2].adj => (0, nodes[p1].cols),
+                            _ => (0, m),
+                        };
+                        let bsub = v(bv, m, c).subrows(lo, hi - lo).transpose();
                         let (dst, rep) = adj_of!(a, r * m);
-                        gemm(vm(dst, r, m), rep, v(ybar, r, c), v(bv, m, c).transpose());
+                        gemm(
+                            vm(&mut dst[r * lo..r * hi], r, hi - lo),
+                            rep,
+                            v(ybar, r, c),
+                            bsub,
+                        );
                         let second = tnz!(b);
                         if flags[a].atan_nz && (has_yt || second) {
                             let (dst, mut rep) = atan_of!(a, k * r * m);
                             if has_yt {
                                 gemm(
-                                    vm(dst, k * r, m),
+                                    vm(&mut dst[k * r * lo..k * r * hi], k * r, hi - lo),
                                     rep,
                                     v(yt, k * r, c),
-                                    v(bv, m, c).transpose(),
+                                    bsub,
                                 );
                                 rep = false;
                             }

@@ -584,7 +584,8 @@ impl<'p, T: Real> Tape<'p, T> {
     // ---------------------------------------------------------------- results
 
     /// The gradient (adjoint) of `v` from the last sweep, column-major with `v`'s shape, or
-    /// `None` if the sweep did not reach `v`.
+    /// `None` if the sweep did not reach `v`. (For a concat node one of whose parts is not
+    /// differentiated, that part's columns are unspecified: they are skipped.)
     pub fn grad(&self, v: Var) -> Option<&[T]> {
         let f = self.flags.get(v.0)?;
         if f.adj && f.adj_ready {
