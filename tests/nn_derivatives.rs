@@ -505,3 +505,28 @@ fn soft_target_matches_eq_3() {
         );
     }
 }
+
+#[test]
+fn policy_mean_std_splits_and_clamps_the_output() {
+    // Output [mean ‖ log σ] = [0.3, −25, 5·x]: log σ clamps to −20 and to 2.
+    let policy = Mlp::from_layers(
+        vec![
+            oac2::nn::Linear::<f64>::from_weights(
+                1,
+                4,
+                vec![0.0, 0.0, 0.0, 5.0],
+                vec![0.3, -0.1, -25.0, 0.0],
+            )
+            .unwrap(),
+        ],
+        vec![Activation::Identity],
+    )
+    .unwrap();
+    let obs = Mat::from_fn(2, 1, |i, _| [0.1, 1.0][i]);
+    let (mean, std) = sac_loss::policy_mean_std(&policy, obs.as_ref()).unwrap();
+    assert_eq!(mean.shape(), (2, 2));
+    assert_eq!(mean[(1, 0)], 0.3);
+    assert_eq!(std[(0, 0)], (-20.0f64).exp());
+    assert!((std[(0, 1)] - 0.5f64.exp()).abs() < 1e-15);
+    assert_eq!(std[(1, 1)], 2.0f64.exp());
+}

@@ -92,6 +92,36 @@ pub fn policy_sample<'p, T: Real>(
     }
 }
 
+/// The policy's `μ_T` and `σ_T = exp(clamp(log σ, −20, 2))` for a batch of observations
+/// (`B × obs_dim`), as f64 `B × d` matrices: the target policy the exploration maths starts
+/// from (OAC eq. 10, OAC2 eq. 14).
+pub fn policy_mean_std<T: Real>(
+    policy: &Mlp<T>,
+    obs: MatRef<'_, T>,
+) -> Result<(faer::Mat<f64>, faer::Mat<f64>), NnError> {
+    check_rows("policy input width (obs_dim)", policy.in_dim(), obs.ncols())?;
+    if policy.out_dim() % 2 != 0 {
+        return Err(NnError::Shape {
+            what: "policy output width (2·act_dim, even)",
+            expected: policy.out_dim() + 1,
+            got: policy.out_dim(),
+        });
+    }
+    check_finite("obs", mat_entries(obs))?;
+    let d = policy.out_dim() / 2;
+    let out = policy.forward(obs);
+    let mean = faer::Mat::from_fn(obs.nrows(), d, |i, j| out[(i, j)].to_f64());
+    let std = faer::Mat::from_fn(obs.nrows(), d, |i, j| {
+        out[(i, d + j)]
+            .to_f64()
+            .clamp(LOG_STD_MIN, LOG_STD_MAX)
+            .exp()
+    });
+    check_finite("policy mean", mat_entries(mean.as_ref()))?;
+    check_finite("policy std", mat_entries(std.as_ref()))?;
+    Ok((mean, std))
+}
+
 /// `½(Q1+Q2) + β·½|Q1 − Q2|` of two `B × 1` nodes (`β = β_UB` for Q_UB, `β_LB` for Q_LB).
 pub fn q_bound<T: Real>(tape: &mut Tape<'_, T>, q1: Var, q2: Var, beta: f64) -> Var {
     let s = tape.add(q1, q2);
