@@ -166,6 +166,10 @@ fn mlp_and_adam_round_trip_through_serde() {
             "critic1.layer1.bias"
         ]
     );
+    // A corrupt checkpoint (bias of the wrong length) is an error, not a broken network.
+    let bad = json.replacen("\"bias\":[", "\"bias\":[0.5,", 1);
+    assert_ne!(bad, json);
+    assert!(serde_json::from_str::<Mlp<f32>>(&bad).is_err());
     let named = net.named_params("critic1");
     assert_eq!(named[0].1, vec![4, 3]);
     assert_eq!(named[3].1, vec![2]);

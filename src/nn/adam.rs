@@ -45,12 +45,52 @@ impl Default for AdamConfig {
 
 /// Adam state for a list of parameter tensors (e.g. [`Mlp::params`](super::Mlp::params) order).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(bound = "T: Real")]
+#[serde(bound = "T: Real", try_from = "AdamData<T>")]
 pub struct Adam<T> {
     pub config: AdamConfig,
     step: u64,
     m: Vec<Vec<T>>,
     v: Vec<Vec<T>>,
+}
+
+/// The serialised form of [`Adam`]; on load the moment lists must match and be finite.
+#[derive(Deserialize)]
+#[serde(bound = "T: Real")]
+struct AdamData<T> {
+    config: AdamConfig,
+    step: u64,
+    m: Vec<Vec<T>>,
+    v: Vec<Vec<T>>,
+}
+
+impl<T: Real> TryFrom<AdamData<T>> for Adam<T> {
+    type Error = NnError;
+    fn try_from(d: AdamData<T>) -> Result<Self, NnError> {
+        if d.m.len() != d.v.len() {
+            return Err(NnError::Shape {
+                what: "Adam: number of second-moment tensors",
+                expected: d.m.len(),
+                got: d.v.len(),
+            });
+        }
+        for (m, v) in d.m.iter().zip(&d.v) {
+            if m.len() != v.len() {
+                return Err(NnError::Shape {
+                    what: "Adam: second-moment tensor length",
+                    expected: m.len(),
+                    got: v.len(),
+                });
+            }
+            super::check_finite("Adam first moment", m.iter().copied())?;
+            super::check_finite("Adam second moment", v.iter().copied())?;
+        }
+        Ok(Adam {
+            config: d.config,
+            step: d.step,
+            m: d.m,
+            v: d.v,
+        })
+    }
 }
 
 impl<T: Real> Adam<T> {

@@ -22,12 +22,29 @@ use serde::{Deserialize, Serialize};
 /// assert_eq!(y[(1, 0)], -0.5);
 /// ```
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(bound = "T: Real")]
+#[serde(bound = "T: Real", try_from = "LinearData<T>")]
 pub struct Linear<T> {
     in_dim: usize,
     out_dim: usize,
     weight: Vec<T>,
     bias: Vec<T>,
+}
+
+/// The serialised form of a [`Linear`], validated by [`Linear::from_weights`] on load.
+#[derive(Deserialize)]
+#[serde(bound = "T: Real")]
+struct LinearData<T> {
+    in_dim: usize,
+    out_dim: usize,
+    weight: Vec<T>,
+    bias: Vec<T>,
+}
+
+impl<T: Real> TryFrom<LinearData<T>> for Linear<T> {
+    type Error = NnError;
+    fn try_from(d: LinearData<T>) -> Result<Self, NnError> {
+        Linear::from_weights(d.in_dim, d.out_dim, d.weight, d.bias)
+    }
 }
 
 impl<T: Real> Linear<T> {

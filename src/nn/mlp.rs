@@ -48,10 +48,25 @@ impl Activation {
 /// assert_eq!(q.param_names("critic1")[0], "critic1.layer0.weight");
 /// ```
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(bound = "T: Real")]
+#[serde(bound = "T: Real", try_from = "MlpData<T>")]
 pub struct Mlp<T> {
     layers: Vec<Linear<T>>,
     activations: Vec<Activation>,
+}
+
+/// The serialised form of an [`Mlp`], validated by [`Mlp::from_layers`] on load.
+#[derive(Deserialize)]
+#[serde(bound = "T: Real")]
+struct MlpData<T> {
+    layers: Vec<Linear<T>>,
+    activations: Vec<Activation>,
+}
+
+impl<T: Real> TryFrom<MlpData<T>> for Mlp<T> {
+    type Error = NnError;
+    fn try_from(d: MlpData<T>) -> Result<Self, NnError> {
+        Mlp::from_layers(d.layers, d.activations)
+    }
 }
 
 /// The nodes of an MLP recorded on a tape.
