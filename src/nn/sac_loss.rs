@@ -100,7 +100,7 @@ pub fn policy_mean_std<T: Real>(
     obs: MatRef<'_, T>,
 ) -> Result<(faer::Mat<f64>, faer::Mat<f64>), NnError> {
     check_rows("policy input width (obs_dim)", policy.in_dim(), obs.ncols())?;
-    if policy.out_dim() % 2 != 0 {
+    if !policy.out_dim().is_multiple_of(2) {
         return Err(NnError::Shape {
             what: "policy output width (2·act_dim, even)",
             expected: policy.out_dim() + 1,
