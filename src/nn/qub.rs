@@ -10,8 +10,9 @@
 //! H_b = ∂²Q_UB(s_b, u_b)/∂u_b²         (d × d, symmetric)
 //! ```
 //!
-//! computed exactly by forward-over-reverse on the tape (d tangent directions: one tangent sweep
-//! and one reverse sweep per row block). For ReLU critics only the `tanh` contributes a second
+//! computed exactly: forward-over-reverse on the tape gives each critic's gradient and Hessian
+//! w.r.t. the squashed action `a = tanh u` (d tangent directions, one tangent sweep and one
+//! reverse sweep per row block), and the chain rule through `tanh` is applied in f64. For ReLU critics only the `tanh` contributes a second
 //! derivative and `H_b = diag(g_b ⊙ tanh''(u_b))` with `g_b` the gradient w.r.t. the squashed
 //! action; smooth critics (tanh, ELU, SiLU, softplus) give full Hessians. At a kink of `|Q1−Q2|`
 //! (`Q1 = Q2`) the derivative of `|·|` is taken as 0.
@@ -64,6 +65,8 @@ impl QubOutput {
 #[derive(Default)]
 struct Job<T: Real> {
     ws: Workspace<T>,
+    /// `tanh u` of the block, row-major.
+    a: Vec<f64>,
     q: Vec<f64>,
     g: Vec<f64>,
     h: Vec<f64>,
@@ -196,6 +199,11 @@ impl<T: Real> QubEvaluator<T> {
 
 /// One critic on one block of rows: `Q(s, tanh u)`, its gradient and (optionally) Hessian
 /// w.r.t. `u`, into the job's f64 buffers (row-major).
+///
+/// The squashing is applied outside the tape, in f64, by the chain rule: with `a = tanh u`,
+/// `∂Q/∂u_i = g_i t'_i` and `∂²Q/∂u_i∂u_j = t'_i (H_a)_{ij} t'_j + δ_ij g_i t''_i`, where
+/// `g`, `H_a` are the tape's gradient and Hessian w.r.t. `a`, `t' = 1 − a²`,
+/// `t'' = −2a(1 − a²)`. For ReLU critics `H_a` is structurally zero and never computed.
 fn critic_block<T: Real>(
     q: &Mlp<T>,
     obs: MatRef<'_, T>,
@@ -205,45 +213,49 @@ fn critic_block<T: Real>(
 ) {
     let rows = obs.nrows();
     let d = u.ncols();
+    job.a.clear();
+    job.a
+        .extend((0..rows).flat_map(|r| (0..d).map(move |i| u.get(r, i).tanh())));
     let mut tape = Tape::with_workspace(std::mem::take(&mut job.ws));
     let s = tape.input(obs, false);
-    let uv = tape.input(u, false);
-    let a = tape.tanh(uv);
-    let x = tape.concat_cols(s, a);
+    let av = tape.input(MatRef::from_row_major_slice(&job.a, rows, d), false);
+    let x = tape.concat_cols(s, av);
     let out = q.on_tape(&mut tape, x, false).out;
     let res = if hessian {
-        tape.backward_hvp(out, uv, Seed::Basis)
+        tape.backward_hvp(out, av, Seed::Basis)
     } else {
-        tape.backward_hvp(out, uv, Seed::Dirs { k: 0, data: &[] })
+        tape.backward_hvp(out, av, Seed::Dirs { k: 0, data: &[] })
     };
     res.expect("the critic graph is well formed");
     job.q.clear();
     job.q.extend(tape.value(out).iter().map(|v| v.to_f64()));
     job.g.resize(rows * d, 0.0);
-    match tape.grad(uv) {
-        Some(g) => {
-            for r in 0..rows {
-                for i in 0..d {
-                    job.g[r * d + i] = g[i * rows + r].to_f64();
-                }
-            }
+    let ga = tape.grad(av);
+    for r in 0..rows {
+        for i in 0..d {
+            let t = job.a[r * d + i];
+            let gi = ga.map_or(0.0, |g| g[i * rows + r].to_f64());
+            job.g[r * d + i] = gi * (1.0 - t * t);
         }
-        None => job.g.fill(0.0),
     }
     if hessian {
-        // Adjoint tangent of u: column i, block j, row r = H_r[i][j].
+        // Adjoint tangent of a: column i, block j, row r = (H_a)_r[i][j].
         job.h.resize(rows * d * d, 0.0);
-        match tape.grad_tangent(uv) {
-            Some(ht) => {
-                for r in 0..rows {
-                    for i in 0..d {
-                        for j in 0..d {
-                            job.h[r * d * d + i * d + j] = ht[(i * d + j) * rows + r].to_f64();
-                        }
+        let ha = tape.grad_tangent(av);
+        for r in 0..rows {
+            let ar = &job.a[r * d..(r + 1) * d];
+            for i in 0..d {
+                let tpi = 1.0 - ar[i] * ar[i];
+                for j in 0..d {
+                    let tpj = 1.0 - ar[j] * ar[j];
+                    let mut h = ha.map_or(0.0, |h| tpi * h[(i * d + j) * rows + r].to_f64() * tpj);
+                    if i == j {
+                        let gi = ga.map_or(0.0, |g| g[i * rows + r].to_f64());
+                        h += gi * (-2.0 * ar[i] * tpi);
                     }
+                    job.h[r * d * d + i * d + j] = h;
                 }
             }
-            None => job.h.fill(0.0),
         }
     }
     job.ws = tape.into_workspace();
