@@ -156,8 +156,25 @@ fn times(n: usize, mut f: impl FnMut()) -> (f64, f64) {
     (ts[0], ts[n / 2])
 }
 
+/// [`compare_on`] on the global pool (2 cores here) and on a 1-thread pool: on a shared
+/// machine the single-thread ratio is the steadier measure of the tape's overhead.
+fn compare(
+    name: &str,
+    n: usize,
+    mut tape: impl FnMut() + Send,
+    mut bare: impl FnMut() + Send,
+) -> f64 {
+    let t = compare_on(name, n, &mut tape, &mut bare);
+    let one = rayon::ThreadPoolBuilder::new()
+        .num_threads(1)
+        .build()
+        .unwrap();
+    one.install(|| compare_on(&format!("{name} [1 thread]"), n, &mut tape, &mut bare));
+    t
+}
+
 /// Interleaves tape and bare runs (so both see the same machine load) and prints the ratio.
-fn compare(name: &str, n: usize, mut tape: impl FnMut(), mut bare: impl FnMut()) -> f64 {
+fn compare_on(name: &str, n: usize, mut tape: impl FnMut(), mut bare: impl FnMut()) -> f64 {
     let (mut t, mut b) = ((f64::INFINITY, 0.0), (f64::INFINITY, 0.0));
     let mut tm = Vec::new();
     let mut bm = Vec::new();

@@ -13,9 +13,10 @@
 //! computed exactly: forward-over-reverse on the tape gives each critic's gradient and Hessian
 //! w.r.t. the squashed action `a = tanh u` (d tangent directions, one tangent sweep and one
 //! reverse sweep per row block), and the chain rule through `tanh` is applied in f64.
-//! For ReLU critics only the `tanh` contributes a second derivative and `H_b = diag(g_b ⊙ tanh''(u_b))` with `g_b` the gradient w.r.t. the squashed
-//! action; smooth critics (tanh, ELU, SiLU, softplus) give full Hessians. At a kink of `|Q1−Q2|`
-//! (`Q1 = Q2`) the derivative of `|·|` is taken as 0.
+//! For ReLU critics only the `tanh` contributes a second derivative and
+//! `H_b = diag(g_b ⊙ tanh''(u_b))` with `g_b` the gradient w.r.t. the squashed action; smooth
+//! critics (tanh, ELU, SiLU, softplus) give full Hessians. At a kink of `|Q1−Q2|` (`Q1 = Q2`)
+//! the derivative of `|·|` is taken as 0.
 //!
 //! Work is split into fixed jobs — one per (block of [`QUB_BLOCK_ROWS`] rows, critic) — run in
 //! parallel (rayon). Each job gives one critic's value, gradient and Hessian w.r.t. `u`; they are
