@@ -67,6 +67,15 @@ fn adam_rejects_mismatched_or_non_finite_gradients() {
     ));
     assert_eq!(adam.steps(), 0);
     assert_eq!(p, [0.0; 3]);
+    // A long gradient (vectorised check) with an infinity inside a full chunk.
+    let mut long = Adam::<f32>::new(AdamConfig::default(), &[20]);
+    let mut q = [0.0f32; 20];
+    let mut g = [0.5f32; 20];
+    g[13] = f32::INFINITY;
+    assert!(matches!(
+        long.step(&mut [&mut q[..]], &[&g[..]]),
+        Err(NnError::NonFinite { index: 13, .. })
+    ));
 }
 
 fn f32_mlp(sizes: &[usize], seed: u64) -> Mlp<f32> {

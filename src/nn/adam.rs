@@ -140,7 +140,7 @@ impl<T: Real> Adam<T> {
                     },
                 });
             }
-            super::check_finite("gradient", g.iter().copied())?;
+            super::check_finite_slice("gradient", g)?;
         }
         self.step += 1;
         let c = self.config;

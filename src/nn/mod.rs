@@ -69,6 +69,26 @@ pub(crate) fn check_finite<T: crate::autodiff::Real>(
     Ok(())
 }
 
+/// [`check_finite`] for a slice, with a vectorisable fast path: `0·v` is ±0 for finite `v`
+/// and NaN otherwise, so eight lane sums of it are all 0 exactly when every entry is finite.
+pub(crate) fn check_finite_slice<T: crate::autodiff::Real>(
+    what: &'static str,
+    s: &[T],
+) -> Result<(), NnError> {
+    let mut acc = [T::ZERO; 8];
+    let chunks = s.chunks_exact(8);
+    let tail = chunks.remainder();
+    for c in chunks {
+        for i in 0..8 {
+            acc[i] += c[i] * T::ZERO;
+        }
+    }
+    if acc.iter().chain(tail).all(|v| v.is_finite()) {
+        return Ok(());
+    }
+    check_finite(what, s.iter().copied())
+}
+
 /// Entries of a faer view in row-major order (for validation).
 pub(crate) fn mat_entries<T: Copy>(m: faer::MatRef<'_, T>) -> impl Iterator<Item = T> + '_ {
     (0..m.nrows()).flat_map(move |i| (0..m.ncols()).map(move |j| *m.get(i, j)))
