@@ -381,3 +381,67 @@ fn relu_chain_needs_no_forward_tangents_beyond_the_seed() {
         assert!(!t.tangent_computed(v), "dead tangent computed");
     }
 }
+
+/// Gradient and HVPs of `sum(w ⊙ tanh(op(tanh(x))))` on a tape made from `ws`.
+fn run_on(
+    ws: oac2::autodiff::Workspace<f64>,
+    case: &Case,
+    leaves: &[Leaf],
+    w: &[f64],
+    dirs: &[f64],
+) -> (Vec<f64>, Vec<f64>, Vec<f64>, oac2::autodiff::Workspace<f64>) {
+    let mut t = Tape::with_workspace(ws);
+    let vars: Vec<Var> = leaves
+        .iter()
+        .map(|l| t.input_slice(l.rows, l.cols, &l.data, true))
+        .collect();
+    let pre: Vec<Var> = vars.iter().map(|&v| t.tanh(v)).collect();
+    let y = (case.op)(&mut t, &pre);
+    let y = t.tanh(y);
+    let (r, c) = t.shape(y);
+    let wv = t.input_slice(r, c, &w[..r * c], false);
+    let p = t.mul(y, wv);
+    let s = t.sum(p);
+    t.backward(s).unwrap();
+    let g = t.grad(vars[0]).map_or(vec![], |g| g.to_vec());
+    t.backward_hvp(s, vars[0], oac2::autodiff::Seed::Dirs { k: 2, data: dirs })
+        .unwrap();
+    let g2 = t.grad(vars[0]).map_or(vec![], |g| g.to_vec());
+    let h = t.grad_tangent(vars[0]).map_or(vec![], |h| h.to_vec());
+    (g, g2, h, t.into_workspace())
+}
+
+#[test]
+fn reused_workspaces_give_the_same_bits_as_fresh_tapes() {
+    // Buffers keep stale content between graphs; every op must overwrite what it reads.
+    let mut ws = oac2::autodiff::Workspace::new();
+    let mut g = rng(9);
+    for pass in 0..2 {
+        let mut all = cases();
+        if pass == 1 {
+            all.reverse();
+        }
+        for case in &all {
+            let (r, c) = (1 + pass * 3, 2 + pass);
+            let leaves: Vec<Leaf> = (case.shapes)(r, c)
+                .iter()
+                .map(|&(rows, cols)| Leaf {
+                    rows,
+                    cols,
+                    data: uniform_vec(&mut g, rows * cols, case.lo, case.hi),
+                })
+                .collect();
+            let w = uniform_vec(&mut g, 64, -1.0, 1.0);
+            let dirs = normal_vec(&mut g, 2 * leaves[0].data.len());
+            let fresh = run_on(oac2::autodiff::Workspace::new(), case, &leaves, &w, &dirs);
+            let (g1, g2, h, back) = run_on(ws, case, &leaves, &w, &dirs);
+            ws = back;
+            assert_eq!(
+                (&g1, &g2, &h),
+                (&fresh.0, &fresh.1, &fresh.2),
+                "{}",
+                case.name
+            );
+        }
+    }
+}

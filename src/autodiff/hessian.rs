@@ -98,7 +98,9 @@ impl<T: Real> Tape<'_, T> {
             let d = dep(i, &self.nodes[i].op, &self.flags);
             self.flags[i].tan_nz = d;
         }
-        let mut reach = vec![false; y + 1];
+        let mut reach = std::mem::take(&mut self.ws.reach);
+        reach.clear();
+        reach.resize(y + 1, false);
         reach[y] = true;
         for i in (0..=y).rev() {
             if !reach[i] {
@@ -109,6 +111,7 @@ impl<T: Real> Tape<'_, T> {
                 reach[p] = true;
             }
         }
+        self.ws.reach = reach;
         let ws = &mut self.ws;
         for b in [&mut ws.adjs, &mut ws.tans, &mut ws.atans] {
             if b.len() < n {

@@ -105,6 +105,10 @@ pub struct Workspace<T> {
     pub(crate) adjs: Vec<Vec<T>>,
     pub(crate) tans: Vec<Vec<T>>,
     pub(crate) atans: Vec<Vec<T>>,
+    /// Per-node flags of the last sweep (kept to avoid reallocating).
+    pub(crate) flags: Vec<Flags>,
+    /// Scratch: which nodes the output depends on.
+    pub(crate) reach: Vec<bool>,
 }
 
 impl<T> Workspace<T> {
@@ -114,6 +118,8 @@ impl<T> Workspace<T> {
             adjs: Vec::new(),
             tans: Vec::new(),
             atans: Vec::new(),
+            flags: Vec::new(),
+            reach: Vec::new(),
         }
     }
 }
@@ -199,18 +205,21 @@ impl<'p, T: Real> Tape<'p, T> {
     }
 
     /// An empty tape reusing `ws`'s buffers.
-    pub fn with_workspace(ws: Workspace<T>) -> Self {
+    pub fn with_workspace(mut ws: Workspace<T>) -> Self {
+        let flags = std::mem::take(&mut ws.flags);
         Tape {
             nodes: Vec::with_capacity(ws.vals.len().max(16)),
             ws,
-            flags: Vec::new(),
+            flags,
             k: 0,
         }
     }
 
     /// Gives the buffers back for the next tape.
     pub fn into_workspace(self) -> Workspace<T> {
-        self.ws
+        let mut ws = self.ws;
+        ws.flags = self.flags;
+        ws
     }
 
     /// Number of nodes.
