@@ -18,6 +18,48 @@
 //!
 //! [`SacLosses`] evaluates them over a batch in fixed blocks of [`LOSS_BLOCK_ROWS`] rows in
 //! parallel and sums the blocks' gradients in block order: bit-identical for any thread count.
+//!
+//! One SAC update, in CleanRL's order (critics, then the actor on the updated critics, then α,
+//! then the Polyak targets):
+//!
+//! ```
+//! use faer::Mat;
+//! use oac2::nn::sac_loss::{self, SacLosses};
+//! use oac2::nn::{Activation, Adam, AdamConfig, Init, Mlp};
+//! let (obs_dim, d, b) = (3, 2, 8);
+//! let mut rng = oac2::rng::stream(0, oac2::rng::Purpose::NetworkInit, 0);
+//! let mut new = |sizes: &[usize]| {
+//!     Mlp::<f32>::new(sizes, Activation::Relu, Activation::Identity, Init::TorchDefault, &mut rng)
+//!         .unwrap()
+//! };
+//! let (mut q1, mut q2) = (new(&[obs_dim + d, 16, 1]), new(&[obs_dim + d, 16, 1]));
+//! let mut policy = new(&[obs_dim, 16, 2 * d]);
+//! let (mut q1_targ, mut q2_targ) = (q1.clone(), q2.clone());
+//! let cfg = AdamConfig::default();
+//! let (mut opt_q1, mut opt_q2) = (Adam::new(cfg, &q1.param_lens()), Adam::new(cfg, &q2.param_lens()));
+//! let mut opt_pi = Adam::new(cfg, &policy.param_lens());
+//! let (mut log_alpha, mut opt_alpha) = ([0.0f32], Adam::new(cfg, &[1]));
+//! // A replay batch and the update's standard-normal noise (from oac2::rng streams in practice).
+//! let obs = Mat::<f32>::from_fn(b, obs_dim, |i, j| (i + j) as f32 * 0.1);
+//! let act = Mat::<f32>::from_fn(b, d, |i, j| ((i * j) as f32 * 0.3).sin());
+//! let next_obs = obs.clone();
+//! let (noise, next_noise) = (Mat::<f32>::zeros(b, d), Mat::<f32>::zeros(b, d));
+//! let (reward, terminated) = (vec![1.0f32; b], vec![false; b]);
+//!
+//! let mut losses = SacLosses::new();
+//! let alpha = (log_alpha[0] as f64).exp();
+//! let y = losses.soft_q_target(&policy, &q1_targ, &q2_targ, next_obs.as_ref(),
+//!     next_noise.as_ref(), &reward, &terminated, 0.99, alpha).unwrap();        // eq. 3
+//! let cg = losses.critic(&q1, &q2, obs.as_ref(), act.as_ref(), &y).unwrap(); // eq. 5
+//! opt_q1.step(&mut q1.params_mut(), cg.q1).unwrap();
+//! opt_q2.step(&mut q2.params_mut(), cg.q2).unwrap();
+//! let ag = losses.actor(&policy, &q1, &q2, obs.as_ref(), noise.as_ref(), alpha, -1.0).unwrap();
+//! opt_pi.step(&mut policy.params_mut(), ag.policy).unwrap();                  // eq. 11
+//! let (_, g) = sac_loss::alpha_loss_and_grad(log_alpha[0], ag.log_prob, -(d as f64)).unwrap();
+//! opt_alpha.step(&mut [&mut log_alpha[..]], &[&[g][..]]).unwrap();            // eq. 18
+//! q1_targ.soft_update_from(&q1, 0.005);
+//! q2_targ.soft_update_from(&q2, 0.005);
+//! ```
 
 use super::{Mlp, MlpVars, NnError, check_finite, mat_entries};
 use crate::autodiff::{Real, Tape, Var, Workspace};
