@@ -255,6 +255,18 @@ fn bad_inputs_are_typed_errors() {
         Err(NnError::Shape { .. })
     ));
     let mut l = SacLosses::<f32>::new();
+    // An empty batch is not an error: zero loss, zero gradients.
+    let empty = l
+        .critic(
+            &q,
+            &q,
+            Mat::<f32>::zeros(0, 3).as_ref(),
+            Mat::<f32>::zeros(0, 2).as_ref(),
+            &[],
+        )
+        .unwrap();
+    assert_eq!(empty.loss, 0.0);
+    assert!(empty.q1.iter().flatten().all(|&g| g == 0.0));
     assert!(matches!(
         l.critic(&q, &q, obs.as_ref(), f32_mat(2, 3, 2).as_ref(), &[0.0; 2]),
         Err(NnError::Shape { .. })
