@@ -155,6 +155,24 @@ fn results_are_bit_identical_with_1_2_and_8_threads() {
 }
 
 #[test]
+fn f64_observations_give_the_same_results_as_their_f32_cast() {
+    // The env hands out f64 observations; the networks are f32.
+    let q = f32_mlp(&[5, 8, 1], 3);
+    let obs64 = Mat::from_fn(4, 3, |i, j| ((i * 3 + j) as f64 * 0.7).sin());
+    let obs32 = Mat::from_fn(4, 3, |i, j| obs64[(i, j)] as f32);
+    let u = Mat::from_fn(4, 2, |i, j| (i as f64 - j as f64) * 0.3);
+    let mut ev = QubEvaluator::new();
+    let (mut a, mut b) = (QubOutput::default(), QubOutput::default());
+    ev.evaluate(&q, &q, obs64.as_ref(), u.as_ref(), 1.0, true, &mut a)
+        .unwrap();
+    ev.evaluate(&q, &q, obs32.as_ref(), u.as_ref(), 1.0, true, &mut b)
+        .unwrap();
+    assert_eq!(a, b);
+    let pol = f32_mlp(&[3, 8, 4], 4);
+    assert_eq!(pol.forward(obs64.as_ref()), pol.forward(obs32.as_ref()));
+}
+
+#[test]
 fn mlp_and_adam_round_trip_through_serde() {
     let net = f32_mlp(&[3, 4, 2], 9);
     let json = serde_json::to_string(&net).unwrap();

@@ -229,11 +229,12 @@ impl<T: Real> Mlp<T> {
         MlpVars { out: h, params }
     }
 
-    /// Plain evaluation (values only, sequential; runs the same kernels as the tape).
+    /// Plain evaluation (values only, sequential; runs the same kernels as the tape). `x` may
+    /// be f32 or f64 (converted to `T`).
     ///
     /// # Panics
     /// If `x` does not have `in_dim` columns.
-    pub fn forward(&self, x: MatRef<'_, T>) -> Mat<T> {
+    pub fn forward<U: Real>(&self, x: MatRef<'_, U>) -> Mat<T> {
         assert_eq!(x.ncols(), self.in_dim(), "Mlp::forward input width");
         let mut tape = Tape::new();
         let xv = tape.input(x, false);

@@ -88,16 +88,17 @@ impl<T: Real> QubEvaluator<T> {
     /// Fills `out` with `Q_UB`, `h` and (if `hessian`) `H` for every row.
     ///
     /// - `q1`, `q2`: critics with input width `obs_dim + d` (observation first) and one output.
-    /// - `obs`: `B × obs_dim`, any layout; `u`: `B × d` pre-tanh actions (f64, converted to `T`).
+    /// - `obs`: `B × obs_dim`, any layout, f32 or f64 (converted to `T`); `u`: `B × d` pre-tanh
+    ///   actions (f64).
     /// - `beta_ub`: the optimism `β_UB` (paper: 4.66).
     ///
     /// Errors: shape mismatches, non-finite inputs or a non-finite result.
     #[allow(clippy::too_many_arguments)]
-    pub fn evaluate(
+    pub fn evaluate<U: Real>(
         &mut self,
         q1: &Mlp<T>,
         q2: &Mlp<T>,
-        obs: MatRef<'_, T>,
+        obs: MatRef<'_, U>,
         u: MatRef<'_, f64>,
         beta_ub: f64,
         hessian: bool,
@@ -205,9 +206,9 @@ impl<T: Real> QubEvaluator<T> {
 /// `∂Q/∂u_i = g_i t'_i` and `∂²Q/∂u_i∂u_j = t'_i (H_a)_{ij} t'_j + δ_ij g_i t''_i`, where
 /// `g`, `H_a` are the tape's gradient and Hessian w.r.t. `a`, `t' = 1 − a²`,
 /// `t'' = −2a(1 − a²)`. For ReLU critics `H_a` is structurally zero and never computed.
-fn critic_block<T: Real>(
+fn critic_block<T: Real, U: Real>(
     q: &Mlp<T>,
-    obs: MatRef<'_, T>,
+    obs: MatRef<'_, U>,
     u: MatRef<'_, f64>,
     hessian: bool,
     job: &mut Job<T>,

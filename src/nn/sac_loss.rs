@@ -135,11 +135,11 @@ pub fn policy_sample<'p, T: Real>(
 }
 
 /// The policy's `μ_T` and `σ_T = exp(clamp(log σ, −20, 2))` for a batch of observations
-/// (`B × obs_dim`), as f64 `B × d` matrices: the target policy the exploration maths starts
-/// from (OAC eq. 10, OAC2 eq. 14).
-pub fn policy_mean_std<T: Real>(
+/// (`B × obs_dim`, f32 or f64), as f64 `B × d` matrices: the target policy the exploration maths
+/// starts from (OAC eq. 10, OAC2 eq. 14).
+pub fn policy_mean_std<T: Real, U: Real>(
     policy: &Mlp<T>,
-    obs: MatRef<'_, T>,
+    obs: MatRef<'_, U>,
 ) -> Result<(faer::Mat<f64>, faer::Mat<f64>), NnError> {
     check_rows("policy input width (obs_dim)", policy.in_dim(), obs.ncols())?;
     if !policy.out_dim().is_multiple_of(2) {
