@@ -1,0 +1,387 @@
+//! Tape benchmarks (issue 3): `h` and `h + H` of the critics' upper bound for 1 and 256 states
+//! at HalfCheetah (obs 17, act 6) and Ant (obs 105, act 8) dims with [256, 256] ReLU critics,
+//! and one SAC update's worth of forward + backward + Adam at batch 256 (HalfCheetah dims).
+//!
+//! Each is also printed as a ratio to the bare faer matmuls of the same shapes, run the same way
+//! (f32, `Par::Seq` kernels, the same fixed 64-row blocks in parallel on the rayon pool),
+//! measured in the same run: the ratio is the tape's overhead.
+//!
+//! Run: `cargo bench --bench tape -- --warm-up-time 1 --measurement-time 3`
+
+use criterion::{Criterion, criterion_group, criterion_main};
+use faer::{Accum, Mat, MatMut, MatRef, Par};
+use oac2::nn::sac_loss::{self, SacLosses};
+use oac2::nn::{Activation, Adam, AdamConfig, Init, Mlp, QubEvaluator, QubOutput};
+use oac2::rng::{self, Purpose};
+use rayon::prelude::*;
+use std::hint::black_box;
+use std::time::Instant;
+
+const HIDDEN: usize = 256;
+const BLOCK: usize = 64;
+
+fn net(sizes: &[usize], index: u64) -> Mlp<f32> {
+    let mut g = rng::stream(7, Purpose::NetworkInit, index);
+    Mlp::new(
+        sizes,
+        Activation::Relu,
+        Activation::Identity,
+        Init::TorchDefault,
+        &mut g,
+    )
+    .unwrap()
+}
+
+fn mat_f32(r: usize, c: usize, seed: u64) -> Mat<f32> {
+    let mut g = rng::stream(seed, Purpose::Testing, 0);
+    Mat::from_fn(r, c, |_, _| rng::uniform(&mut g, -1.0, 1.0) as f32)
+}
+
+fn mat_f64(r: usize, c: usize, seed: u64) -> Mat<f64> {
+    let mut g = rng::stream(seed, Purpose::Testing, 1);
+    Mat::from_fn(r, c, |_, _| rng::uniform(&mut g, -1.0, 1.0))
+}
+
+/// One matmul of a plan: `(m × k)·(k × n)`, with the operands stored transposed or not.
+#[derive(Clone, Copy)]
+enum Mm {
+    /// `x·W`.
+    Nn(usize, usize, usize),
+    /// `ȳ·Wᵀ`.
+    Nt(usize, usize, usize),
+    /// `xᵀ·ȳ`.
+    Tn(usize, usize, usize),
+}
+
+/// Buffers for a plan (per job): column-major `Vec`s viewed like the tape's buffers.
+struct Plan {
+    mms: Vec<Mm>,
+    bufs: Vec<(Vec<f32>, Vec<f32>, Vec<f32>)>,
+}
+
+fn buf(n: usize, seed: u64) -> Vec<f32> {
+    let mut g = rng::stream(seed, Purpose::Testing, 2);
+    (0..n)
+        .map(|_| rng::uniform(&mut g, -1.0, 1.0) as f32)
+        .collect()
+}
+
+impl Plan {
+    fn new(mms: Vec<Mm>) -> Self {
+        let bufs = mms
+            .iter()
+            .map(|&m| match m {
+                Mm::Nn(a, k, b) | Mm::Nt(a, k, b) | Mm::Tn(a, k, b) => {
+                    (buf(a * k, 1), buf(k * b, 2), vec![0.0; a * b])
+                }
+            })
+            .collect();
+        Plan { mms, bufs }
+    }
+
+    fn run(&mut self) {
+        for (m, (a, b, c)) in self.mms.iter().zip(&mut self.bufs) {
+            let (a, b, r, n): (MatRef<'_, f32>, MatRef<'_, f32>, usize, usize) = match *m {
+                Mm::Nn(r, k, n) => (
+                    MatRef::from_column_major_slice(a, r, k),
+                    MatRef::from_column_major_slice(b, k, n),
+                    r,
+                    n,
+                ),
+                Mm::Nt(r, k, n) => (
+                    MatRef::from_column_major_slice(a, r, k),
+                    MatRef::from_column_major_slice(b, n, k).transpose(),
+                    r,
+                    n,
+                ),
+                Mm::Tn(r, k, n) => (
+                    MatRef::from_column_major_slice(a, k, r).transpose(),
+                    MatRef::from_column_major_slice(b, k, n),
+                    r,
+                    n,
+                ),
+            };
+            let c = MatMut::from_column_major_slice_mut(c, r, n);
+            faer::linalg::matmul::matmul(c, Accum::Replace, a, b, 1.0, Par::Seq);
+        }
+    }
+}
+
+/// Plans per block, run in parallel like the tape.
+fn run_blocks(plans: &mut [Plan]) {
+    if plans.len() == 1 {
+        plans[0].run();
+    } else {
+        plans.par_iter_mut().for_each(|p| p.run());
+    }
+}
+
+/// Forward of an MLP on `rows`: `x·W` per layer.
+fn mlp_fwd(rows: usize, sizes: &[usize]) -> Vec<Mm> {
+    sizes.windows(2).map(|w| Mm::Nn(rows, w[0], w[1])).collect()
+}
+
+/// Backward of an MLP: `Wᵀ` products for the input adjoints (layers ≥ `first_dx`) and, with
+/// `dw`, `xᵀ·ȳ` weight gradients.
+fn mlp_bwd(rows: usize, sizes: &[usize], dw: bool, input_grad: bool) -> Vec<Mm> {
+    let mut out = Vec::new();
+    for (i, w) in sizes.windows(2).enumerate().rev() {
+        if dw {
+            out.push(Mm::Tn(w[0], rows, w[1]));
+        }
+        if i > 0 || input_grad {
+            out.push(Mm::Nt(rows, w[1], w[0]));
+        }
+    }
+    out
+}
+
+fn blocks_of(b: usize, f: impl Fn(usize) -> Vec<Mm>) -> Vec<Plan> {
+    (0..b.div_ceil(BLOCK))
+        .map(|i| Plan::new(f(BLOCK.min(b - i * BLOCK))))
+        .collect()
+}
+
+/// `(min, median)` of `n` timings of `f`, in seconds. The minimum is the least disturbed by
+/// other processes on a shared machine.
+fn times(n: usize, mut f: impl FnMut()) -> (f64, f64) {
+    let mut ts: Vec<f64> = (0..n)
+        .map(|_| {
+            let t = Instant::now();
+            f();
+            t.elapsed().as_secs_f64()
+        })
+        .collect();
+    ts.sort_by(|a, b| a.partial_cmp(b).unwrap());
+    (ts[0], ts[n / 2])
+}
+
+/// [`compare_on`] on the global pool (2 cores here) and on a 1-thread pool: on a shared
+/// machine the single-thread ratio is the steadier measure of the tape's overhead.
+fn compare(
+    name: &str,
+    n: usize,
+    mut tape: impl FnMut() + Send,
+    mut bare: impl FnMut() + Send,
+) -> f64 {
+    let t = compare_on(name, n, &mut tape, &mut bare);
+    let one = rayon::ThreadPoolBuilder::new()
+        .num_threads(1)
+        .build()
+        .unwrap();
+    one.install(|| compare_on(&format!("{name} [1 thread]"), n, &mut tape, &mut bare));
+    t
+}
+
+/// Interleaves tape and bare runs (so both see the same machine load) and prints the ratio.
+fn compare_on(name: &str, n: usize, mut tape: impl FnMut(), mut bare: impl FnMut()) -> f64 {
+    let (mut t, mut b) = ((f64::INFINITY, 0.0), (f64::INFINITY, 0.0));
+    let mut tm = Vec::new();
+    let mut bm = Vec::new();
+    for _ in 0..4 {
+        let x = times(n / 4, &mut tape);
+        let y = times(n / 4, &mut bare);
+        t.0 = f64::min(t.0, x.0);
+        b.0 = f64::min(b.0, y.0);
+        tm.push(x.1);
+        bm.push(y.1);
+    }
+    tm.sort_by(|a, b| a.partial_cmp(b).unwrap());
+    bm.sort_by(|a, b| a.partial_cmp(b).unwrap());
+    (t.1, b.1) = (tm[2], bm[2]);
+    println!(
+        "RATIO {name}: tape min {:.1} µs (median {:.1}), bare faer matmuls min {:.1} µs (median {:.1}), \
+         ratio of minima {:.3} (overhead {:+.1} %)",
+        t.0 * 1e6,
+        t.1 * 1e6,
+        b.0 * 1e6,
+        b.1 * 1e6,
+        t.0 / b.0,
+        (t.0 / b.0 - 1.0) * 100.0
+    );
+    t.0
+}
+
+fn qub_benches(c: &mut Criterion) {
+    for (env, obs_dim, d) in [("halfcheetah", 17, 6), ("ant", 105, 8)] {
+        let sizes = [obs_dim + d, HIDDEN, HIDDEN, 1];
+        let q1 = net(&sizes, 1);
+        let q2 = net(&sizes, 2);
+        for b in [1usize, 256] {
+            let obs = mat_f32(b, obs_dim, 3);
+            let u = mat_f64(b, d, 4);
+            let mut ev = QubEvaluator::new();
+            let mut out = QubOutput::default();
+            for hessian in [false, true] {
+                let what = if hessian { "h_and_H" } else { "h" };
+                let id = format!("qub/{what}/{env}/B{b}");
+                let mut call = || {
+                    ev.evaluate(&q1, &q2, obs.as_ref(), u.as_ref(), 4.66, hessian, &mut out)
+                        .unwrap();
+                    black_box(&out);
+                };
+                c.bench_function(&id, |bch| bch.iter(&mut call));
+                // Bare matmuls of a gradient through both critics (ReLU: the Hessian adds no
+                // matmul).
+                // One job per (block, critic), as the evaluator splits the work.
+                let mut plans: Vec<Plan> = blocks_of(b, |rows| {
+                    let mut v = mlp_fwd(rows, &sizes);
+                    v.extend(mlp_bwd(rows, &sizes, false, true));
+                    v
+                })
+                .into_iter()
+                .flat_map(|p| [Plan::new(p.mms.clone()), p])
+                .collect();
+                c.bench_function(&format!("{id}/bare_matmuls"), |bch| {
+                    bch.iter(|| run_blocks(&mut plans))
+                });
+                let n = if b == 1 { 20_000 } else { 400 };
+                compare(&id, n, &mut call, || run_blocks(&mut plans));
+            }
+        }
+    }
+}
+
+/// Everything one SAC update of issue 4 computes, HalfCheetah dims, batch 256.
+struct Update {
+    policy: Mlp<f32>,
+    q1: Mlp<f32>,
+    q2: Mlp<f32>,
+    q1_targ: Mlp<f32>,
+    q2_targ: Mlp<f32>,
+    opt_pi: Adam<f32>,
+    opt_q1: Adam<f32>,
+    opt_q2: Adam<f32>,
+    opt_alpha: Adam<f32>,
+    log_alpha: [f32; 1],
+    losses: SacLosses<f32>,
+    obs: Mat<f32>,
+    act: Mat<f32>,
+    next_obs: Mat<f32>,
+    noise: Mat<f32>,
+    next_noise: Mat<f32>,
+    reward: Vec<f32>,
+    terminated: Vec<bool>,
+}
+
+impl Update {
+    fn new(obs_dim: usize, d: usize, b: usize) -> Self {
+        let qs = [obs_dim + d, HIDDEN, HIDDEN, 1];
+        let ps = [obs_dim, HIDDEN, HIDDEN, 2 * d];
+        let q1 = net(&qs, 1);
+        let q2 = net(&qs, 2);
+        let policy = net(&ps, 3);
+        let cfg = AdamConfig::default();
+        Update {
+            opt_pi: Adam::new(cfg, &policy.param_lens()),
+            opt_q1: Adam::new(cfg, &q1.param_lens()),
+            opt_q2: Adam::new(cfg, &q2.param_lens()),
+            opt_alpha: Adam::new(cfg, &[1]),
+            log_alpha: [0.0],
+            q1_targ: q1.clone(),
+            q2_targ: q2.clone(),
+            q1,
+            q2,
+            policy,
+            losses: SacLosses::new(),
+            obs: mat_f32(b, obs_dim, 10),
+            act: mat_f32(b, d, 11),
+            next_obs: mat_f32(b, obs_dim, 12),
+            noise: mat_f32(b, d, 13),
+            next_noise: mat_f32(b, d, 14),
+            reward: (0..b).map(|i| (i as f32 * 0.1).sin()).collect(),
+            terminated: (0..b).map(|i| i % 50 == 0).collect(),
+        }
+    }
+
+    fn step(&mut self) {
+        let alpha = (self.log_alpha[0] as f64).exp();
+        let y = self
+            .losses
+            .soft_q_target(
+                &self.policy,
+                &self.q1_targ,
+                &self.q2_targ,
+                self.next_obs.as_ref(),
+                self.next_noise.as_ref(),
+                &self.reward,
+                &self.terminated,
+                0.99,
+                alpha,
+            )
+            .unwrap();
+        let cg = self
+            .losses
+            .critic(&self.q1, &self.q2, self.obs.as_ref(), self.act.as_ref(), &y)
+            .unwrap();
+        self.opt_q1.step(&mut self.q1.params_mut(), cg.q1).unwrap();
+        self.opt_q2.step(&mut self.q2.params_mut(), cg.q2).unwrap();
+        let ag = self
+            .losses
+            .actor(
+                &self.policy,
+                &self.q1,
+                &self.q2,
+                self.obs.as_ref(),
+                self.noise.as_ref(),
+                alpha,
+                -1.0,
+            )
+            .unwrap();
+        self.opt_pi
+            .step(&mut self.policy.params_mut(), ag.policy)
+            .unwrap();
+        let target_entropy = -(self.act.ncols() as f64);
+        let (_, g) =
+            sac_loss::alpha_loss_and_grad(self.log_alpha[0], ag.log_prob, target_entropy).unwrap();
+        self.opt_alpha
+            .step(&mut [&mut self.log_alpha[..]], &[&[g][..]])
+            .unwrap();
+        self.q1_targ.soft_update_from(&self.q1, 0.005);
+        self.q2_targ.soft_update_from(&self.q2, 0.005);
+    }
+}
+
+fn sac_bench(c: &mut Criterion) {
+    let (obs_dim, d, b) = (17, 6, 256);
+    let mut up = Update::new(obs_dim, d, b);
+    c.bench_function("sac_update/halfcheetah/B256", |bch| bch.iter(|| up.step()));
+    let qs = [obs_dim + d, HIDDEN, HIDDEN, 1];
+    let ps = [obs_dim, HIDDEN, HIDDEN, 2 * d];
+    // The update's matmuls: target (policy + 2 target critics forward), critic loss (2 critics
+    // forward + weight-gradient backward), actor loss (policy forward, 2 critics forward +
+    // input-gradient backward, policy weight-gradient backward).
+    let mut plans = blocks_of(b, |rows| {
+        let mut v = mlp_fwd(rows, &ps);
+        for _ in 0..2 {
+            v.extend(mlp_fwd(rows, &qs));
+        }
+        for _ in 0..2 {
+            v.extend(mlp_fwd(rows, &qs));
+            v.extend(mlp_bwd(rows, &qs, true, false));
+        }
+        v.extend(mlp_fwd(rows, &ps));
+        for _ in 0..2 {
+            v.extend(mlp_fwd(rows, &qs));
+            v.extend(mlp_bwd(rows, &qs, false, true));
+        }
+        v.extend(mlp_bwd(rows, &ps, true, false));
+        v
+    });
+    c.bench_function("sac_update/halfcheetah/B256/bare_matmuls", |bch| {
+        bch.iter(|| run_blocks(&mut plans))
+    });
+    let tape = compare(
+        "sac_update/halfcheetah/B256",
+        200,
+        || up.step(),
+        || run_blocks(&mut plans),
+    );
+    println!(
+        "RATE sac_update/halfcheetah/B256: {:.0} updates/s (from the minimum)",
+        1.0 / tape
+    );
+}
+
+criterion_group!(benches, qub_benches, sac_bench);
+criterion_main!(benches);

@@ -1,0 +1,264 @@
+//! The critics' upper bound and its exact derivatives for exploration (DESIGN.md, "The
+//! exploration maths"; OAC eq. 10 needs `h`, OAC2 eq. 14 needs `h` and `H`).
+//!
+//! For twin critics `Q1, Q2` (MLPs over `concat(obs, tanh(u))`, one output each), a batch of
+//! observations `s_b` and pre-tanh actions `u_b`:
+//!
+//! ```text
+//! Q_UB(s, u) = ½(Q1 + Q2) + β_UB · ½|Q1 − Q2|,   Q_i = Q_i(s, tanh u)
+//! h_b = ∂Q_UB(s_b, u_b)/∂u_b           (d)
+//! H_b = ∂²Q_UB(s_b, u_b)/∂u_b²         (d × d, symmetric)
+//! ```
+//!
+//! computed exactly: forward-over-reverse on the tape gives each critic's gradient and Hessian
+//! w.r.t. the squashed action `a = tanh u` (d tangent directions, one tangent sweep and one
+//! reverse sweep per row block), and the chain rule through `tanh` is applied in f64.
+//! For ReLU critics only the `tanh` contributes a second derivative and
+//! `H_b = diag(g_b ⊙ tanh''(u_b))` with `g_b` the gradient w.r.t. the squashed action; smooth
+//! critics (tanh, ELU, SiLU, softplus) give full Hessians. At a kink of `|Q1−Q2|` (`Q1 = Q2`)
+//! the derivative of `|·|` is taken as 0.
+//!
+//! Work is split into fixed jobs — one per (block of [`QUB_BLOCK_ROWS`] rows, critic) — run in
+//! parallel (rayon). Each job gives one critic's value, gradient and Hessian w.r.t. `u`; they are
+//! combined in f64 by `h = ½(g₁+g₂) + β_UB·½·sign(Q1−Q2)(g₁−g₂)` and likewise for `H` (`|·|''` is
+//! zero). Jobs are independent, so results are bit-identical for any thread count.
+
+use super::{Mlp, NnError, check_finite, mat_entries};
+use crate::autodiff::{Real, Seed, Tape, Workspace};
+use faer::MatRef;
+use rayon::prelude::*;
+
+/// Rows per parallel block (fixed: the split never depends on the pool size).
+pub const QUB_BLOCK_ROWS: usize = 64;
+
+/// `Q_UB`, `h` and optionally `H` for a batch, all f64, row-major.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct QubOutput {
+    /// Number of rows (states) `B`.
+    pub batch: usize,
+    /// Action dimension `d`.
+    pub act_dim: usize,
+    /// `Q_UB(s_b, u_b)`, `B` entries.
+    pub value: Vec<f64>,
+    /// `h`, `B × d` row-major.
+    pub grad: Vec<f64>,
+    /// `H`, `B` consecutive row-major `d × d` matrices; empty if not requested.
+    pub hessian: Vec<f64>,
+}
+
+impl QubOutput {
+    /// `h_b` (d entries).
+    pub fn grad_row(&self, b: usize) -> &[f64] {
+        &self.grad[b * self.act_dim..(b + 1) * self.act_dim]
+    }
+
+    /// `H_b` as a `d × d` view.
+    ///
+    /// # Panics
+    /// If Hessians were not requested or `b ≥ batch`.
+    pub fn hessian_of(&self, b: usize) -> MatRef<'_, f64> {
+        let d = self.act_dim;
+        MatRef::from_row_major_slice(&self.hessian[b * d * d..(b + 1) * d * d], d, d)
+    }
+}
+
+/// One job's buffers: a workspace and one critic's results for one block of rows (f64).
+#[derive(Default)]
+struct Job<T: Real> {
+    ws: Workspace<T>,
+    /// `tanh u` of the block, row-major.
+    a: Vec<f64>,
+    q: Vec<f64>,
+    g: Vec<f64>,
+    h: Vec<f64>,
+}
+
+/// Evaluates `Q_UB`, `h`, `H` for batches, reusing its buffers across calls (keep one per
+/// caller; nothing is allocated once warmed up for a given batch size).
+#[derive(Default)]
+pub struct QubEvaluator<T: Real> {
+    jobs: Vec<Job<T>>,
+}
+
+impl<T: Real> QubEvaluator<T> {
+    pub fn new() -> Self {
+        QubEvaluator { jobs: Vec::new() }
+    }
+
+    /// Fills `out` with `Q_UB`, `h` and (if `hessian`) `H` for every row.
+    ///
+    /// - `q1`, `q2`: critics with input width `obs_dim + d` (observation first) and one output.
+    /// - `obs`: `B × obs_dim`, any layout, f32 or f64 (converted to `T`); `u`: `B × d` pre-tanh
+    ///   actions (f64).
+    /// - `beta_ub`: the optimism `β_UB` (paper: 4.66).
+    ///
+    /// Errors: shape mismatches, non-finite inputs or a non-finite result.
+    #[allow(clippy::too_many_arguments)]
+    pub fn evaluate<U: Real>(
+        &mut self,
+        q1: &Mlp<T>,
+        q2: &Mlp<T>,
+        obs: MatRef<'_, U>,
+        u: MatRef<'_, f64>,
+        beta_ub: f64,
+        hessian: bool,
+        out: &mut QubOutput,
+    ) -> Result<(), NnError> {
+        let (b, obs_dim) = obs.shape();
+        let d = u.ncols();
+        for (i, q) in [q1, q2].into_iter().enumerate() {
+            if q.out_dim() != 1 {
+                return Err(NnError::CriticOutput {
+                    index: i + 1,
+                    out_dim: q.out_dim(),
+                });
+            }
+            if q.in_dim() != obs_dim + d {
+                return Err(NnError::Shape {
+                    what: "critic input width (obs_dim + act_dim)",
+                    expected: q.in_dim(),
+                    got: obs_dim + d,
+                });
+            }
+        }
+        if u.nrows() != b {
+            return Err(NnError::Shape {
+                what: "rows of u (batch of obs)",
+                expected: b,
+                got: u.nrows(),
+            });
+        }
+        if !beta_ub.is_finite() {
+            return Err(NnError::NonFinite {
+                what: "beta_ub",
+                index: 0,
+                value: beta_ub,
+            });
+        }
+        check_finite("obs", mat_entries(obs))?;
+        check_finite("u", mat_entries(u))?;
+
+        out.batch = b;
+        out.act_dim = d;
+        out.value.resize(b, 0.0);
+        out.grad.resize(b * d, 0.0);
+        out.hessian.resize(if hessian { b * d * d } else { 0 }, 0.0);
+        let blocks = b.div_ceil(QUB_BLOCK_ROWS);
+        let njobs = 2 * blocks;
+        if self.jobs.len() < njobs {
+            self.jobs.resize_with(njobs, Job::default);
+        }
+        let critics = [q1, q2];
+        let run = |(ji, job): (usize, &mut Job<T>)| {
+            let (bi, ci) = (ji / 2, ji % 2);
+            let start = bi * QUB_BLOCK_ROWS;
+            let rows = QUB_BLOCK_ROWS.min(b - start);
+            critic_block(
+                critics[ci],
+                obs.subrows(start, rows),
+                u.subrows(start, rows),
+                hessian,
+                job,
+            );
+        };
+        self.jobs[..njobs].par_iter_mut().enumerate().for_each(run);
+        // Combine the critics per row (f64).
+        let half_beta = 0.5 * beta_ub;
+        for bi in 0..blocks {
+            let (j1, j2) = (&self.jobs[2 * bi], &self.jobs[2 * bi + 1]);
+            let start = bi * QUB_BLOCK_ROWS;
+            let rows = QUB_BLOCK_ROWS.min(b - start);
+            for r in 0..rows {
+                let (a, c) = (j1.q[r], j2.q[r]);
+                let diff = a - c;
+                let s = if diff > 0.0 {
+                    1.0
+                } else if diff < 0.0 {
+                    -1.0
+                } else {
+                    0.0
+                };
+                let row = start + r;
+                out.value[row] = 0.5 * (a + c) + half_beta * diff.abs();
+                let (w1, w2) = (0.5 + half_beta * s, 0.5 - half_beta * s);
+                for i in 0..d {
+                    out.grad[row * d + i] = w1 * j1.g[r * d + i] + w2 * j2.g[r * d + i];
+                }
+                if hessian {
+                    let dd = d * d;
+                    for e in 0..dd {
+                        out.hessian[row * dd + e] = w1 * j1.h[r * dd + e] + w2 * j2.h[r * dd + e];
+                    }
+                }
+            }
+        }
+        check_finite("Q_UB", out.value.iter().copied())?;
+        check_finite("h", out.grad.iter().copied())?;
+        check_finite("H", out.hessian.iter().copied())?;
+        Ok(())
+    }
+}
+
+/// One critic on one block of rows: `Q(s, tanh u)`, its gradient and (optionally) Hessian
+/// w.r.t. `u`, into the job's f64 buffers (row-major).
+///
+/// The squashing is applied outside the tape, in f64, by the chain rule: with `a = tanh u`,
+/// `∂Q/∂u_i = g_i t'_i` and `∂²Q/∂u_i∂u_j = t'_i (H_a)_{ij} t'_j + δ_ij g_i t''_i`, where
+/// `g`, `H_a` are the tape's gradient and Hessian w.r.t. `a`, `t' = 1 − a²`,
+/// `t'' = −2a(1 − a²)`. For ReLU critics `H_a` is structurally zero and never computed.
+fn critic_block<T: Real, U: Real>(
+    q: &Mlp<T>,
+    obs: MatRef<'_, U>,
+    u: MatRef<'_, f64>,
+    hessian: bool,
+    job: &mut Job<T>,
+) {
+    let rows = obs.nrows();
+    let d = u.ncols();
+    job.a.clear();
+    job.a
+        .extend((0..rows).flat_map(|r| (0..d).map(move |i| u.get(r, i).tanh())));
+    let mut tape = Tape::with_workspace(std::mem::take(&mut job.ws));
+    let s = tape.input(obs, false);
+    let av = tape.input(MatRef::from_row_major_slice(&job.a, rows, d), false);
+    let x = tape.concat_cols(s, av);
+    let out = q.on_tape(&mut tape, x, false).out;
+    let res = if hessian {
+        tape.backward_hvp(out, av, Seed::Basis)
+    } else {
+        tape.backward_hvp(out, av, Seed::Dirs { k: 0, data: &[] })
+    };
+    res.expect("the critic graph is well formed");
+    job.q.clear();
+    job.q.extend(tape.value(out).iter().map(|v| v.to_f64()));
+    job.g.resize(rows * d, 0.0);
+    let ga = tape.grad(av);
+    for r in 0..rows {
+        for i in 0..d {
+            let t = job.a[r * d + i];
+            let gi = ga.map_or(0.0, |g| g[i * rows + r].to_f64());
+            job.g[r * d + i] = gi * (1.0 - t * t);
+        }
+    }
+    if hessian {
+        // Adjoint tangent of a: column i, block j, row r = (H_a)_r[i][j].
+        job.h.resize(rows * d * d, 0.0);
+        let ha = tape.grad_tangent(av);
+        for r in 0..rows {
+            let ar = &job.a[r * d..(r + 1) * d];
+            for i in 0..d {
+                let tpi = 1.0 - ar[i] * ar[i];
+                for j in 0..d {
+                    let tpj = 1.0 - ar[j] * ar[j];
+                    let mut h = ha.map_or(0.0, |h| tpi * h[(i * d + j) * rows + r].to_f64() * tpj);
+                    if i == j {
+                        let gi = ga.map_or(0.0, |g| g[i * rows + r].to_f64());
+                        h += gi * (-2.0 * ar[i] * tpi);
+                    }
+                    job.h[r * d * d + i * d + j] = h;
+                }
+            }
+        }
+    }
+    job.ws = tape.into_workspace();
+}
