@@ -1,1 +1,435 @@
 //! Exploration maths (f64): Gaussian helpers, OAC (eq. 10) and OAC2 (eq. 14, Prop. 2).
+//!
+//! Everything here is pure, allocation-free on the hot path, and deterministic: a state's
+//! answer depends only on its inputs, so the batched solver gives the same bits on any number
+//! of threads.
+//!
+//! # The problem (one state)
+//!
+//! The target policy is `π_T = N(μ_T, Σ_T)`, `Σ_T = diag(σ²)`. The critics' upper bound is
+//! modelled around `μ_T` by `q̄(u) = q0 + hᵀ(u − μ_T) [+ ½ (u − μ_T)ᵀ H (u − μ_T)]`.
+//!
+//! - **OAC** (eq. 10): `μ_E = μ_T + sqrt(2δ) Σ_T h / ‖h‖_Σ`, `Σ_E = Σ_T` (`μ_E = μ_T` if `h = 0`).
+//! - **OAC2** (eq. 14): maximise `E_{N(μ,Σ)}[q̄]` subject to `KL(N(μ,Σ) ‖ π_T) ≤ δ` and
+//!   `entropy(N(μ,Σ)) ≥ ε`, solved exactly through the dual of Prop. 2 (see [`oac2`]).
+//!   [`Oac2Mode::Paper`] is the paper's Algorithm 1 (second order when `H ≺ 0`, else exactly
+//!   the OAC answer, whose entropy is then `entropy(π_T)` whatever `ε` is);
+//!   [`Oac2Mode::TrustRegion`] solves every state with the second-order model (`λ > max η`).
+//!
+//! # API
+//!
+//! ```
+//! use oac2::explore::{solve, Method, Oac2Mode, MethodUsed, Problem};
+//! let p = Problem {
+//!     mean: &[0.1, -0.2],
+//!     std: &[0.5, 0.3],
+//!     grad: &[1.0, 2.0],
+//!     hess: Some(&[-1.0, 0.2, 0.2, -0.5]), // row-major d×d; None = linear model
+//!     delta: 23.53,
+//!     min_entropy: -6.0,
+//! };
+//! let sol = solve(&p, Method::Oac2(Oac2Mode::Paper))?;
+//! assert_eq!(sol.stats.method_used, MethodUsed::Oac2);
+//! assert!(sol.stats.kl <= 23.53 * (1.0 + 1e-9));
+//! // Sample u = sol.mean + L z with L = sol.factor (row-major d×d, Σ = L Lᵀ), z ~ N(0, I).
+//! # Ok::<(), oac2::explore::ExploreError>(())
+//! ```
+//!
+//! Hot path without allocation: keep a [`Workspace`] per thread and call [`solve_into`] with
+//! output slices; for many states use [`solve_batch`] / [`solve_batch_into`] (rayon over states,
+//! row-major `N×d` means/stds/grads and `N×d×d` Hessians).
+
+// Index loops read like the matrix formulas they implement.
+#![allow(clippy::needless_range_loop)]
+
+pub mod batch;
+pub mod error;
+pub mod gaussian;
+#[cfg(feature = "cli")]
+pub mod jsonl;
+pub mod oac;
+pub mod oac2;
+
+pub use batch::{Batch, BatchSolution, solve_batch, solve_batch_into};
+pub use error::{ASYMMETRY_TOL, ExploreError, Field};
+pub use oac2::Oac2Mode;
+
+use faer::dyn_stack::MemBuffer;
+use faer::{Col, Mat};
+use gaussian::HALF_LN_2PI_E;
+
+/// One state's exploration problem. All slices are borrowed; `d = mean.len()`.
+#[derive(Clone, Copy, Debug)]
+pub struct Problem<'a> {
+    /// `μ_T` (length `d`).
+    pub mean: &'a [f64],
+    /// `σ`, `Σ_T = diag(σ²)` (length `d`, all `> 0`).
+    pub std: &'a [f64],
+    /// `h = ∇_u Q_UB` at `μ_T` (length `d`).
+    pub grad: &'a [f64],
+    /// `H = ∇²_u Q_UB` at `μ_T`, row-major `d×d`, symmetric within [`ASYMMETRY_TOL`]
+    /// (the symmetric part is used). `None`: the linear model (`H = 0`).
+    pub hess: Option<&'a [f64]>,
+    /// `δ > 0`, the KL budget (paper: 23.53).
+    pub delta: f64,
+    /// `ε`, the minimum entropy of the exploration policy (paper: −6). Used by OAC2 only.
+    pub min_entropy: f64,
+}
+
+/// Which exploration rule to apply.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub enum Method {
+    /// OAC, eq. 10.
+    Oac,
+    /// OAC2, eq. 14, in the given mode.
+    Oac2(Oac2Mode),
+}
+
+/// Which formula produced the answer.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub enum MethodUsed {
+    /// The OAC closed form (eq. 10): `Σ_E = Σ_T`.
+    Oac,
+    /// The second-order solution of eq. 14 (Prop. 2).
+    Oac2,
+}
+
+/// Everything about an answer except the mean and factor.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Stats {
+    /// Which formula produced the answer.
+    pub method_used: MethodUsed,
+    /// Whether `H` was negative definite (`false` without a Hessian).
+    pub concave: bool,
+    /// KL multiplier `λ ≥ 0` (for OAC: `‖h‖_Σ / sqrt(2δ)`, the multiplier with `Σ` fixed).
+    pub lambda: f64,
+    /// Entropy multiplier `ω ≥ 0` (0 for OAC).
+    pub omega: f64,
+    /// Achieved `KL(π_E ‖ π_T)`.
+    pub kl: f64,
+    /// Achieved `entropy(π_E)`.
+    pub entropy: f64,
+    /// `E_{π_E}[q̄] − q0`: the expected gain over `μ_T` under the quadratic model when a Hessian
+    /// is given, under the linear model otherwise.
+    pub objective: f64,
+}
+
+/// The exploration policy `π_E = N(mean, L Lᵀ)` of one state.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Solution {
+    /// `μ_E` (length `d`).
+    pub mean: Vec<f64>,
+    /// `L`, row-major `d×d`, with `Σ_E = L Lᵀ` (not triangular in general).
+    pub factor: Vec<f64>,
+    /// Multipliers, achieved KL/entropy, objective, method used.
+    pub stats: Stats,
+}
+
+impl Solution {
+    /// The action dimension `d`.
+    pub fn dim(&self) -> usize {
+        self.mean.len()
+    }
+
+    /// `Σ_E = L Lᵀ`, row-major `d×d`.
+    pub fn cov(&self) -> Vec<f64> {
+        let d = self.dim();
+        let l = &self.factor;
+        let mut cov = vec![0.0; d * d];
+        for i in 0..d {
+            for j in 0..d {
+                cov[i * d + j] = (0..d).map(|k| l[i * d + k] * l[j * d + k]).sum();
+            }
+        }
+        cov
+    }
+}
+
+/// Scratch space for [`solve_into`]: sized for one dimension, resized (allocating) only when
+/// the dimension changes. Its contents never influence a result.
+pub struct Workspace {
+    dim: usize,
+    /// `ĥ = S h` (scaled).
+    pub(crate) hh: Vec<f64>,
+    /// `Ĥ = S H S` (scaled), column-major for faer.
+    pub(crate) hmat: Mat<f64>,
+    /// Eigenvectors `V` of `Ĥ` (column-major).
+    pub(crate) evecs: Mat<f64>,
+    /// Eigenvalues `η` (ascending when computed by faer).
+    pub(crate) evals: Col<f64>,
+    /// `c = Vᵀ ĥ`, `g = λ_min − η`, whitened mean `ν`, eigen-coordinates mean, variances `s`.
+    pub(crate) c: Vec<f64>,
+    pub(crate) g: Vec<f64>,
+    pub(crate) nu: Vec<f64>,
+    pub(crate) nu_eig: Vec<f64>,
+    pub(crate) s: Vec<f64>,
+    /// Whitened factor `V diag(sqrt s)`, row-major.
+    pub(crate) lhat: Vec<f64>,
+    pub(crate) mem: MemBuffer,
+}
+
+impl std::fmt::Debug for Workspace {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Workspace").field("dim", &self.dim).finish()
+    }
+}
+
+impl Default for Workspace {
+    fn default() -> Self {
+        Workspace::new(0)
+    }
+}
+
+impl Workspace {
+    /// A workspace for dimension `dim` (any other dimension works too, after a resize).
+    pub fn new(dim: usize) -> Self {
+        let mut ws = Workspace {
+            dim: usize::MAX,
+            hh: Vec::new(),
+            hmat: Mat::zeros(0, 0),
+            evecs: Mat::zeros(0, 0),
+            evals: Col::zeros(0),
+            c: Vec::new(),
+            g: Vec::new(),
+            nu: Vec::new(),
+            nu_eig: Vec::new(),
+            s: Vec::new(),
+            lhat: Vec::new(),
+            mem: MemBuffer::new(faer::dyn_stack::StackReq::EMPTY),
+        };
+        ws.ensure(dim);
+        ws
+    }
+
+    pub(crate) fn ensure(&mut self, d: usize) {
+        if self.dim == d {
+            return;
+        }
+        self.dim = d;
+        self.hh = vec![0.0; d];
+        self.hmat = Mat::zeros(d, d);
+        self.evecs = Mat::zeros(d, d);
+        self.evals = Col::zeros(d);
+        self.c = vec![0.0; d];
+        self.g = vec![0.0; d];
+        self.nu = vec![0.0; d];
+        self.nu_eig = vec![0.0; d];
+        self.s = vec![0.0; d];
+        self.lhat = vec![0.0; d * d];
+        self.mem = MemBuffer::new(oac2::evd_scratch(d));
+    }
+}
+
+fn check_len(field: Field, got: usize, expected: usize) -> Result<(), ExploreError> {
+    if got == expected {
+        Ok(())
+    } else {
+        Err(ExploreError::WrongLength {
+            field,
+            expected,
+            got,
+        })
+    }
+}
+
+fn check_finite(field: Field, xs: &[f64]) -> Result<(), ExploreError> {
+    match xs.iter().position(|x| !x.is_finite()) {
+        Some(index) => Err(ExploreError::NonFinite {
+            field,
+            index,
+            value: xs[index],
+        }),
+        None => Ok(()),
+    }
+}
+
+/// Checks a problem; returns `d`.
+fn validate(p: &Problem<'_>, method: Method) -> Result<usize, ExploreError> {
+    let d = p.mean.len();
+    if d == 0 {
+        return Err(ExploreError::ZeroDimension);
+    }
+    check_len(Field::Std, p.std.len(), d)?;
+    check_len(Field::Grad, p.grad.len(), d)?;
+    if let Some(h) = p.hess {
+        check_len(Field::Hess, h.len(), d * d)?;
+    }
+    check_finite(Field::Mean, p.mean)?;
+    check_finite(Field::Std, p.std)?;
+    if let Some(index) = p.std.iter().position(|&s| s <= 0.0) {
+        return Err(ExploreError::NonPositiveStd {
+            index,
+            value: p.std[index],
+        });
+    }
+    check_finite(Field::Grad, p.grad)?;
+    check_finite(Field::Delta, &[p.delta])?;
+    if p.delta <= 0.0 {
+        return Err(ExploreError::NonPositiveDelta { value: p.delta });
+    }
+    if matches!(method, Method::Oac2(_)) {
+        check_finite(Field::MinEntropy, &[p.min_entropy])?;
+    }
+    if let Some(h) = p.hess {
+        check_finite(Field::Hess, h)?;
+        let max_abs = h.iter().fold(0.0f64, |m, x| m.max(x.abs()));
+        let tolerance = ASYMMETRY_TOL * max_abs;
+        for i in 0..d {
+            for j in i + 1..d {
+                let (upper, lower) = (h[i * d + j], h[j * d + i]);
+                if (upper - lower).abs() > tolerance {
+                    return Err(ExploreError::AsymmetricHessian {
+                        row: i,
+                        col: j,
+                        upper,
+                        lower,
+                        tolerance,
+                    });
+                }
+            }
+        }
+    }
+    Ok(d)
+}
+
+/// Solves one state (allocating the answer). See [`solve_into`] for the allocation-free form.
+pub fn solve(problem: &Problem<'_>, method: Method) -> Result<Solution, ExploreError> {
+    let d = problem.mean.len();
+    let mut ws = Workspace::new(d);
+    let mut mean = vec![0.0; d];
+    let mut factor = vec![0.0; d * d];
+    let stats = solve_into(problem, method, &mut ws, &mut mean, &mut factor)?;
+    Ok(Solution {
+        mean,
+        factor,
+        stats,
+    })
+}
+
+/// Solves one state into `mean_out` (length `d`) and `factor_out` (row-major `d×d`,
+/// `Σ_E = L Lᵀ`), using `ws` as scratch: no allocation once `ws` has seen dimension `d`.
+/// On error the outputs are unspecified.
+pub fn solve_into(
+    problem: &Problem<'_>,
+    method: Method,
+    ws: &mut Workspace,
+    mean_out: &mut [f64],
+    factor_out: &mut [f64],
+) -> Result<Stats, ExploreError> {
+    let d = validate(problem, method)?;
+    check_len(Field::MeanOut, mean_out.len(), d)?;
+    check_len(Field::FactorOut, factor_out.len(), d * d)?;
+    ws.ensure(d);
+    let std = problem.std;
+
+    // Whiten (DESIGN step 1): ĥ = S h, Ĥ = S H S; then scale both by `sc` so max |entry| = 1
+    // (the maximiser is invariant to a positive scale of q̄; λ, ω, objective scale back).
+    let mut sc = 0.0f64;
+    for i in 0..d {
+        let v = std[i] * problem.grad[i];
+        if !v.is_finite() {
+            return Err(ExploreError::Overflow {
+                quantity: "std·grad",
+            });
+        }
+        ws.hh[i] = v;
+        sc = sc.max(v.abs());
+    }
+    let mut diagonal = true;
+    match problem.hess {
+        Some(h) => {
+            for j in 0..d {
+                for i in 0..d {
+                    let sym = 0.5 * h[i * d + j] + 0.5 * h[j * d + i];
+                    let v = std[i] * sym * std[j];
+                    if !v.is_finite() {
+                        return Err(ExploreError::Overflow {
+                            quantity: "std·hess·std",
+                        });
+                    }
+                    ws.hmat[(i, j)] = v;
+                    sc = sc.max(v.abs());
+                    diagonal &= i == j || v == 0.0;
+                }
+            }
+        }
+        None => ws.hmat.fill(0.0),
+    }
+    if sc > 0.0 {
+        for v in ws.hh.iter_mut() {
+            *v /= sc;
+        }
+        for j in 0..d {
+            for i in 0..d {
+                ws.hmat[(i, j)] /= sc;
+            }
+        }
+    }
+    let target_entropy = d as f64 * HALF_LN_2PI_E + std.iter().map(|s| s.ln()).sum::<f64>();
+
+    let w = match method {
+        Method::Oac => {
+            let concave = problem.hess.is_some() && oac::negative_definite(ws, d);
+            oac::closed_form(ws, d, problem.delta, concave)
+        }
+        Method::Oac2(mode) => oac2::solve_whitened(
+            ws,
+            d,
+            diagonal,
+            problem.delta,
+            problem.min_entropy,
+            target_entropy,
+            mode,
+        )?,
+    };
+
+    // Back to the original coordinates: μ = μ_T + S ν, L = S L̂.
+    for i in 0..d {
+        mean_out[i] = problem.mean[i] + std[i] * ws.nu[i];
+        for j in 0..d {
+            factor_out[i * d + j] = std[i] * ws.lhat[i * d + j];
+        }
+    }
+    let scale = if sc > 0.0 { sc } else { 1.0 };
+    let stats = Stats {
+        method_used: w.method_used,
+        concave: w.concave,
+        lambda: w.lambda * scale,
+        omega: w.omega * scale,
+        kl: w.kl,
+        entropy: target_entropy + w.half_ln_det,
+        objective: w.objective * scale,
+    };
+    let finite = mean_out
+        .iter()
+        .chain(factor_out.iter())
+        .all(|x| x.is_finite())
+        && [
+            stats.lambda,
+            stats.omega,
+            stats.kl,
+            stats.entropy,
+            stats.objective,
+        ]
+        .iter()
+        .all(|x| x.is_finite());
+    if !finite {
+        return Err(ExploreError::Overflow {
+            quantity: "the exploration policy",
+        });
+    }
+    Ok(stats)
+}
+
+/// A solution in whitened, scaled coordinates (`ν` and `L̂` are in the workspace).
+#[derive(Clone, Copy, Debug)]
+pub(crate) struct Whitened {
+    pub method_used: MethodUsed,
+    pub concave: bool,
+    pub lambda: f64,
+    pub omega: f64,
+    pub kl: f64,
+    /// `½ ln det Σ̂`.
+    pub half_ln_det: f64,
+    pub objective: f64,
+}
