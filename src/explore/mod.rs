@@ -45,6 +45,7 @@
 pub mod batch;
 pub mod error;
 pub mod gaussian;
+pub mod jacobi;
 #[cfg(feature = "cli")]
 pub mod jsonl;
 pub mod oac;
@@ -153,10 +154,14 @@ pub struct Workspace {
     pub(crate) hh: Vec<f64>,
     /// `Ĥ = S H S` (scaled), column-major for faer.
     pub(crate) hmat: Mat<f64>,
-    /// Eigenvectors `V` of `Ĥ` (column-major).
+    /// faer's eigenvector and eigenvalue outputs (large `d`).
     pub(crate) evecs: Mat<f64>,
-    /// Eigenvalues `η` (ascending when computed by faer).
     pub(crate) evals: Col<f64>,
+    /// Eigenvalues `η` and eigenvectors `V` (row-major, columns are eigenvectors).
+    pub(crate) eta: Vec<f64>,
+    pub(crate) v: Vec<f64>,
+    /// Jacobi's working copy of `Ĥ` (row-major).
+    pub(crate) jac: Vec<f64>,
     /// `c = Vᵀ ĥ`, `g = λ_min − η`, whitened mean `ν`, eigen-coordinates mean, variances `s`.
     pub(crate) c: Vec<f64>,
     pub(crate) g: Vec<f64>,
@@ -189,6 +194,9 @@ impl Workspace {
             hmat: Mat::zeros(0, 0),
             evecs: Mat::zeros(0, 0),
             evals: Col::zeros(0),
+            eta: Vec::new(),
+            v: Vec::new(),
+            jac: Vec::new(),
             c: Vec::new(),
             g: Vec::new(),
             nu: Vec::new(),
@@ -210,6 +218,9 @@ impl Workspace {
         self.hmat = Mat::zeros(d, d);
         self.evecs = Mat::zeros(d, d);
         self.evals = Col::zeros(d);
+        self.eta = vec![0.0; d];
+        self.v = vec![0.0; d * d];
+        self.jac = vec![0.0; d * d];
         self.c = vec![0.0; d];
         self.g = vec![0.0; d];
         self.nu = vec![0.0; d];

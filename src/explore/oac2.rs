@@ -36,6 +36,7 @@
 //! trust-region subproblems.
 
 use super::gaussian::x_minus_ln_1p;
+use super::jacobi::{JACOBI_MAX_DIM, jacobi_eigen};
 use super::{ExploreError, MethodUsed, Whitened, Workspace, oac};
 use faer::Par;
 use faer::dyn_stack::{MemStack, StackReq};
@@ -58,7 +59,7 @@ pub(crate) fn evd_scratch(d: usize) -> StackReq {
 }
 
 /// Relative accuracy of the KL root: `|ln KL − ln δ| ≤ LN_KL_TOL`.
-const LN_KL_TOL: f64 = 1e-13;
+const LN_KL_TOL: f64 = 1e-11;
 /// Range of `ln τ` searched.
 const Y_MIN: f64 = -700.0;
 const Y_MAX: f64 = 700.0;
@@ -131,15 +132,30 @@ impl Dual<'_> {
         let (omega, m, dm_over_m) = self.omega(tau);
         let mut kl = 0.0;
         let mut dkl = 0.0;
+        // Σ (s − 1 − ln s): near 1 term by term (accurately); far from 1 as Σ(s − 1) − ln Π s,
+        // one logarithm for all (the product renormalised before it can overflow).
+        let mut far_sum = 0.0;
+        let mut prod = 1.0;
         for i in 0..self.g.len() {
             let a = tau + self.g[i];
             let inv_a = 1.0 / a;
             let nu = self.c[i] * inv_a;
             let s = m * inv_a;
             let sm1 = (self.eta[i] + omega) * inv_a;
-            kl += nu * nu + var_term(s, sm1);
+            kl += nu * nu;
+            if sm1.abs() < 0.5 {
+                kl += x_minus_ln_1p(sm1);
+            } else {
+                far_sum += s - 1.0;
+                prod *= s;
+                if !(1e-150..=1e150).contains(&prod) {
+                    far_sum -= prod.ln();
+                    prod = 1.0;
+                }
+            }
             dkl += -2.0 * nu * nu * inv_a + sm1 * (dm_over_m - inv_a);
         }
+        kl += far_sum - prod.ln();
         Eval {
             kl: 0.5 * kl,
             dkl: 0.5 * dkl,
@@ -178,39 +194,65 @@ pub(crate) fn solve_whitened(
         return Err(infeasible());
     }
 
-    // Step 2: eigen-decomposition (trivial when Ĥ is diagonal, e.g. ReLU critics).
+    // Paper mode needs the eigendecomposition only for concave models: a Cholesky of −Ĥ decides.
+    if mode == Oac2Mode::Paper && !diagonal && !oac::negative_definite(ws, d) {
+        return Ok(oac::closed_form(ws, d, delta, false));
+    }
+
+    // Step 2: eigen-decomposition (trivial when Ĥ is diagonal, e.g. ReLU critics; Jacobi for
+    // small d; faer above).
     if diagonal {
         for i in 0..d {
-            ws.evals[i] = ws.hmat[(i, i)];
+            ws.eta[i] = ws.hmat[(i, i)];
             ws.c[i] = ws.hh[i];
         }
     } else {
-        let stack = MemStack::new(&mut ws.mem);
-        self_adjoint_evd(
-            ws.hmat.as_ref(),
-            ws.evals.as_diagonal_mut(),
-            Some(ws.evecs.as_mut()),
-            Par::Seq,
-            stack,
-            Default::default(),
-        )
-        .map_err(|_| ExploreError::EigenNoConvergence)?;
+        let mut done = false;
+        if d <= JACOBI_MAX_DIM {
+            for i in 0..d {
+                for j in 0..d {
+                    ws.jac[i * d + j] = ws.hmat[(i, j)];
+                }
+            }
+            done = jacobi_eigen(d, &mut ws.jac, &mut ws.v);
+            for i in 0..d {
+                ws.eta[i] = ws.jac[i * d + i];
+            }
+        }
+        if !done {
+            let stack = MemStack::new(&mut ws.mem);
+            self_adjoint_evd(
+                ws.hmat.as_ref(),
+                ws.evals.as_diagonal_mut(),
+                Some(ws.evecs.as_mut()),
+                Par::Seq,
+                stack,
+                Default::default(),
+            )
+            .map_err(|_| ExploreError::EigenNoConvergence)?;
+            for i in 0..d {
+                ws.eta[i] = ws.evals[i];
+                for j in 0..d {
+                    ws.v[i * d + j] = ws.evecs[(i, j)];
+                }
+            }
+        }
         for j in 0..d {
             let mut cj = 0.0;
             for i in 0..d {
-                cj += ws.evecs[(i, j)] * ws.hh[i];
+                cj += ws.v[i * d + j] * ws.hh[i];
             }
             ws.c[j] = cj;
         }
     }
-    let eta_max = (0..d).fold(f64::NEG_INFINITY, |m, i| m.max(ws.evals[i]));
-    let eta_abs_max = (0..d).fold(0.0f64, |m, i| m.max(ws.evals[i].abs()));
+    let eta_max = ws.eta.iter().fold(f64::NEG_INFINITY, |m, &e| m.max(e));
+    let eta_abs_max = ws.eta.iter().fold(0.0f64, |m, &e| m.max(e.abs()));
     let concave = eta_max < 0.0;
     if mode == Oac2Mode::Paper && !concave {
         return Ok(oac::closed_form(ws, d, delta, false));
     }
 
-    let eta = ws.evals.as_ref().try_as_col_major().unwrap().as_slice();
+    let eta = &ws.eta[..];
     let t_min = if x > 0.0 { x.exp() } else { 1.0 };
     let (tau, lam_min, omega, m) = if eta_abs_max == 0.0 && ws.c.iter().all(|&c| c == 0.0) {
         // h = 0 and H = 0: the objective is constant; return the least-KL point ν = 0,
@@ -270,8 +312,8 @@ pub(crate) fn solve_whitened(
         for i in 0..d {
             let mut v = 0.0;
             for j in 0..d {
-                v += ws.evecs[(i, j)] * ws.nu_eig[j];
-                ws.lhat[i * d + j] = ws.evecs[(i, j)] * ws.s[j].sqrt();
+                v += ws.v[i * d + j] * ws.nu_eig[j];
+                ws.lhat[i * d + j] = ws.v[i * d + j] * ws.s[j].sqrt();
             }
             ws.nu[i] = v;
         }
