@@ -8,7 +8,7 @@
 //! `c = 1/sqrt(1 + t²)`, `s = t c`, and then `a_pp ← a_pp − t a_pq`, `a_qq ← a_qq + t a_pq`.
 
 /// Largest dimension solved by Jacobi; above it faer's eigensolver is used.
-pub const JACOBI_MAX_DIM: usize = 10;
+pub const JACOBI_MAX_DIM: usize = 6;
 
 const MAX_SWEEPS: usize = 40;
 
@@ -22,10 +22,6 @@ pub fn jacobi_eigen(d: usize, a: &mut [f64], v: &mut [f64]) -> bool {
         4 => fixed::<4>(a, v),
         5 => fixed::<5>(a, v),
         6 => fixed::<6>(a, v),
-        7 => fixed::<7>(a, v),
-        8 => fixed::<8>(a, v),
-        9 => fixed::<9>(a, v),
-        10 => fixed::<10>(a, v),
         _ => dynamic(d, a, v),
     }
 }
@@ -187,8 +183,8 @@ mod tests {
     #[test]
     fn jacobi_reconstructs_a_symmetric_matrix() {
         // Fixed, fully populated symmetric matrices with eigenvalues of both signs, through the
-        // fixed-size (d ≤ 10) and the dynamic code.
-        for d in [1, 2, 5, 10, 12] {
+        // fixed-size (2 ≤ d ≤ 6) and the dynamic code.
+        for d in [1, 2, 5, 6, 10, 12] {
             check(d);
         }
     }

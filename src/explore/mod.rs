@@ -152,8 +152,8 @@ pub struct Workspace {
     dim: usize,
     /// `ĥ = S h` (scaled).
     pub(crate) hh: Vec<f64>,
-    /// `Ĥ = S H S` (scaled), column-major for faer.
-    pub(crate) hmat: Mat<f64>,
+    /// `Ĥ = S H S` (scaled), row-major.
+    pub(crate) hmat: Vec<f64>,
     /// faer's eigenvector and eigenvalue outputs (large `d`).
     pub(crate) evecs: Mat<f64>,
     pub(crate) evals: Col<f64>,
@@ -191,7 +191,7 @@ impl Workspace {
         let mut ws = Workspace {
             dim: usize::MAX,
             hh: Vec::new(),
-            hmat: Mat::zeros(0, 0),
+            hmat: Vec::new(),
             evecs: Mat::zeros(0, 0),
             evals: Col::zeros(0),
             eta: Vec::new(),
@@ -215,7 +215,7 @@ impl Workspace {
         }
         self.dim = d;
         self.hh = vec![0.0; d];
-        self.hmat = Mat::zeros(d, d);
+        self.hmat = vec![0.0; d * d];
         self.evecs = Mat::zeros(d, d);
         self.evals = Col::zeros(d);
         self.eta = vec![0.0; d];
@@ -229,6 +229,23 @@ impl Workspace {
         self.lhat = vec![0.0; d * d];
         self.mem = MemBuffer::new(oac2::evd_scratch(d));
     }
+}
+
+/// `Σ ln x_i` for positive `x` with one logarithm per ~1e150 of dynamic range (the product is
+/// renormalised before it can overflow or underflow).
+fn sum_ln(xs: &[f64]) -> f64 {
+    let mut sum = 0.0;
+    let mut prod = 1.0f64;
+    for &x in xs {
+        let next = prod * x;
+        if (1e-150..=1e150).contains(&next) {
+            prod = next;
+        } else {
+            sum += prod.ln() + x.ln();
+            prod = 1.0;
+        }
+    }
+    sum + prod.ln()
 }
 
 fn check_len(field: Field, got: usize, expected: usize) -> Result<(), ExploreError> {
@@ -358,13 +375,13 @@ pub fn solve_into(
                             quantity: "std·hess·std",
                         });
                     }
-                    ws.hmat[(i, j)] = v;
+                    ws.hmat[i * d + j] = v;
                     sc = sc.max(v.abs());
                     diagonal &= i == j || v == 0.0;
                 }
             }
         }
-        None => ws.hmat.fill(0.0),
+        None => ws.hmat[..d * d].fill(0.0),
     }
     if sc > 0.0 {
         for v in ws.hh.iter_mut() {
@@ -372,11 +389,11 @@ pub fn solve_into(
         }
         for j in 0..d {
             for i in 0..d {
-                ws.hmat[(i, j)] /= sc;
+                ws.hmat[i * d + j] /= sc;
             }
         }
     }
-    let target_entropy = d as f64 * HALF_LN_2PI_E + std.iter().map(|s| s.ln()).sum::<f64>();
+    let target_entropy = d as f64 * HALF_LN_2PI_E + sum_ln(std);
 
     let w = match method {
         Method::Oac => {

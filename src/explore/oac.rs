@@ -33,9 +33,9 @@ pub(crate) fn closed_form(ws: &mut Workspace, d: usize, delta: f64, concave: boo
     for i in 0..d {
         let mut hnu = 0.0;
         for j in 0..d {
-            hnu += ws.hmat[(i, j)] * ws.nu[j];
+            hnu += ws.hmat[i * d + j] * ws.nu[j];
         }
-        objective += ws.hh[i] * ws.nu[i] + 0.5 * ws.nu[i] * hnu + 0.5 * ws.hmat[(i, i)];
+        objective += ws.hh[i] * ws.nu[i] + 0.5 * ws.nu[i] * hnu + 0.5 * ws.hmat[i * d + i];
     }
     Whitened {
         method_used: MethodUsed::Oac,
@@ -53,7 +53,7 @@ pub(crate) fn closed_form(ws: &mut Workspace, d: usize, delta: f64, concave: boo
 pub(crate) fn negative_definite(ws: &mut Workspace, d: usize) -> bool {
     let l = &mut ws.lhat;
     for j in 0..d {
-        let mut diag = -ws.hmat[(j, j)];
+        let mut diag = -ws.hmat[j * d + j];
         for k in 0..j {
             diag -= l[j * d + k] * l[j * d + k];
         }
@@ -63,7 +63,7 @@ pub(crate) fn negative_definite(ws: &mut Workspace, d: usize) -> bool {
         let ljj = diag.sqrt();
         l[j * d + j] = ljj;
         for i in j + 1..d {
-            let mut v = -ws.hmat[(i, j)];
+            let mut v = -ws.hmat[i * d + j];
             for k in 0..j {
                 v -= l[i * d + k] * l[j * d + k];
             }

@@ -203,7 +203,7 @@ pub(crate) fn solve_whitened(
     // small d; faer above).
     if diagonal {
         for i in 0..d {
-            ws.eta[i] = ws.hmat[(i, i)];
+            ws.eta[i] = ws.hmat[i * d + i];
             ws.c[i] = ws.hh[i];
         }
     } else {
@@ -211,7 +211,7 @@ pub(crate) fn solve_whitened(
         if d <= JACOBI_MAX_DIM {
             for i in 0..d {
                 for j in 0..d {
-                    ws.jac[i * d + j] = ws.hmat[(i, j)];
+                    ws.jac[i * d + j] = ws.hmat[i * d + j];
                 }
             }
             done = jacobi_eigen(d, &mut ws.jac, &mut ws.v);
@@ -222,7 +222,7 @@ pub(crate) fn solve_whitened(
         if !done {
             let stack = MemStack::new(&mut ws.mem);
             self_adjoint_evd(
-                ws.hmat.as_ref(),
+                faer::MatRef::from_row_major_slice(&ws.hmat, d, d),
                 ws.evals.as_diagonal_mut(),
                 Some(ws.evecs.as_mut()),
                 Par::Seq,
