@@ -311,7 +311,13 @@ fn batch_inputs(n: usize, d: usize) -> (Vec<f64>, Vec<f64>, Vec<f64>, Vec<f64>) 
 
 #[test]
 fn batch_is_bit_identical_for_1_2_and_8_threads() {
-    let (n, d) = (301, 6);
+    // d = 6 takes the Jacobi path, d = 9 faer's eigensolver.
+    for d in [6, 9] {
+        batch_bits_agree(301, d);
+    }
+}
+
+fn batch_bits_agree(n: usize, d: usize) {
     let (m, s, g, h) = batch_inputs(n, d);
     for method in [
         Method::Oac,
