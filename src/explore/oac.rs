@@ -9,17 +9,27 @@ use super::{MethodUsed, Whitened, Workspace};
 /// Eq. 10 in whitened, scaled coordinates: writes `ν` and `L̂ = I` into `ws`. The objective is
 /// `ĥᵀν + ½ νᵀĤν + ½ tr Ĥ` (`Ĥ = 0` without a Hessian).
 pub(crate) fn closed_form(ws: &mut Workspace, d: usize, delta: f64, concave: bool) -> Whitened {
-    let n = ws.hh.iter().map(|x| x * x).sum::<f64>().sqrt();
+    // ‖ĥ‖ computed as m ‖ĥ/m‖, m = max |ĥ_i|, so tiny entries do not underflow when squared.
+    let m = ws.hh[..d].iter().fold(0.0f64, |a, x| a.max(x.abs()));
+    let n_rel = if m > 0.0 {
+        ws.hh[..d]
+            .iter()
+            .map(|x| (x / m) * (x / m))
+            .sum::<f64>()
+            .sqrt()
+    } else {
+        0.0
+    };
     // sqrt(2δ) without forming 2δ (which may overflow).
     let r = std::f64::consts::SQRT_2 * delta.sqrt();
-    let (lambda, kl) = if n > 0.0 {
+    let (lambda, kl) = if m > 0.0 {
         let mut unit2 = 0.0;
         for i in 0..d {
-            let u = ws.hh[i] / n;
+            let u = (ws.hh[i] / m) / n_rel;
             unit2 += u * u;
             ws.nu[i] = r * u;
         }
-        (n / r, delta * unit2)
+        (m * n_rel / r, delta * unit2)
     } else {
         ws.nu[..d].fill(0.0);
         (0.0, 0.0)
