@@ -18,6 +18,9 @@ struct Cli {
 
 #[derive(Subcommand)]
 enum Command {
+    /// Solve exploration problems: JSON lines on stdin, one answer line each on stdout
+    /// (`{"error":...}` for a bad line). Format: see `oac2::explore::jsonl`.
+    Explore,
     /// Replay golden trajectories (Gymnasium v5 recordings) and report the worst deviation.
     #[cfg(feature = "mujoco")]
     VerifyGolden {
@@ -41,6 +44,17 @@ fn main() -> ExitCode {
         unsafe { set_log_config(log_config().with_logto_file(false)) };
     }
     match cli.command {
+        Command::Explore => {
+            let stdin = std::io::stdin().lock();
+            let stdout = std::io::BufWriter::new(std::io::stdout().lock());
+            match oac2::explore::jsonl::run(stdin, stdout) {
+                Ok(_) => ExitCode::SUCCESS,
+                Err(e) => {
+                    eprintln!("oac2 explore: {e}");
+                    ExitCode::FAILURE
+                }
+            }
+        }
         #[cfg(feature = "mujoco")]
         Command::VerifyGolden { files, tol } => verify_golden(&files, tol),
     }
