@@ -7,6 +7,7 @@
 
 #![forbid(unsafe_op_in_unsafe_fn)]
 
+pub mod agent;
 pub mod env;
 pub mod explore;
 pub mod rng;

@@ -9,6 +9,9 @@
 //! already the first observation of the next episode. Bootstrap through truncation, never
 //! through termination.
 
+pub mod pendulum;
+
+use crate::rng::Purpose;
 use thiserror::Error;
 
 /// What one call of [`VecEnv::step`] reports, one entry (or row) per instance.
@@ -89,6 +92,21 @@ pub trait VecEnv: Send {
     fn reset(&mut self, seed: u64, obs: &mut [f64]) -> Result<(), EnvError>;
     /// Steps every instance with `actions` (`N × act_dim`), auto-resetting finished episodes.
     fn step(&mut self, actions: &[f64], out: &mut StepOut) -> Result<(), EnvError>;
+}
+
+/// Environment names [`make`] knows.
+pub const KNOWN_ENVS: &[&str] = &["Pendulum-v1"];
+
+/// `num_envs` instances of the task `name`, drawing resets from `purpose` streams
+/// ([`Purpose::EnvReset`] for training, [`Purpose::EvalEnvReset`] for evaluation).
+pub fn make(name: &str, num_envs: usize, purpose: Purpose) -> Result<Box<dyn VecEnv>, EnvError> {
+    match name {
+        "Pendulum-v1" => Ok(Box::new(pendulum::Pendulum::new(num_envs, purpose)?)),
+        _ => Err(EnvError::UnknownEnv {
+            name: name.to_string(),
+            known: KNOWN_ENVS.join(", "),
+        }),
+    }
 }
 
 /// Checks an action buffer: right length, every entry finite.
