@@ -14,3 +14,4 @@ pub mod env;
 pub mod explore;
 pub mod nn;
 pub mod rng;
+pub mod train;

@@ -59,6 +59,16 @@ impl Batch {
     }
 }
 
+/// One stored transition, borrowed.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Transition<'a> {
+    pub obs: &'a [f32],
+    pub action: &'a [f32],
+    pub reward: f32,
+    pub next_obs: &'a [f32],
+    pub terminated: bool,
+}
+
 /// Ring buffer of transitions; the oldest is overwritten once `capacity` is reached.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Replay {
@@ -218,20 +228,19 @@ impl Replay {
         Ok(())
     }
 
-    /// Transition `i` in storage order (for tests and inspection): `(obs, action, reward,
-    /// next_obs, terminated)`.
-    pub fn get(&self, i: usize) -> Option<(&[f32], &[f32], f32, &[f32], bool)> {
+    /// Transition in slot `i` (storage order; for tests and inspection).
+    pub fn get(&self, i: usize) -> Option<Transition<'_>> {
         if i >= self.len {
             return None;
         }
         let (o, a) = (self.obs_dim, self.act_dim);
-        Some((
-            &self.obs[i * o..(i + 1) * o],
-            &self.action[i * a..(i + 1) * a],
-            self.reward[i],
-            &self.next_obs[i * o..(i + 1) * o],
-            self.terminated[i],
-        ))
+        Some(Transition {
+            obs: &self.obs[i * o..(i + 1) * o],
+            action: &self.action[i * a..(i + 1) * a],
+            reward: self.reward[i],
+            next_obs: &self.next_obs[i * o..(i + 1) * o],
+            terminated: self.terminated[i],
+        })
     }
 }
 
@@ -242,8 +251,14 @@ mod tests {
 
     fn push_k(r: &mut Replay, k: usize) {
         let v = k as f64;
-        r.push(&[v, -v], &[0.5 * v], v, &[v + 1.0, -v - 1.0], k % 3 == 0)
-            .unwrap();
+        r.push(
+            &[v, -v],
+            &[0.5 * v],
+            v,
+            &[v + 1.0, -v - 1.0],
+            k.is_multiple_of(3),
+        )
+        .unwrap();
     }
 
     #[test]
@@ -254,13 +269,13 @@ mod tests {
         }
         assert_eq!(r.len(), 3);
         // Slots hold transitions 3, 4, 2 (slot 0 ← 3, slot 1 ← 4).
-        let rewards: Vec<f32> = (0..3).map(|i| r.get(i).unwrap().2).collect();
+        let rewards: Vec<f32> = (0..3).map(|i| r.get(i).unwrap().reward).collect();
         assert_eq!(rewards, vec![3.0, 4.0, 2.0]);
-        let (o, a, _, n, t) = r.get(0).unwrap();
-        assert_eq!(
-            (o, a, n, t),
-            (&[3.0, -3.0][..], &[1.5][..], &[4.0, -4.0][..], true)
-        );
+        let t = r.get(0).unwrap();
+        assert_eq!(t.obs, &[3.0, -3.0][..]);
+        assert_eq!(t.action, &[1.5][..]);
+        assert_eq!(t.next_obs, &[4.0, -4.0][..]);
+        assert!(t.terminated);
     }
 
     #[test]
@@ -284,7 +299,10 @@ mod tests {
             // Rows stay aligned across fields.
             assert_eq!(b1.obs[2 * j], k as f32);
             assert_eq!(b1.next_obs[2 * j + 1], -(k as f32) - 1.0);
-            assert_eq!(b1.terminated[j], if k % 3 == 0 { 1.0 } else { 0.0 });
+            assert_eq!(
+                b1.terminated[j],
+                if k.is_multiple_of(3) { 1.0 } else { 0.0 }
+            );
         }
         // Expected 50 each; a count outside [20, 90] has probability far below 1e-6.
         assert!(seen.iter().all(|&c| (20..=90).contains(&c)), "{seen:?}");

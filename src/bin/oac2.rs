@@ -2,7 +2,12 @@
 //!
 //! Exit codes: 0 success, 1 a failed run or check, 2 bad usage (clap).
 
-use clap::{Parser, Subcommand};
+use clap::{Parser, Subcommand, ValueEnum};
+use indicatif::{ProgressBar, ProgressStyle};
+use oac2::agent::explore::Algo;
+use oac2::train::{self, Progress, RunOptions, TrainConfig};
+use std::ops::ControlFlow;
+use std::path::PathBuf;
 use std::process::ExitCode;
 
 #[derive(Parser)]
@@ -21,21 +26,147 @@ enum Command {
     /// Solve exploration problems: JSON lines on stdin, one answer line each on stdout
     /// (`{"error":...}` for a bad line). Format: see `oac2::explore::jsonl`.
     Explore,
+    /// Train SAC, OAC or OAC2 (Algorithm 1) and write a run folder.
+    Train(TrainArgs),
+}
+
+/// The exploration rule.
+#[derive(Clone, Copy, ValueEnum)]
+enum AlgoArg {
+    /// Sample the target policy.
+    Sac,
+    /// OAC (eq. 10).
+    Oac,
+    /// OAC2 (eq. 14), paper mode: second order where the model is concave.
+    Oac2,
+    /// OAC2 with the trust-region solve in every state.
+    Oac2TrustRegion,
+}
+
+impl From<AlgoArg> for Algo {
+    fn from(a: AlgoArg) -> Algo {
+        match a {
+            AlgoArg::Sac => Algo::Sac,
+            AlgoArg::Oac => Algo::Oac,
+            AlgoArg::Oac2 => Algo::Oac2,
+            AlgoArg::Oac2TrustRegion => Algo::Oac2TrustRegion,
+        }
+    }
+}
+
+#[derive(clap::Args)]
+struct TrainArgs {
+    /// Environment (e.g. Pendulum-v1).
+    #[arg(long)]
+    env: String,
+    /// Exploration rule.
+    #[arg(long, value_enum)]
+    algo: AlgoArg,
+    /// Seed of every random stream.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Environment steps in total, warm-up included.
+    #[arg(long)]
+    total_steps: u64,
+    /// Run folder (metrics.csv, timing.csv, summary.json).
+    #[arg(long)]
+    out: PathBuf,
+    /// Environment instances stepped together.
+    #[arg(long, default_value_t = 1)]
+    num_envs: usize,
+    /// Warm-up steps with uniform random actions (paper: 10000).
+    #[arg(long, default_value_t = 10_000)]
+    warmup: u64,
+    /// Environment steps (and updates) per epoch.
+    #[arg(long, default_value_t = 1000)]
+    epoch_steps: u64,
+    /// Evaluation episodes per epoch.
+    #[arg(long, default_value_t = 10)]
+    eval_episodes: usize,
+    /// Replace the run files if the folder already holds files.
+    #[arg(long)]
+    force: bool,
+}
+
+fn train(args: TrainArgs) -> Result<(), train::TrainError> {
+    let config = TrainConfig {
+        env: args.env,
+        algo: args.algo.into(),
+        seed: args.seed,
+        total_steps: args.total_steps,
+        num_envs: args.num_envs,
+        warmup: args.warmup,
+        epoch_steps: args.epoch_steps,
+        eval_episodes: args.eval_episodes,
+        ..TrainConfig::default()
+    };
+    let bar = ProgressBar::new(config.total_steps);
+    bar.set_style(
+        ProgressStyle::with_template(
+            "{elapsed_precise} [{bar:40}] {pos}/{len} steps ({per_sec}, eta {eta}) {msg}",
+        )
+        .expect("valid progress template")
+        .progress_chars("=> "),
+    );
+    let mut on_progress = |p: &Progress| {
+        bar.set_position(p.env_steps);
+        if let Some(r) = p.eval_return_mean {
+            bar.set_message(format!(
+                "epoch {}/{}: eval return {r:.1}",
+                p.epoch, p.epochs
+            ));
+        }
+        ControlFlow::Continue(())
+    };
+    let summary = train::run(
+        &config,
+        &args.out,
+        RunOptions { force: args.force },
+        &mut on_progress,
+    );
+    bar.finish();
+    let summary = summary?;
+    println!(
+        "{} {} seed {}: {} epochs, {} env steps, final eval return {:.1} (best {:.1}); params sha256 {}; run folder {}",
+        summary.env,
+        summary.algo,
+        summary.seed,
+        summary.epochs,
+        summary.env_steps,
+        summary.final_eval_return_mean,
+        summary.best_eval_return_mean,
+        summary.params_sha256,
+        args.out.display()
+    );
+    Ok(())
 }
 
 fn main() -> ExitCode {
     let cli = Cli::parse();
-    match cli.command {
+    let result = match cli.command {
         Command::Explore => {
             let stdin = std::io::stdin().lock();
             let stdout = std::io::BufWriter::new(std::io::stdout().lock());
-            match oac2::explore::jsonl::run(stdin, stdout) {
+            return match oac2::explore::jsonl::run(stdin, stdout) {
                 Ok(_) => ExitCode::SUCCESS,
                 Err(e) => {
                     eprintln!("oac2 explore: {e}");
                     ExitCode::FAILURE
                 }
+            };
+        }
+        Command::Train(args) => train(args),
+    };
+    match result {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("error: {e}");
+            let mut source = std::error::Error::source(&e);
+            while let Some(s) = source {
+                eprintln!("  caused by: {s}");
+                source = s.source();
             }
+            ExitCode::FAILURE
         }
     }
 }

@@ -1,0 +1,150 @@
+//! SAC update throughput (batch 256, [256, 256]) at Hopper (11/3), HalfCheetah (17/6) and Ant
+//! (105/8) dimensions, and the per-step cost of exploration (SAC, OAC, OAC2) for N = 1 and
+//! N = 64 states as a fraction of one update.
+//!
+//! Baselines measured in the same run: one update (for exploration), and a dense f32 GEMM
+//! of 256×256×256 (for the update: the update's time expressed in GEMM-equivalents, and the
+//! goal of the issue: ≥ 450 updates/s at HalfCheetah dims, ≥ 350 at Ant dims).
+//!
+//! `cargo bench --bench sac -- --warm-up-time 1 --measurement-time 3`
+
+use criterion::{Criterion, criterion_group, criterion_main};
+use oac2::agent::explore::{Algo, ExploreConfig, ExploreTotals, Explorer};
+use oac2::agent::replay::{Batch, Replay};
+use oac2::agent::sac::{Sac, SacConfig};
+use oac2::rng::{self, Purpose};
+use std::hint::black_box;
+use std::time::Instant;
+
+const DIMS: [(&str, usize, usize, f64); 3] = [
+    ("hopper", 11, 3, 0.0),
+    ("halfcheetah", 17, 6, 450.0),
+    ("ant", 105, 8, 350.0),
+];
+
+fn setup(o: usize, d: usize) -> (Sac, Batch) {
+    let sac = Sac::new(o, d, SacConfig::default(), 0).expect("agent");
+    let mut replay = Replay::new(o, d, 10_000).expect("replay");
+    let mut r = rng::stream(0, Purpose::Testing, 0);
+    let mut v =
+        |k: usize| -> Vec<f64> { (0..k).map(|_| rng::uniform(&mut r, -1.0, 1.0)).collect() };
+    for _ in 0..5000 {
+        let (s, a, s2) = (v(o), v(d), v(o));
+        replay.push(&s, &a, s[0], &s2, false).expect("push");
+    }
+    let mut batch = Batch::default();
+    replay
+        .sample_into(
+            256,
+            &mut rng::stream(0, Purpose::ReplaySample, 0),
+            &mut batch,
+        )
+        .expect("sample");
+    (sac, batch)
+}
+
+/// Median seconds of `reps` calls of `f` (after 3 warm-up calls).
+fn median_secs(reps: usize, mut f: impl FnMut()) -> f64 {
+    for _ in 0..3 {
+        f();
+    }
+    let mut t: Vec<f64> = (0..reps)
+        .map(|_| {
+            let s = Instant::now();
+            f();
+            s.elapsed().as_secs_f64()
+        })
+        .collect();
+    t.sort_by(f64::total_cmp);
+    t[reps / 2]
+}
+
+fn gemm_secs() -> f64 {
+    let a = faer::Mat::<f32>::from_fn(256, 256, |i, j| ((i * 7 + j) % 13) as f32 * 0.01);
+    let b = a.clone();
+    let mut c = faer::Mat::<f32>::zeros(256, 256);
+    median_secs(50, || {
+        faer::linalg::matmul::matmul(
+            c.as_mut(),
+            faer::Accum::Replace,
+            a.as_ref(),
+            b.as_ref(),
+            1.0f32,
+            faer::Par::Seq,
+        );
+        black_box(&c);
+    })
+}
+
+fn bench(c: &mut Criterion) {
+    let gemm = gemm_secs();
+    println!(
+        "baseline: 256×256×256 f32 GEMM (Par::Seq) {:.1} µs = {:.1} GFLOP/s",
+        gemm * 1e6,
+        2.0 * 256f64.powi(3) / gemm / 1e9
+    );
+    for (name, o, d, goal) in DIMS {
+        let (mut sac, batch) = setup(o, d);
+        let mut noise = rng::stream(0, Purpose::UpdateNoise, 0);
+        c.bench_function(&format!("sac_update/{name}_{o}_{d}"), |b| {
+            b.iter(|| black_box(sac.update(&batch, &mut noise).expect("update")))
+        });
+        let upd = median_secs(30, || {
+            black_box(sac.update(&batch, &mut noise).expect("update"));
+        });
+        let goal_txt = if goal > 0.0 {
+            format!(", goal {goal:.0} → {:.2}× goal", 1.0 / upd / goal)
+        } else {
+            String::new()
+        };
+        println!(
+            "sac_update/{name} ({o}/{d}): {:.2} ms = {:.0} updates/s = {:.1} GEMM-256 equivalents{goal_txt}",
+            upd * 1e3,
+            1.0 / upd,
+            upd / gemm
+        );
+        if name == "hopper" {
+            continue;
+        }
+        for n in [1usize, 64] {
+            let obs: Vec<f64> = {
+                let mut r = rng::stream(1, Purpose::Testing, 0);
+                (0..n * o)
+                    .map(|_| rng::uniform(&mut r, -1.0, 1.0))
+                    .collect()
+            };
+            for algo in [Algo::Sac, Algo::Oac, Algo::Oac2, Algo::Oac2TrustRegion] {
+                let mut ex = Explorer::new(algo, ExploreConfig::default());
+                let mut rngs: Vec<_> = (0..n as u64)
+                    .map(|i| rng::stream(0, Purpose::Exploration, i))
+                    .collect();
+                let mut actions = vec![0.0; n * d];
+                let mut totals = ExploreTotals::default();
+                let id = format!("explore/{name}/{}/n{n}", algo.name());
+                c.bench_function(&id, |b| {
+                    b.iter(|| {
+                        ex.act(&sac, &obs, &mut rngs, &mut actions, &mut totals)
+                            .expect("explore");
+                        black_box(&actions);
+                    })
+                });
+                let t = median_secs(30, || {
+                    ex.act(&sac, &obs, &mut rngs, &mut actions, &mut totals)
+                        .expect("explore");
+                });
+                println!(
+                    "{id}: {:.1} µs per step of {n} states = {:.3} of one update",
+                    t * 1e6,
+                    t / upd
+                );
+            }
+        }
+    }
+}
+
+criterion_group! {
+    name = benches;
+    config = Criterion::default().sample_size(10);
+    targets = bench
+}
+criterion_main!(benches);

@@ -1,0 +1,299 @@
+//! The run folder's files: `metrics.csv` (seed-determined, one row per epoch), `timing.csv`
+//! (wall clock) and `summary.json`.
+//!
+//! Every row is written with one `write_all` on an unbuffered file, so whatever has been
+//! written survives an error (or a crash) later in the run. Numbers are printed with Rust's
+//! shortest round-trip formatting, so equal values give equal bytes; a quantity that does not
+//! apply (no finished training episode, exploration statistics of SAC) is an empty field.
+
+use super::TrainError;
+use std::fs::{self, File};
+use std::io::Write;
+use std::path::{Path, PathBuf};
+
+/// The columns of `metrics.csv`, in order.
+pub const METRICS_COLUMNS: &[&str] = &[
+    "epoch",
+    "env_steps",
+    "eval_return_mean",
+    "eval_return_std",
+    "train_episodes",
+    "train_return_mean",
+    "updates",
+    "critic_loss",
+    "actor_loss",
+    "alpha_loss",
+    "alpha",
+    "concave_fraction",
+    "lambda_mean",
+    "omega_mean",
+    "kl_mean",
+];
+
+/// The columns of `timing.csv`, in order.
+pub const TIMING_COLUMNS: &[&str] = &[
+    "epoch",
+    "env_steps",
+    "wall_s",
+    "env_steps_per_s",
+    "updates_per_s",
+];
+
+/// The files a run writes (and `--force` replaces).
+pub const RUN_FILES: &[&str] = &["metrics.csv", "timing.csv", "summary.json"];
+
+/// One epoch's seed-determined metrics.
+#[derive(Clone, Debug, PartialEq)]
+pub struct EpochRow {
+    pub epoch: u64,
+    /// Environment steps so far (warm-up included).
+    pub env_steps: u64,
+    pub eval_return_mean: f64,
+    pub eval_return_std: f64,
+    /// Returns of the training episodes that finished during the epoch.
+    pub train_returns: Vec<f64>,
+    /// Updates so far.
+    pub updates: u64,
+    /// Means over the epoch's updates.
+    pub critic_loss: f64,
+    pub actor_loss: f64,
+    pub alpha_loss: f64,
+    /// α at the end of the epoch.
+    pub alpha: f64,
+    /// `(concave fraction, mean λ, mean ω, mean KL)` over the epoch's explored states.
+    pub explore: Option<(f64, f64, f64, f64)>,
+}
+
+/// One epoch's wall-clock figures.
+#[derive(Clone, Debug, PartialEq)]
+pub struct TimingRow {
+    pub epoch: u64,
+    pub env_steps: u64,
+    /// Seconds for the epoch (acting, stepping, updates, evaluation).
+    pub wall_s: f64,
+    /// Environment steps per second of acting + stepping.
+    pub env_steps_per_s: f64,
+    /// Updates per second of updating.
+    pub updates_per_s: f64,
+}
+
+/// What `summary.json` holds (all seed-determined).
+#[derive(Clone, Debug, PartialEq)]
+pub struct Summary {
+    pub env: String,
+    pub algo: String,
+    pub seed: u64,
+    pub num_envs: usize,
+    pub epochs: u64,
+    pub env_steps: u64,
+    pub updates: u64,
+    pub final_eval_return_mean: f64,
+    pub best_eval_return_mean: f64,
+    /// SHA-256 of every network parameter ([`crate::agent::sac::Sac::params_sha256`]).
+    pub params_sha256: String,
+}
+
+impl Summary {
+    /// The JSON text of `summary.json` (keys in a fixed order).
+    pub fn to_json(&self) -> String {
+        let num = |x: f64| {
+            if x.is_finite() {
+                format!("{x}")
+            } else {
+                "null".into()
+            }
+        };
+        format!(
+            "{{\n  \"env\": {},\n  \"algo\": {},\n  \"seed\": {},\n  \"num_envs\": {},\n  \
+             \"epochs\": {},\n  \"env_steps\": {},\n  \"updates\": {},\n  \
+             \"final_eval_return_mean\": {},\n  \"best_eval_return_mean\": {},\n  \
+             \"params_sha256\": {}\n}}\n",
+            json_string(&self.env),
+            json_string(&self.algo),
+            self.seed,
+            self.num_envs,
+            self.epochs,
+            self.env_steps,
+            self.updates,
+            num(self.final_eval_return_mean),
+            num(self.best_eval_return_mean),
+            json_string(&self.params_sha256),
+        )
+    }
+}
+
+fn json_string(s: &str) -> String {
+    let mut out = String::from("\"");
+    for c in s.chars() {
+        match c {
+            '"' => out.push_str("\\\""),
+            '\\' => out.push_str("\\\\"),
+            c if (c as u32) < 0x20 => out.push_str(&format!("\\u{:04x}", c as u32)),
+            c => out.push(c),
+        }
+    }
+    out.push('"');
+    out
+}
+
+fn opt(x: Option<f64>) -> String {
+    x.map(|v| format!("{v}")).unwrap_or_default()
+}
+
+impl EpochRow {
+    /// The CSV line (with newline).
+    pub fn to_csv(&self) -> String {
+        let n = self.train_returns.len();
+        let train_mean = (n > 0).then(|| self.train_returns.iter().sum::<f64>() / n as f64);
+        let e = self.explore;
+        format!(
+            "{},{},{},{},{},{},{},{},{},{},{},{},{},{},{}\n",
+            self.epoch,
+            self.env_steps,
+            self.eval_return_mean,
+            self.eval_return_std,
+            n,
+            opt(train_mean),
+            self.updates,
+            self.critic_loss,
+            self.actor_loss,
+            self.alpha_loss,
+            self.alpha,
+            opt(e.map(|e| e.0)),
+            opt(e.map(|e| e.1)),
+            opt(e.map(|e| e.2)),
+            opt(e.map(|e| e.3)),
+        )
+    }
+}
+
+/// Writes the run folder's files.
+#[derive(Debug)]
+pub struct MetricsWriter {
+    dir: PathBuf,
+    metrics: File,
+    timing: File,
+}
+
+fn io(path: &Path) -> impl FnOnce(std::io::Error) -> TrainError + '_ {
+    move |source| TrainError::Io {
+        path: path.to_path_buf(),
+        source,
+    }
+}
+
+impl MetricsWriter {
+    /// Creates (or, with `force`, takes over) the run folder `dir` and writes the CSV headers.
+    /// A folder that already holds any file is refused without `force`; with `force` only
+    /// the [`RUN_FILES`] are replaced.
+    pub fn create(dir: &Path, force: bool) -> Result<Self, TrainError> {
+        if dir.exists() {
+            let mut entries = fs::read_dir(dir).map_err(io(dir))?;
+            if entries.next().is_some() && !force {
+                return Err(TrainError::RunFolderExists {
+                    path: dir.to_path_buf(),
+                });
+            }
+            for f in RUN_FILES {
+                let p = dir.join(f);
+                if p.exists() {
+                    fs::remove_file(&p).map_err(io(&p))?;
+                }
+            }
+        } else {
+            fs::create_dir_all(dir).map_err(io(dir))?;
+        }
+        let open = |name: &str, header: &[&str]| -> Result<File, TrainError> {
+            let p = dir.join(name);
+            let mut f = File::create(&p).map_err(io(&p))?;
+            f.write_all(format!("{}\n", header.join(",")).as_bytes())
+                .map_err(io(&p))?;
+            Ok(f)
+        };
+        Ok(MetricsWriter {
+            dir: dir.to_path_buf(),
+            metrics: open("metrics.csv", METRICS_COLUMNS)?,
+            timing: open("timing.csv", TIMING_COLUMNS)?,
+        })
+    }
+
+    /// The run folder.
+    pub fn dir(&self) -> &Path {
+        &self.dir
+    }
+
+    pub fn write_epoch(&mut self, row: &EpochRow) -> Result<(), TrainError> {
+        let p = self.dir.join("metrics.csv");
+        self.metrics
+            .write_all(row.to_csv().as_bytes())
+            .and_then(|_| self.metrics.flush())
+            .map_err(io(&p))
+    }
+
+    pub fn write_timing(&mut self, row: &TimingRow) -> Result<(), TrainError> {
+        let p = self.dir.join("timing.csv");
+        let line = format!(
+            "{},{},{:.3},{:.1},{:.1}\n",
+            row.epoch, row.env_steps, row.wall_s, row.env_steps_per_s, row.updates_per_s
+        );
+        self.timing
+            .write_all(line.as_bytes())
+            .and_then(|_| self.timing.flush())
+            .map_err(io(&p))
+    }
+
+    pub fn write_summary(&mut self, summary: &Summary) -> Result<(), TrainError> {
+        let p = self.dir.join("summary.json");
+        fs::write(&p, summary.to_json()).map_err(io(&p))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn csv_row_has_one_field_per_column_and_empty_fields_for_missing_values() {
+        let row = EpochRow {
+            epoch: 3,
+            env_steps: 4000,
+            eval_return_mean: -150.5,
+            eval_return_std: 20.25,
+            train_returns: vec![],
+            updates: 3000,
+            critic_loss: 1.0,
+            actor_loss: -2.0,
+            alpha_loss: 0.5,
+            alpha: 0.1,
+            explore: None,
+        };
+        let line = row.to_csv();
+        assert_eq!(line.trim_end().split(',').count(), METRICS_COLUMNS.len());
+        assert!(line.starts_with("3,4000,-150.5,20.25,0,,3000,"));
+        assert!(line.ends_with(",,,,\n"));
+        assert_eq!(
+            &METRICS_COLUMNS[..4],
+            &["epoch", "env_steps", "eval_return_mean", "eval_return_std"]
+        );
+    }
+
+    #[test]
+    fn summary_json_escapes_strings_and_writes_null_for_non_finite() {
+        let s = Summary {
+            env: "a\"b".into(),
+            algo: "oac2".into(),
+            seed: 1,
+            num_envs: 4,
+            epochs: 2,
+            env_steps: 3000,
+            updates: 2000,
+            final_eval_return_mean: f64::NAN,
+            best_eval_return_mean: -200.0,
+            params_sha256: "ab".into(),
+        };
+        let j = s.to_json();
+        assert!(j.contains("\"env\": \"a\\\"b\""));
+        assert!(j.contains("\"final_eval_return_mean\": null"));
+        assert!(j.contains("\"best_eval_return_mean\": -200,"));
+    }
+}
