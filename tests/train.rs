@@ -304,3 +304,47 @@ fn oac2_learns_pendulum_seeds_1_and_2() {
     learns_pendulum(Algo::Oac2, 1);
     learns_pendulum(Algo::Oac2, 2);
 }
+
+#[test]
+fn cli_train_writes_the_run_folder_and_refuses_to_overwrite_it() {
+    let dir = tmp("cli");
+    let args = [
+        "train",
+        "--env",
+        "Pendulum-v1",
+        "--algo",
+        "oac2-trust-region",
+        "--seed",
+        "4",
+        "--total-steps",
+        "300",
+        "--warmup",
+        "200",
+        "--epoch-steps",
+        "100",
+        "--eval-episodes",
+        "1",
+        "--out",
+    ];
+    let run = || {
+        std::process::Command::new(env!("CARGO_BIN_EXE_oac2"))
+            .args(args)
+            .arg(&dir)
+            .output()
+            .unwrap()
+    };
+    let first = run();
+    assert!(first.status.success(), "{first:?}");
+    let metrics = std::fs::read_to_string(dir.join("metrics.csv")).unwrap();
+    assert!(metrics.starts_with("epoch,env_steps,eval_return_mean,eval_return_std,"));
+    assert_eq!(metrics.lines().count(), 2);
+    let summary: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("summary.json")).unwrap()).unwrap();
+    assert_eq!(summary["algo"], "oac2-trust-region");
+    assert_eq!(summary["env_steps"], 300);
+    let second = run();
+    assert_eq!(second.status.code(), Some(1));
+    let stderr = String::from_utf8_lossy(&second.stderr);
+    assert!(stderr.contains("--force"), "{stderr}");
+    std::fs::remove_dir_all(&dir).unwrap();
+}
