@@ -28,6 +28,16 @@ enum Command {
     Explore,
     /// Train SAC, OAC or OAC2 (Algorithm 1) and write a run folder.
     Train(TrainArgs),
+    /// Replay golden trajectories (Gymnasium v5 recordings) and report the worst deviation.
+    #[cfg(feature = "mujoco")]
+    VerifyGolden {
+        /// Golden-format JSON files (e.g. shared/golden/*.json).
+        #[arg(required = true)]
+        files: Vec<std::path::PathBuf>,
+        /// A value passes when |ours − recorded| ≤ tol · max(1, |recorded|).
+        #[arg(long, default_value_t = oac2::env::mujoco::golden::DEFAULT_TOL)]
+        tol: f64,
+    },
 }
 
 /// The exploration rule.
@@ -56,9 +66,12 @@ impl From<AlgoArg> for Algo {
 
 #[derive(clap::Args)]
 struct TrainArgs {
-    /// Environment (e.g. Pendulum-v1).
+    /// Environment (e.g. Pendulum-v1, Hopper-v5).
     #[arg(long)]
     env: String,
+    /// Task option `name=value` (repeatable), e.g. `ctrl_cost_weight=0.1`.
+    #[arg(long = "env-opt", value_name = "NAME=VALUE")]
+    env_opt: Vec<String>,
     /// Exploration rule.
     #[arg(long, value_enum)]
     algo: AlgoArg,
@@ -89,8 +102,10 @@ struct TrainArgs {
 }
 
 fn train(args: TrainArgs) -> Result<(), train::TrainError> {
+    let options = oac2::env::EnvOptions::parse(&args.env_opt)?;
     let config = TrainConfig {
         env: args.env,
+        env_options: options.overrides,
         algo: args.algo.into(),
         seed: args.seed,
         total_steps: args.total_steps,
@@ -143,6 +158,14 @@ fn train(args: TrainArgs) -> Result<(), train::TrainError> {
 
 fn main() -> ExitCode {
     let cli = Cli::parse();
+    #[cfg(feature = "mujoco")]
+    {
+        use mujoco_rs::prelude::{log_config, set_log_config};
+        // MuJoCo's warnings (e.g. an unstable instance, which the env reports and resets) go to
+        // the console only, not to a MUJOCO_LOG.TXT in the working directory.
+        // SAFETY: set before any thread exists or any model is loaded.
+        unsafe { set_log_config(log_config().with_logto_file(false)) };
+    }
     let result = match cli.command {
         Command::Explore => {
             let stdin = std::io::stdin().lock();
@@ -156,6 +179,8 @@ fn main() -> ExitCode {
             };
         }
         Command::Train(args) => train(args),
+        #[cfg(feature = "mujoco")]
+        Command::VerifyGolden { files, tol } => return verify_golden(&files, tol),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,
@@ -168,5 +193,53 @@ fn main() -> ExitCode {
             }
             ExitCode::FAILURE
         }
+    }
+}
+
+#[cfg(feature = "mujoco")]
+fn verify_golden(files: &[std::path::PathBuf], tol: f64) -> ExitCode {
+    use oac2::env::mujoco::golden;
+    let mut ok = true;
+    for f in files {
+        match golden::verify_file(f) {
+            Ok(r) => {
+                let pass = r.passed(tol);
+                ok &= pass;
+                let worst = if r.worst_abs == 0.0 {
+                    "bit-exact".to_string()
+                } else {
+                    format!(
+                        "worst abs {:.3e} at {}; worst rel {:.3e} at {}",
+                        r.worst_abs, r.worst_abs_at, r.worst_rel, r.worst_rel_at
+                    )
+                };
+                println!(
+                    "{} {}: {} ({} episodes, {} steps, {} values) {worst}; flags {}",
+                    if pass { "PASS" } else { "FAIL" },
+                    f.display(),
+                    r.env_id,
+                    r.episodes,
+                    r.steps,
+                    r.values,
+                    if r.mismatches.is_empty() {
+                        "all match"
+                    } else {
+                        "MISMATCH"
+                    },
+                );
+                for m in &r.mismatches {
+                    println!("    {m}");
+                }
+            }
+            Err(e) => {
+                ok = false;
+                println!("FAIL {}: {e}", f.display());
+            }
+        }
+    }
+    if ok {
+        ExitCode::SUCCESS
+    } else {
+        ExitCode::FAILURE
     }
 }

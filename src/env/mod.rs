@@ -14,6 +14,9 @@ pub mod pendulum;
 use crate::rng::Purpose;
 use thiserror::Error;
 
+#[cfg(feature = "mujoco")]
+pub mod mujoco;
+
 /// What one call of [`VecEnv::step`] reports, one entry (or row) per instance.
 #[derive(Clone, Debug, Default, PartialEq)]
 pub struct StepOut {
@@ -71,6 +74,12 @@ pub enum EnvError {
         value: String,
         expected: &'static str,
     },
+    #[error("environment `{env}` has no option `{option}`; its options: {known}")]
+    UnknownOption {
+        env: String,
+        option: String,
+        known: String,
+    },
     #[error("environment backend failed: {0}")]
     Backend(String),
 }
@@ -94,19 +103,82 @@ pub trait VecEnv: Send {
     fn step(&mut self, actions: &[f64], out: &mut StepOut) -> Result<(), EnvError>;
 }
 
-/// Environment names [`make`] knows.
-pub const KNOWN_ENVS: &[&str] = &["Pendulum-v1"];
+/// How [`make`] builds an environment: the reset-noise stream purpose and task options by
+/// name (Gymnasium keyword arguments such as `ctrl_cost_weight`, plus `frame_skip`,
+/// `max_episode_steps` and `xml_file` for a user MJCF model).
+#[derive(Clone, Debug, PartialEq)]
+pub struct EnvOptions {
+    /// Purpose of the per-instance reset streams: [`Purpose::EnvReset`] for training,
+    /// [`Purpose::EvalEnvReset`] for evaluation.
+    pub purpose: Purpose,
+    /// `(name, value)` pairs applied in order.
+    pub overrides: Vec<(String, String)>,
+}
 
-/// `num_envs` instances of the task `name`, drawing resets from `purpose` streams
-/// ([`Purpose::EnvReset`] for training, [`Purpose::EvalEnvReset`] for evaluation).
-pub fn make(name: &str, num_envs: usize, purpose: Purpose) -> Result<Box<dyn VecEnv>, EnvError> {
-    match name {
-        "Pendulum-v1" => Ok(Box::new(pendulum::Pendulum::new(num_envs, purpose)?)),
-        _ => Err(EnvError::UnknownEnv {
-            name: name.to_string(),
-            known: KNOWN_ENVS.join(", "),
-        }),
+impl Default for EnvOptions {
+    fn default() -> Self {
+        EnvOptions {
+            purpose: Purpose::EnvReset,
+            overrides: Vec::new(),
+        }
     }
+}
+
+impl EnvOptions {
+    /// Parses `name=value` strings (e.g. from `--env-opt`).
+    pub fn parse(pairs: &[String]) -> Result<Self, EnvError> {
+        let mut o = EnvOptions::default();
+        for p in pairs {
+            let (k, v) = p.split_once('=').ok_or_else(|| EnvError::InvalidOption {
+                field: "env option",
+                value: p.clone(),
+                expected: "name=value",
+            })?;
+            o.overrides
+                .push((k.trim().to_string(), v.trim().to_string()));
+        }
+        Ok(o)
+    }
+}
+
+/// Environment ids [`make`] knows.
+pub fn known_envs() -> Vec<&'static str> {
+    #[allow(unused_mut)]
+    let mut ids = vec!["Pendulum-v1"];
+    #[cfg(feature = "mujoco")]
+    ids.extend(mujoco::TASK_IDS);
+    ids
+}
+
+/// Builds `num_envs` instances of environment `name` (e.g. `"Hopper-v5"`, `"Pendulum-v1"`).
+pub fn make(
+    name: &str,
+    num_envs: usize,
+    options: &EnvOptions,
+) -> Result<Box<dyn VecEnv>, EnvError> {
+    #[cfg(feature = "mujoco")]
+    if mujoco::TASK_IDS.contains(&name) {
+        let config = mujoco::MujocoConfig::from_options(name, &options.overrides)?;
+        let env = mujoco::BatchEnv::new(config, num_envs)?.with_purpose(options.purpose);
+        return Ok(Box::new(env));
+    }
+    if name == "Pendulum-v1" {
+        if let Some((field, _)) = options.overrides.first() {
+            return Err(EnvError::InvalidOption {
+                field: "env option",
+                value: field.clone(),
+                expected: "no options for Pendulum-v1",
+            });
+        }
+        return Ok(Box::new(pendulum::Pendulum::new(
+            num_envs,
+            options.purpose,
+        )?));
+    }
+    Err(EnvError::UnknownEnv {
+        name: name.to_string(),
+        known: known_envs().join(", "),
+    })
 }
 
 /// Checks an action buffer: right length, every entry finite.

@@ -25,7 +25,7 @@ use crate::agent::explore::{Algo, ExploreConfig, ExploreTotals, Explorer};
 use crate::agent::policy::scale_action;
 use crate::agent::replay::{Batch, DEFAULT_CAPACITY, Replay, ReplayError};
 use crate::agent::sac::{AgentError, Sac, SacConfig};
-use crate::env::{self, EnvError, StepOut, VecEnv};
+use crate::env::{self, EnvError, EnvOptions, StepOut, VecEnv};
 use crate::rng::{self, Purpose};
 use metrics::{EpochRow, MetricsWriter, Summary, TimingRow};
 use rand_chacha::ChaCha8Rng;
@@ -39,8 +39,10 @@ use thiserror::Error;
 /// environment.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct TrainConfig {
-    /// Task name, e.g. `Pendulum-v1`.
+    /// Task name, e.g. `Pendulum-v1`, `Hopper-v5`.
     pub env: String,
+    /// Task options `(name, value)` passed to [`env::make`] (e.g. `ctrl_cost_weight`).
+    pub env_options: Vec<(String, String)>,
     /// Exploration rule.
     pub algo: Algo,
     /// The run's seed (keys every random stream).
@@ -67,6 +69,7 @@ impl Default for TrainConfig {
     fn default() -> Self {
         TrainConfig {
             env: "Pendulum-v1".into(),
+            env_options: Vec::new(),
             algo: Algo::Sac,
             seed: 0,
             total_steps: 1_000_000,
@@ -201,8 +204,20 @@ pub fn run(
     progress: &mut dyn FnMut(&Progress) -> ControlFlow<()>,
 ) -> Result<Summary, TrainError> {
     config.validate()?;
-    let train_env = env::make(&config.env, config.num_envs, Purpose::EnvReset)?;
-    let eval_env = env::make(&config.env, config.eval_episodes, Purpose::EvalEnvReset)?;
+    let env_options = |purpose| EnvOptions {
+        purpose,
+        overrides: config.env_options.clone(),
+    };
+    let train_env = env::make(
+        &config.env,
+        config.num_envs,
+        &env_options(Purpose::EnvReset),
+    )?;
+    let eval_env = env::make(
+        &config.env,
+        config.eval_episodes,
+        &env_options(Purpose::EvalEnvReset),
+    )?;
     run_with_envs(config, train_env, eval_env, out, options, progress)
 }
 
