@@ -158,10 +158,17 @@ impl Explorer {
     }
 
     /// Runs the policy on `obs` (`N × obs_dim`): fills `mean` (μ_T), `log_std` (clamped) and
-    /// `std`, all `N × d`.
-    fn policy_heads(&mut self, sac: &Sac, obs: &[f64]) -> usize {
+    /// `std`, all `N × d`. Fails if `obs` is not a whole number of rows.
+    fn policy_heads(&mut self, sac: &Sac, obs: &[f64]) -> Result<usize, AgentError> {
         let (o, d) = (sac.obs_dim(), sac.act_dim());
         let n = obs.len() / o;
+        if obs.len() != n * o {
+            return Err(AgentError::BatchShape {
+                field: "obs (a multiple of obs_dim)",
+                got: obs.len(),
+                expected: (n + 1) * o,
+            });
+        }
         self.obs32.clear();
         self.obs32.extend(obs.iter().map(|&x| x as f32));
         let out = sac
@@ -178,7 +185,7 @@ impl Explorer {
                 self.std[i * d + j] = ls.exp();
             }
         }
-        n
+        Ok(n)
     }
 
     /// Exploration actions for `N` states: writes normalised actions `tanh u` (`N × d`) into
@@ -193,8 +200,8 @@ impl Explorer {
         totals: &mut ExploreTotals,
     ) -> Result<(), AgentError> {
         let d = sac.act_dim();
-        let n = self.policy_heads(sac, obs);
-        if rngs.len() != n || actions.len() != n * d || obs.len() != n * sac.obs_dim() {
+        let n = self.policy_heads(sac, obs)?;
+        if rngs.len() != n || actions.len() != n * d {
             return Err(AgentError::BatchShape {
                 field: "exploration states (obs rows, rngs, actions)",
                 got: rngs.len(),
@@ -262,7 +269,7 @@ impl Explorer {
         obs: &[f64],
         actions: &mut [f64],
     ) -> Result<(), AgentError> {
-        let n = self.policy_heads(sac, obs);
+        let n = self.policy_heads(sac, obs)?;
         if actions.len() != n * sac.act_dim() {
             return Err(AgentError::BatchShape {
                 field: "actions",
@@ -369,6 +376,29 @@ mod tests {
             assert!(lambda >= 0.0 && omega >= 0.0);
             assert!(kl <= 23.53 * (1.0 + 1e-9), "{algo:?}: {kl}");
         }
+    }
+
+    #[test]
+    fn wrong_buffer_lengths_are_errors_not_panics() {
+        let sac = agent();
+        let mut ex = Explorer::new(Algo::Oac2, ExploreConfig::default());
+        let mut totals = ExploreTotals::default();
+        let mut actions = [0.0; 2];
+        // 4 numbers are not a whole number of 3-wide observations.
+        assert!(matches!(
+            ex.act(&sac, &[0.0; 4], &mut rngs(1), &mut actions, &mut totals),
+            Err(AgentError::BatchShape { .. })
+        ));
+        // One observation but two rngs.
+        assert!(matches!(
+            ex.act(&sac, &[0.0; 3], &mut rngs(2), &mut actions, &mut totals),
+            Err(AgentError::BatchShape { .. })
+        ));
+        assert!(
+            ex.act_deterministic(&sac, &[0.0; 3], &mut [0.0; 3])
+                .is_err()
+        );
+        assert_eq!(totals, ExploreTotals::default());
     }
 
     #[test]
