@@ -67,6 +67,15 @@ fn adam_rejects_mismatched_or_non_finite_gradients() {
     ));
     assert_eq!(adam.steps(), 0);
     assert_eq!(p, [0.0; 3]);
+    // A long gradient (vectorised check) with an infinity inside a full chunk.
+    let mut long = Adam::<f32>::new(AdamConfig::default(), &[20]);
+    let mut q = [0.0f32; 20];
+    let mut g = [0.5f32; 20];
+    g[13] = f32::INFINITY;
+    assert!(matches!(
+        long.step(&mut [&mut q[..]], &[&g[..]]),
+        Err(NnError::NonFinite { index: 13, .. })
+    ));
 }
 
 fn f32_mlp(sizes: &[usize], seed: u64) -> Mlp<f32> {
@@ -146,6 +155,24 @@ fn results_are_bit_identical_with_1_2_and_8_threads() {
 }
 
 #[test]
+fn f64_observations_give_the_same_results_as_their_f32_cast() {
+    // The env hands out f64 observations; the networks are f32.
+    let q = f32_mlp(&[5, 8, 1], 3);
+    let obs64 = Mat::from_fn(4, 3, |i, j| ((i * 3 + j) as f64 * 0.7).sin());
+    let obs32 = Mat::from_fn(4, 3, |i, j| obs64[(i, j)] as f32);
+    let u = Mat::from_fn(4, 2, |i, j| (i as f64 - j as f64) * 0.3);
+    let mut ev = QubEvaluator::new();
+    let (mut a, mut b) = (QubOutput::default(), QubOutput::default());
+    ev.evaluate(&q, &q, obs64.as_ref(), u.as_ref(), 1.0, true, &mut a)
+        .unwrap();
+    ev.evaluate(&q, &q, obs32.as_ref(), u.as_ref(), 1.0, true, &mut b)
+        .unwrap();
+    assert_eq!(a, b);
+    let pol = f32_mlp(&[3, 8, 4], 4);
+    assert_eq!(pol.forward(obs64.as_ref()), pol.forward(obs32.as_ref()));
+}
+
+#[test]
 fn mlp_and_adam_round_trip_through_serde() {
     let net = f32_mlp(&[3, 4, 2], 9);
     let json = serde_json::to_string(&net).unwrap();
@@ -166,6 +193,10 @@ fn mlp_and_adam_round_trip_through_serde() {
             "critic1.layer1.bias"
         ]
     );
+    // A corrupt checkpoint (bias of the wrong length) is an error, not a broken network.
+    let bad = json.replacen("\"bias\":[", "\"bias\":[0.5,", 1);
+    assert_ne!(bad, json);
+    assert!(serde_json::from_str::<Mlp<f32>>(&bad).is_err());
     let named = net.named_params("critic1");
     assert_eq!(named[0].1, vec![4, 3]);
     assert_eq!(named[3].1, vec![2]);
@@ -242,6 +273,18 @@ fn bad_inputs_are_typed_errors() {
         Err(NnError::Shape { .. })
     ));
     let mut l = SacLosses::<f32>::new();
+    // An empty batch is not an error: zero loss, zero gradients.
+    let empty = l
+        .critic(
+            &q,
+            &q,
+            Mat::<f32>::zeros(0, 3).as_ref(),
+            Mat::<f32>::zeros(0, 2).as_ref(),
+            &[],
+        )
+        .unwrap();
+    assert_eq!(empty.loss, 0.0);
+    assert!(empty.q1.iter().flatten().all(|&g| g == 0.0));
     assert!(matches!(
         l.critic(&q, &q, obs.as_ref(), f32_mat(2, 3, 2).as_ref(), &[0.0; 2]),
         Err(NnError::Shape { .. })
