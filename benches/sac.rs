@@ -6,7 +6,8 @@
 //! of 256×256×256 (for the update: the update's time expressed in GEMM-equivalents, and the
 //! goal of the issue: ≥ 450 updates/s at HalfCheetah dims, ≥ 350 at Ant dims).
 //!
-//! `cargo bench --bench sac -- --warm-up-time 1 --measurement-time 3`
+//! `cargo bench --bench sac -- --warm-up-time 1 --measurement-time 3`; set
+//! `OAC2_BENCH_DIMS=ant` (comma-separated names) to measure only some of the shapes.
 
 use criterion::{Criterion, criterion_group, criterion_main};
 use oac2::agent::explore::{Algo, ExploreConfig, ExploreTotals, Explorer};
@@ -83,7 +84,13 @@ fn bench(c: &mut Criterion) {
         gemm * 1e6,
         2.0 * 256f64.powi(3) / gemm / 1e9
     );
+    let only = std::env::var("OAC2_BENCH_DIMS").ok();
     for (name, o, d, goal) in DIMS {
+        if let Some(only) = &only
+            && !only.split(',').any(|n| n.trim() == name)
+        {
+            continue;
+        }
         let (mut sac, batch) = setup(o, d);
         let mut noise = rng::stream(0, Purpose::UpdateNoise, 0);
         c.bench_function(&format!("sac_update/{name}_{o}_{d}"), |b| {
