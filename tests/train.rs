@@ -116,12 +116,14 @@ fn different_seeds_give_different_runs() {
     assert_eq!(hash(&a.1).len(), 64);
 }
 
-/// Pendulum whose `at`-th step returns a NaN reward for instance `instance`.
+/// Pendulum whose `at`-th step returns a NaN reward (or, with `obs`, an infinite observation
+/// component 2) for instance `instance`.
 struct Poisoned {
     inner: Pendulum,
     steps: u64,
     at: u64,
     instance: usize,
+    obs: bool,
 }
 
 impl VecEnv for Poisoned {
@@ -147,14 +149,19 @@ impl VecEnv for Poisoned {
         self.inner.step(actions, out)?;
         self.steps += 1;
         if self.steps == self.at {
-            out.reward[self.instance] = f64::NAN;
+            if self.obs {
+                let o = self.inner.obs_dim();
+                out.obs[self.instance * o + 2] = f64::INFINITY;
+            } else {
+                out.reward[self.instance] = f64::NAN;
+            }
         }
         Ok(())
     }
 }
 
 #[test]
-fn non_finite_reward_stops_the_run_naming_env_step_and_field_and_keeps_written_rows() {
+fn non_finite_reward_or_observation_stops_the_run_naming_env_step_and_field() {
     let config = TrainConfig {
         total_steps: 200 + 4 * 100,
         warmup: 100,
@@ -167,6 +174,7 @@ fn non_finite_reward_stops_the_run_naming_env_step_and_field_and_keeps_written_r
         steps: 0,
         at: 130,
         instance: 1,
+        obs: false,
     });
     let eval_env = Box::new(Pendulum::new(2, Purpose::EvalEnvReset).unwrap());
     let dir = tmp("poisoned");
@@ -197,6 +205,44 @@ fn non_finite_reward_stops_the_run_naming_env_step_and_field_and_keeps_written_r
     assert_eq!(lines.len(), 2, "{metrics}");
     assert!(lines[1].starts_with("1,200,"));
     assert!(!dir.join("summary.json").exists());
+    std::fs::remove_dir_all(&dir).unwrap();
+
+    // The same for an observation, during the warm-up (nothing but the headers written).
+    let train_env = Box::new(Poisoned {
+        inner: Pendulum::new(2, Purpose::EnvReset).unwrap(),
+        steps: 0,
+        at: 7,
+        instance: 0,
+        obs: true,
+    });
+    let eval_env = Box::new(Pendulum::new(2, Purpose::EvalEnvReset).unwrap());
+    let err = train::run_with_envs(
+        &config,
+        train_env,
+        eval_env,
+        &dir,
+        RunOptions::default(),
+        &mut keep_going,
+    )
+    .unwrap_err();
+    match &err {
+        TrainError::NonFinite {
+            env_index,
+            step,
+            field,
+            component,
+            value,
+        } => {
+            assert_eq!(
+                (*env_index, *step, *field, *component),
+                (0, 7, "observation", 2)
+            );
+            assert_eq!(*value, f64::INFINITY);
+        }
+        other => panic!("unexpected error {other:?}"),
+    }
+    let metrics = std::fs::read_to_string(dir.join("metrics.csv")).unwrap();
+    assert_eq!(metrics.lines().count(), 1, "{metrics}");
     std::fs::remove_dir_all(&dir).unwrap();
 }
 
