@@ -8,6 +8,7 @@
 
 #![forbid(unsafe_op_in_unsafe_fn)]
 
+pub mod agent;
 pub mod autodiff;
 pub mod env;
 pub mod explore;

@@ -9,6 +9,8 @@
 //! already the first observation of the next episode. Bootstrap through truncation, never
 //! through termination.
 
+pub mod pendulum;
+
 use crate::rng::Purpose;
 use thiserror::Error;
 
@@ -142,13 +144,13 @@ impl EnvOptions {
 /// Environment ids [`make`] knows.
 pub fn known_envs() -> Vec<&'static str> {
     #[allow(unused_mut)]
-    let mut ids = Vec::new();
+    let mut ids = vec!["Pendulum-v1"];
     #[cfg(feature = "mujoco")]
     ids.extend(mujoco::TASK_IDS);
     ids
 }
 
-/// Builds `num_envs` instances of environment `name` (e.g. `"Hopper-v5"`).
+/// Builds `num_envs` instances of environment `name` (e.g. `"Hopper-v5"`, `"Pendulum-v1"`).
 pub fn make(
     name: &str,
     num_envs: usize,
@@ -160,7 +162,19 @@ pub fn make(
         let env = mujoco::BatchEnv::new(config, num_envs)?.with_purpose(options.purpose);
         return Ok(Box::new(env));
     }
-    let _ = (num_envs, options);
+    if name == "Pendulum-v1" {
+        if let Some((field, _)) = options.overrides.first() {
+            return Err(EnvError::InvalidOption {
+                field: "env option",
+                value: field.clone(),
+                expected: "no options for Pendulum-v1",
+            });
+        }
+        return Ok(Box::new(pendulum::Pendulum::new(
+            num_envs,
+            options.purpose,
+        )?));
+    }
     Err(EnvError::UnknownEnv {
         name: name.to_string(),
         known: known_envs().join(", "),
