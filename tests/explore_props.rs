@@ -628,3 +628,76 @@ fn zero_gradient_and_hessian_gives_least_kl_policy() {
         assert_eq!(sol.stats.objective, 0.0);
     }
 }
+
+/// Regression (CI fuzz run, 2026-12-12): a whitened Hessian in the subnormal range beside a
+/// huge δ made the λ = 0 branch return an answer whose KL was 5.7× δ. An `Ok` must be feasible;
+/// at such scales an `OutOfPrecision` error is the honest answer.
+#[test]
+fn issue_2_extreme_scales_never_return_an_infeasible_ok() {
+    let hess = [
+        -1.9572592303436222e185,
+        4.6569831781352157e-299,
+        -3.3927437133449625e-106,
+        4.6569831781352157e-299,
+        -3.720660692170244e-103,
+        -3.7206620809969885e-103,
+        -3.3927437133449625e-106,
+        -3.7206620809969885e-103,
+        -3.720662081126931e-103,
+    ];
+    let p = Problem {
+        mean: &[
+            8.72907859661559e107,
+            6.188449109033685e-214,
+            -3.627645528972064e-103,
+        ],
+        std: &[
+            3.7206620809969885e-103,
+            3.6470845349616477e-103,
+            3.7206620809969885e-103,
+        ],
+        grad: &[
+            -3.7206705969166686e-103,
+            4.998377729639804e-58,
+            3.68779549389238e-270,
+        ],
+        hess: Some(&hess),
+        delta: 6.140343010441917e289,
+        min_entropy: 4.9979747254803055e-57,
+    };
+    match solve(&p, Method::Oac2(Oac2Mode::TrustRegion)) {
+        Ok(sol) => assert!(
+            sol.stats.kl <= p.delta * (1.0 + 1e-9),
+            "KL {} > δ {}",
+            sol.stats.kl,
+            p.delta
+        ),
+        Err(e) => assert!(
+            matches!(e, ExploreError::OutOfPrecision { .. }),
+            "unexpected error {e}"
+        ),
+    }
+}
+
+/// Regression (fuzzing, 2026-12-12): with σ = 5e-324 the factor `L = S L̂` rounds to another
+/// covariance (recomputed KL 0.15 against δ = 3e-74). Subnormal σ is refused by name.
+#[test]
+fn issue_2_subnormal_std_is_refused() {
+    let p = Problem {
+        mean: &[0.0, 0.0],
+        std: &[5e-324, 1.0],
+        grad: &[1.0, 1.0],
+        hess: None,
+        delta: 0.1,
+        min_entropy: -6.0,
+    };
+    for method in [Method::Oac, Method::Oac2(Oac2Mode::TrustRegion)] {
+        match solve(&p, method) {
+            Err(ExploreError::SubnormalStd { index, value }) => {
+                assert_eq!(index, 0);
+                assert_eq!(value, 5e-324);
+            }
+            other => panic!("{method:?}: expected SubnormalStd, got {other:?}"),
+        }
+    }
+}

@@ -60,6 +60,13 @@ pub enum ExploreError {
     /// A standard deviation `≤ 0`.
     #[error("std[{index}] = {value} is not positive")]
     NonPositiveStd { index: usize, value: f64 },
+    /// A standard deviation below the smallest normal `f64` (≈ 2.2e-308): `Σ_E = S Σ̂ S` would
+    /// round to a different covariance, so no faithful answer exists (found by fuzzing).
+    #[error(
+        "std[{index}] = {value:e} is subnormal; expected at least {min:e} (the smallest normal f64)",
+        min = f64::MIN_POSITIVE
+    )]
+    SubnormalStd { index: usize, value: f64 },
     /// An input of the wrong length (`expected` from the length of `mean`, times `d` for `hess`).
     #[error("{field} has length {got}, expected {expected}")]
     WrongLength {
@@ -100,6 +107,18 @@ pub enum ExploreError {
     /// The inputs are finite but their products overflow `f64` (e.g. `σ_i·h_i`).
     #[error("numerical overflow computing {quantity}")]
     Overflow { quantity: &'static str },
+    /// The inputs span more orders of magnitude than `f64` resolves (e.g. a whitened Hessian
+    /// in the subnormal range beside a huge `δ`): the computed answer misses a constraint, so
+    /// none is returned.
+    #[error(
+        "the answer's {quantity} = {value:e} misses its bound {bound:e}: the problem's scales \
+         (σ, h, H, δ) are beyond what f64 resolves; rescale them"
+    )]
+    OutOfPrecision {
+        quantity: &'static str,
+        value: f64,
+        bound: f64,
+    },
     /// The symmetric eigendecomposition did not converge.
     #[error("the symmetric eigendecomposition of the whitened Hessian did not converge")]
     EigenNoConvergence,

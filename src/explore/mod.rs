@@ -290,6 +290,12 @@ fn validate(p: &Problem<'_>, method: Method) -> Result<usize, ExploreError> {
             value: p.std[index],
         });
     }
+    if let Some(index) = p.std.iter().position(|&s| s < f64::MIN_POSITIVE) {
+        return Err(ExploreError::SubnormalStd {
+            index,
+            value: p.std[index],
+        });
+    }
     check_finite(Field::Grad, p.grad)?;
     check_finite(Field::Delta, &[p.delta])?;
     if p.delta <= 0.0 {
@@ -333,6 +339,9 @@ pub fn solve(problem: &Problem<'_>, method: Method) -> Result<Solution, ExploreE
         stats,
     })
 }
+
+/// Relative slack allowed on the KL and entropy bounds of a returned answer (rounding).
+pub const FEASIBILITY_TOL: f64 = 1e-9;
 
 /// Solves one state into `mean_out` (length `d`) and `factor_out` (row-major `d×d`,
 /// `Σ_E = L Lᵀ`), using `ws` as scratch: no allocation once `ws` has seen dimension `d`.
@@ -445,6 +454,26 @@ pub fn solve_into(
         return Err(ExploreError::Overflow {
             quantity: "the exploration policy",
         });
+    }
+    // Last guard (found by fuzzing): at extreme scales rounding can push the answer past a
+    // bound; an `Ok` is always feasible.
+    let kl_bound = problem.delta * (1.0 + FEASIBILITY_TOL);
+    if stats.kl > kl_bound {
+        return Err(ExploreError::OutOfPrecision {
+            quantity: "KL",
+            value: stats.kl,
+            bound: problem.delta,
+        });
+    }
+    if stats.method_used == MethodUsed::Oac2 {
+        let slack = FEASIBILITY_TOL * (1.0 + problem.min_entropy.abs() + target_entropy.abs());
+        if stats.entropy < problem.min_entropy - slack {
+            return Err(ExploreError::OutOfPrecision {
+                quantity: "entropy",
+                value: stats.entropy,
+                bound: problem.min_entropy,
+            });
+        }
     }
     Ok(stats)
 }
