@@ -12,6 +12,7 @@ pub mod agent;
 pub mod autodiff;
 pub mod env;
 pub mod explore;
+pub mod export;
 pub mod nn;
 pub mod rng;
 pub mod train;

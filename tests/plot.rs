@@ -381,3 +381,176 @@ fn svg_output_follows_the_extension() {
         PlotError::NoRuns
     ));
 }
+
+#[test]
+fn run_identity_from_summary_json_then_config_toml() {
+    let dir = tempfile::tempdir().unwrap();
+    let rows = [(1.0, 1.0)];
+    // The folder name would say Ant-v5/sac: the run's own files win.
+    let run = write_run(dir.path(), "Ant-v5_sac_s9", &rows, None, None);
+    fs::write(
+        run.join("config.toml"),
+        "env = \"Hopper-v5\"\nalgo = \"oac\"\nseed = 2\n\n[sac]\ngamma = 0.99\n",
+    )
+    .unwrap();
+    let r = load_run(&run).unwrap();
+    assert_eq!(r.meta.source, MetaSource::ConfigToml);
+    assert_eq!(
+        (r.meta.env.as_str(), r.meta.algo.as_str(), r.meta.seed),
+        ("Hopper-v5", "oac", Some(2))
+    );
+    // summary.json (as `oac2 train` writes it, extra keys and all) comes before config.toml.
+    fs::write(
+        run.join("summary.json"),
+        "{\n  \"env\": \"Walker2d-v5\",\n  \"algo\": \"oac2\",\n  \"seed\": 5,\n  \"epochs\": 3,\n  \
+         \"final_eval_return_mean\": null,\n  \"params_sha256\": \"ab\"\n}\n",
+    )
+    .unwrap();
+    let r = load_run(&run).unwrap();
+    assert_eq!(r.meta.source, MetaSource::SummaryJson);
+    assert_eq!(
+        (r.meta.env.as_str(), r.meta.algo.as_str(), r.meta.seed),
+        ("Walker2d-v5", "oac2", Some(5))
+    );
+    // A config.toml without env/algo falls back to the folder name; broken TOML is an error.
+    let other = write_run(dir.path(), "Ant-v5_sac_s1", &rows, None, None);
+    fs::write(other.join("config.toml"), "[sac]\ngamma = 0.99\n").unwrap();
+    let r = load_run(&other).unwrap();
+    assert_eq!(r.meta.source, MetaSource::FolderName);
+    assert_eq!(r.meta.seed, Some(1));
+    fs::write(other.join("config.toml"), "env = \n").unwrap();
+    assert!(matches!(
+        load_run(&other).unwrap_err(),
+        PlotError::ConfigToml { path, .. } if path == other.join("config.toml")
+    ));
+    fs::write(other.join("summary.json"), "{\"env\": \"x\"}").unwrap();
+    assert!(matches!(
+        load_run(&other).unwrap_err(),
+        PlotError::SummaryJson { path, .. } if path == other.join("summary.json")
+    ));
+}
+
+#[test]
+fn missing_and_empty_runs_are_named() {
+    let dir = tempfile::tempdir().unwrap();
+    let missing = dir.path().join("Hopper-v5_sac_s0");
+    assert!(matches!(
+        load_run(&missing).unwrap_err(),
+        PlotError::RunNotFound { path } if path == missing
+    ));
+    fs::create_dir_all(&missing).unwrap();
+    let err = load_run(&missing).unwrap_err();
+    assert!(
+        matches!(&err, PlotError::NoMetrics { path } if path == &missing),
+        "{err:?}"
+    );
+    assert!(err.to_string().contains("metrics.csv"), "{err}");
+    fs::write(missing.join("metrics.csv"), "").unwrap();
+    assert!(matches!(
+        load_run(&missing).unwrap_err(),
+        PlotError::NoRows { .. }
+    ));
+}
+
+/// Runs the `oac2` binary: (success, stdout, stderr).
+fn oac2(args: &[&std::ffi::OsStr]) -> (bool, String, String) {
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_oac2"))
+        .args(args)
+        .output()
+        .unwrap();
+    (
+        out.status.success(),
+        String::from_utf8_lossy(&out.stdout).into_owned(),
+        String::from_utf8_lossy(&out.stderr).into_owned(),
+    )
+}
+
+/// Synthetic runs labelled only by their summary.json (folder names `run0`, `run1`, …).
+fn runs_with_summaries(root: &Path) -> Vec<PathBuf> {
+    let runs = synthetic_runs(root);
+    runs.iter()
+        .enumerate()
+        .map(|(k, r)| {
+            let name = r.file_name().unwrap().to_str().unwrap().to_string();
+            let meta = oac2::train::plot::parse_run_name(&name).unwrap();
+            let dest = root.join(format!("run{k}"));
+            fs::rename(r, &dest).unwrap();
+            fs::write(
+                dest.join("summary.json"),
+                format!(
+                    "{{\"env\": \"{}\", \"algo\": \"{}\", \"seed\": {}}}",
+                    meta.env,
+                    meta.algo,
+                    meta.seed.unwrap()
+                ),
+            )
+            .unwrap();
+            dest
+        })
+        .collect()
+}
+
+#[test]
+fn cli_plot_writes_png_and_svg_and_prints_the_concave_table() {
+    let dir = tempfile::tempdir().unwrap();
+    let runs = runs_with_summaries(dir.path());
+    let png = dir.path().join("curves.png");
+    let mut args: Vec<&std::ffi::OsStr> = vec!["plot".as_ref()];
+    args.extend(runs.iter().map(|r| r.as_os_str()));
+    let mut png_args = args.clone();
+    png_args.extend(["-o".as_ref(), png.as_os_str()]);
+    png_args.extend(["--width", "640", "--height", "480"].map(std::ffi::OsStr::new));
+    let (ok, stdout, stderr) = oac2(&png_args);
+    assert!(ok, "{stderr}");
+    let bytes = fs::read(&png).unwrap();
+    assert_eq!(&bytes[..8], b"\x89PNG\r\n\x1a\n", "PNG signature");
+    let (w, h, _, _) = decode_png(&png);
+    assert_eq!((w, h), (640, 480));
+    // One line per curve, then the table (both algorithms: 0.15 + 0.001·e, e < 50 → 17.45 %).
+    assert!(stdout.contains("Hopper-v5 sac: 3 seeds"), "{stdout}");
+    assert!(stdout.contains("Hopper-v5 oac2: 3 seeds"), "{stdout}");
+    let table: Vec<&str> = stdout.lines().filter(|l| l.contains("17.45 %")).collect();
+    assert_eq!(table.len(), 2, "{stdout}");
+
+    let svg = dir.path().join("curves.svg");
+    let mut svg_args = args.clone();
+    svg_args.extend(["-o".as_ref(), svg.as_os_str()]);
+    let (ok, _, stderr) = oac2(&svg_args);
+    assert!(ok, "{stderr}");
+    let text = fs::read_to_string(&svg).unwrap();
+    assert!(text.starts_with("<svg"));
+    for label in ["sac (3 seeds)", "oac2 (3 seeds)", "evaluation return"] {
+        assert!(text.contains(label), "svg lacks `{label}`");
+    }
+}
+
+#[test]
+fn cli_plot_fails_clearly_on_a_missing_or_empty_run() {
+    let dir = tempfile::tempdir().unwrap();
+    let runs = synthetic_runs(dir.path());
+    let out = dir.path().join("curves.png");
+    let missing = dir.path().join("Hopper-v5_oac_s0");
+    let (ok, _, stderr) = oac2(&[
+        "plot".as_ref(),
+        runs[0].as_os_str(),
+        missing.as_os_str(),
+        "-o".as_ref(),
+        out.as_os_str(),
+    ]);
+    assert!(!ok);
+    assert!(
+        stderr.contains("does not exist") && stderr.contains("Hopper-v5_oac_s0"),
+        "{stderr}"
+    );
+    fs::create_dir_all(&missing).unwrap();
+    fs::write(missing.join("metrics.csv"), format!("{HEADER}\n")).unwrap();
+    let (ok, _, stderr) = oac2(&[
+        "plot".as_ref(),
+        missing.as_os_str(),
+        "-o".as_ref(),
+        out.as_os_str(),
+    ]);
+    assert!(!ok);
+    assert!(stderr.contains("no data rows"), "{stderr}");
+    assert!(!out.exists(), "no image on error");
+}

@@ -28,6 +28,12 @@ enum Command {
     Explore,
     /// Train SAC, OAC or OAC2 (Algorithm 1) and write a run folder.
     Train(TrainArgs),
+    /// Learning curves (evaluation return vs environment steps) of run folders, mean ± std
+    /// across seeds per algorithm (like the paper's Figure 5); prints the concave-fraction
+    /// table (like its Table 1).
+    Plot(PlotArgs),
+    /// Export a run's policy network (hierarchical names, PyTorch shapes, metadata).
+    Export(ExportArgs),
     /// Replay golden trajectories (Gymnasium v5 recordings) and report the worst deviation.
     #[cfg(feature = "mujoco")]
     VerifyGolden {
@@ -99,6 +105,96 @@ struct TrainArgs {
     /// Replace the run files if the folder already holds files.
     #[arg(long)]
     force: bool,
+}
+
+#[derive(clap::Args)]
+struct PlotArgs {
+    /// Run folders (`oac2 train --out`); runs of one env and algorithm are seeds of a curve.
+    #[arg(required = true, value_name = "RUN")]
+    runs: Vec<PathBuf>,
+    /// Output image: `.png` or `.svg`.
+    #[arg(short, long, value_name = "FILE")]
+    out: PathBuf,
+    /// Image width (pixels for PNG).
+    #[arg(long, default_value_t = oac2::train::plot::PlotOptions::default().width)]
+    width: u32,
+    /// Image height (pixels for PNG).
+    #[arg(long, default_value_t = oac2::train::plot::PlotOptions::default().height)]
+    height: u32,
+    /// Title above the panels.
+    #[arg(long)]
+    title: Option<String>,
+}
+
+fn plot(args: PlotArgs) -> Result<(), oac2::train::plot::PlotError> {
+    use oac2::train::plot::{PlotOptions, plot_runs};
+    let opts = PlotOptions {
+        width: args.width,
+        height: args.height,
+        title: args.title,
+        ..PlotOptions::default()
+    };
+    let report = plot_runs(&args.runs, &args.out, &opts)?;
+    for c in &report.curves {
+        let last = c.mean.len() - 1;
+        println!(
+            "{} {}: {} seed{}, env steps {:.0}–{:.0}, final eval return {:.1} ± {:.1}",
+            c.env,
+            c.algo,
+            c.seeds,
+            if c.seeds == 1 { "" } else { "s" },
+            c.steps[0],
+            c.steps[last],
+            c.mean[last],
+            c.std[last]
+        );
+    }
+    if report.concave_table.is_empty() {
+        println!("concave fraction: no run has a `concave_fraction` column with values");
+    } else {
+        print!("\n{}", report.concave_table);
+    }
+    println!("wrote {}", report.out.display());
+    Ok(())
+}
+
+/// The export file formats.
+#[derive(Clone, Copy, ValueEnum)]
+enum ExportFormat {
+    /// Hugging Face safetensors (f32 tensors + string metadata).
+    Safetensors,
+}
+
+#[derive(clap::Args)]
+struct ExportArgs {
+    /// The run folder.
+    #[arg(value_name = "RUN")]
+    run: PathBuf,
+    /// File format.
+    #[arg(long, value_enum, default_value = "safetensors")]
+    format: ExportFormat,
+    /// Output file (default: RUN/policy.safetensors).
+    #[arg(short, long, value_name = "FILE")]
+    out: Option<PathBuf>,
+    /// Replace the output file if it exists.
+    #[arg(long)]
+    force: bool,
+}
+
+fn export(args: ExportArgs) -> Result<(), oac2::export::ExportError> {
+    let ExportFormat::Safetensors = args.format;
+    let out = args
+        .out
+        .unwrap_or_else(|| args.run.join(oac2::export::DEFAULT_FILE_NAME));
+    let info = oac2::export::export_run(&args.run, &out, args.force)?;
+    println!(
+        "wrote {} ({} tensors, {} parameters, {} bytes)",
+        out.display(),
+        info.tensors,
+        info.parameters,
+        info.bytes
+    );
+    Ok(())
 }
 
 fn train(args: TrainArgs) -> Result<(), train::TrainError> {
@@ -179,14 +275,21 @@ fn main() -> ExitCode {
             };
         }
         Command::Train(args) => train(args),
+        Command::Plot(args) => return report_error(plot(args)),
+        Command::Export(args) => return report_error(export(args)),
         #[cfg(feature = "mujoco")]
         Command::VerifyGolden { files, tol } => return verify_golden(&files, tol),
     };
+    report_error(result)
+}
+
+/// Prints an error with its cause chain; the exit code.
+fn report_error<E: std::error::Error>(result: Result<(), E>) -> ExitCode {
     match result {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
             eprintln!("error: {e}");
-            let mut source = std::error::Error::source(&e);
+            let mut source = e.source();
             while let Some(s) = source {
                 eprintln!("  caused by: {s}");
                 source = s.source();

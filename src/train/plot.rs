@@ -3,10 +3,14 @@
 //!
 //! Each run folder holds `metrics.csv` (one row per epoch; the columns used are `env_steps`,
 //! `eval_return_mean` and, when present, `concave_fraction`; others are ignored). Which
-//! environment, algorithm and seed a run belongs to is read from:
-//! 1. `run.json` in the folder, `{"env": "Hopper-v5", "algo": "oac2", "seed": 0}` (`seed`
-//!    optional), if present (to become the run's `config.toml`/`summary.json` once those exist);
-//! 2. otherwise the folder name, `ENV_ALGO_sSEED` or `ENV_ALGO` (split at the last one or two
+//! environment, algorithm and seed a run belongs to is read from the first of these that the
+//! folder has:
+//! 1. `run.json`, `{"env": "Hopper-v5", "algo": "oac2", "seed": 0}` (`seed` optional): a label
+//!    written by hand, which overrides what the run recorded;
+//! 2. `summary.json`, written by `oac2 train` at the end of a run (keys `env`, `algo`, `seed`);
+//! 3. `config.toml`, the run's resolved configuration (top-level keys `env`, `algo`, `seed`),
+//!    there from the start, so a run still in progress is labelled too;
+//! 4. the folder name, `ENV_ALGO_sSEED` or `ENV_ALGO` (split at the last one or two
 //!    underscores: `Hopper-v5_oac2_s3` → env `Hopper-v5`, algo `oac2`, seed 3).
 //!
 //! Runs are grouped by (env, algo). Each seed's curve is linearly interpolated onto a common
@@ -57,6 +61,13 @@ impl Default for PlotOptions {
 pub enum PlotError {
     #[error("no runs given to plot")]
     NoRuns,
+    #[error("run folder {} does not exist (or is not a folder)", path.display())]
+    RunNotFound { path: PathBuf },
+    #[error(
+        "{}: no metrics.csv here; is it a run folder? (`oac2 train` writes it after the first epoch)",
+        path.display()
+    )]
+    NoMetrics { path: PathBuf },
     #[error("could not read {}", path.display())]
     Io {
         path: PathBuf,
@@ -79,7 +90,7 @@ pub enum PlotError {
         column: String,
         value: String,
     },
-    #[error("{}: no data rows", path.display())]
+    #[error("{}: no data rows yet (the run has not finished an epoch)", path.display())]
     NoRows { path: PathBuf },
     #[error(
         "{}: line {line}: env_steps {value} does not increase (previous {previous})",
@@ -97,8 +108,21 @@ pub enum PlotError {
         #[source]
         source: serde_json::Error,
     },
+    #[error("{}: invalid summary.json", path.display())]
+    SummaryJson {
+        path: PathBuf,
+        #[source]
+        source: serde_json::Error,
+    },
+    #[error("{}: invalid TOML", path.display())]
+    ConfigToml {
+        path: PathBuf,
+        #[source]
+        source: toml::de::Error,
+    },
     #[error(
-        "{}: no run.json, and the folder name is not `ENV_ALGO` or `ENV_ALGO_sSEED`",
+        "{}: no run.json, summary.json or config.toml naming env and algo, and the folder name \
+         is not `ENV_ALGO` or `ENV_ALGO_sSEED`",
         path.display()
     )]
     UnknownRunName { path: PathBuf },
@@ -123,6 +147,8 @@ pub enum PlotError {
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum MetaSource {
     RunJson,
+    SummaryJson,
+    ConfigToml,
     FolderName,
 }
 
@@ -181,6 +207,7 @@ pub struct PlotReport {
     pub concave_table: String,
 }
 
+/// The keys read from `run.json` and `summary.json` (others are ignored).
 #[derive(Deserialize)]
 struct RunJson {
     env: String,
@@ -223,12 +250,22 @@ pub fn plot_runs(
 
 /// Reads `dir/metrics.csv` and the run's identity (see the module docs).
 pub fn load_run(dir: &Path) -> Result<RunData, PlotError> {
+    if !dir.is_dir() {
+        return Err(PlotError::RunNotFound {
+            path: dir.to_path_buf(),
+        });
+    }
     let meta = run_meta(dir)?;
     let path = dir.join("metrics.csv");
-    let text = fs::read_to_string(&path).map_err(|source| PlotError::Io {
-        path: path.clone(),
-        source,
-    })?;
+    let text = match fs::read_to_string(&path) {
+        Ok(t) => t,
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => {
+            return Err(PlotError::NoMetrics {
+                path: dir.to_path_buf(),
+            });
+        }
+        Err(source) => return Err(PlotError::Io { path, source }),
+    };
     let (env_steps, eval_return_mean, concave_fraction) = parse_metrics(&text, &path)?;
     Ok(RunData {
         dir: dir.to_path_buf(),
@@ -239,26 +276,48 @@ pub fn load_run(dir: &Path) -> Result<RunData, PlotError> {
     })
 }
 
+/// `Some(text)` of `dir/name`, `None` if the file does not exist.
+fn read_optional(dir: &Path, name: &str) -> Result<Option<(PathBuf, String)>, PlotError> {
+    let path = dir.join(name);
+    match fs::read_to_string(&path) {
+        Ok(text) => Ok(Some((path, text))),
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => Ok(None),
+        Err(source) => Err(PlotError::Io { path, source }),
+    }
+}
+
 fn run_meta(dir: &Path) -> Result<RunMeta, PlotError> {
-    let json_path = dir.join("run.json");
-    match fs::read_to_string(&json_path) {
-        Ok(text) => {
-            let j: RunJson = serde_json::from_str(&text).map_err(|source| PlotError::RunJson {
-                path: json_path.clone(),
-                source,
-            })?;
+    let from_json = |j: RunJson, source| RunMeta {
+        env: j.env,
+        algo: j.algo,
+        seed: j.seed,
+        source,
+    };
+    if let Some((path, text)) = read_optional(dir, "run.json")? {
+        let j =
+            serde_json::from_str(&text).map_err(|source| PlotError::RunJson { path, source })?;
+        return Ok(from_json(j, MetaSource::RunJson));
+    }
+    if let Some((path, text)) = read_optional(dir, "summary.json")? {
+        let j = serde_json::from_str(&text)
+            .map_err(|source| PlotError::SummaryJson { path, source })?;
+        return Ok(from_json(j, MetaSource::SummaryJson));
+    }
+    if let Some((path, text)) = read_optional(dir, "config.toml")? {
+        let table: toml::Table = text
+            .parse()
+            .map_err(|source| PlotError::ConfigToml { path, source })?;
+        let string = |key| table.get(key).and_then(|v| v.as_str()).map(str::to_string);
+        if let (Some(env), Some(algo)) = (string("env"), string("algo")) {
+            let seed = table
+                .get("seed")
+                .and_then(|v| v.as_integer())
+                .and_then(|s| u64::try_from(s).ok());
             return Ok(RunMeta {
-                env: j.env,
-                algo: j.algo,
-                seed: j.seed,
-                source: MetaSource::RunJson,
-            });
-        }
-        Err(e) if e.kind() == std::io::ErrorKind::NotFound => {}
-        Err(source) => {
-            return Err(PlotError::Io {
-                path: json_path,
-                source,
+                env,
+                algo,
+                seed,
+                source: MetaSource::ConfigToml,
             });
         }
     }
@@ -308,10 +367,10 @@ fn parse_metrics(text: &str, path: &Path) -> Result<Parsed, PlotError> {
         .filter(|(_, l)| !l.trim().is_empty());
     let header: Vec<&str> = match lines.next() {
         Some((_, h)) => h.split(',').map(str::trim).collect(),
+        // An empty file: a run that was started and stopped before its first epoch.
         None => {
-            return Err(PlotError::MissingColumn {
+            return Err(PlotError::NoRows {
                 path: path.to_path_buf(),
-                column: "env_steps",
             });
         }
     };
