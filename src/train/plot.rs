@@ -201,7 +201,9 @@ pub struct ConcaveRow {
 #[derive(Clone, Debug)]
 pub struct PlotReport {
     pub out: PathBuf,
+    /// By environment, then SAC, OAC, OAC2, then other algorithms by name.
     pub curves: Vec<Curve>,
+    /// In the order of `curves`.
     pub concave: Vec<ConcaveRow>,
     /// The concave table as aligned text (empty when no run has the column).
     pub concave_table: String,
@@ -237,8 +239,15 @@ pub fn plot_runs(
         .iter()
         .map(|r| load_run(r))
         .collect::<Result<Vec<_>, _>>()?;
-    let curves = aggregate(&data, opts.grid_points)?;
-    let concave = concave_table(&data);
+    let mut curves = aggregate(&data, opts.grid_points)?;
+    let mut concave = concave_table(&data);
+    // Report in the paper's order per environment: SAC, OAC, OAC2, then others by name.
+    curves.sort_by(|a, b| {
+        (&a.env, algo_rank(&a.algo), &a.algo).cmp(&(&b.env, algo_rank(&b.algo), &b.algo))
+    });
+    concave.sort_by(|a, b| {
+        (&a.env, algo_rank(&a.algo), &a.algo).cmp(&(&b.env, algo_rank(&b.algo), &b.algo))
+    });
     draw(&curves, out, format, opts)?;
     Ok(PlotReport {
         out: out.to_path_buf(),
@@ -684,6 +693,27 @@ fn format_steps(x: f64) -> String {
     format!("{s}{suffix}")
 }
 
+/// The points of the polyline `(xs, ys)` where it bends (and both ends): between two
+/// samples the interpolated mean is a straight line, and a thick line drawn through many
+/// collinear points rasterises with visible kinks. `dx`, `dy` are the axis spans (slopes are
+/// compared in axis-relative units).
+fn corners(xs: &[f64], ys: &[f64], dx: f64, dy: f64) -> Vec<(f64, f64)> {
+    let mut out: Vec<(f64, f64)> = Vec::with_capacity(xs.len());
+    for i in 0..xs.len() {
+        if i > 0 && i + 1 < xs.len() {
+            let (px, py) = out[out.len() - 1];
+            let (ax, ay) = ((xs[i] - px) / dx, (ys[i] - py) / dy);
+            let (bx, by) = ((xs[i + 1] - xs[i]) / dx, (ys[i + 1] - ys[i]) / dy);
+            let cross = ax * by - ay * bx;
+            if cross.abs() <= 1e-9 * (ax.hypot(ay) * bx.hypot(by)).max(f64::MIN_POSITIVE) {
+                continue;
+            }
+        }
+        out.push((xs[i], ys[i]));
+    }
+    out
+}
+
 fn draw_on<DB: DrawingBackend>(
     root: DrawingArea<DB, Shift>,
     curves: &[Curve],
@@ -717,7 +747,11 @@ fn draw_on<DB: DrawingBackend>(
                 y1 = y1.max(m + s);
             }
         }
-        x0 = x0.min(0.0);
+        // Start the axis at 0 (as the paper's figures) unless the first evaluation comes late
+        // in the run (short runs, long warm-up), which would leave much of the panel empty.
+        if x0 <= 0.2 * x1 {
+            x0 = x0.min(0.0);
+        }
         if x1 <= x0 {
             x1 = x0 + 1.0;
         }
@@ -739,7 +773,7 @@ fn draw_on<DB: DrawingBackend>(
             .y_label_formatter(&|y| format!("{y:.0}"))
             .label_style((FONT, 16))
             .axis_desc_style((FONT, 18))
-            .light_line_style(RGBColor(235, 235, 235))
+            .light_line_style(RGBColor(243, 243, 243))
             .bold_line_style(RGBColor(210, 210, 210))
             .draw()
             .map_err(e)?;
@@ -769,7 +803,7 @@ fn draw_on<DB: DrawingBackend>(
             );
             chart
                 .draw_series(LineSeries::new(
-                    c.steps.iter().copied().zip(c.mean.iter().copied()),
+                    corners(&c.steps, &c.mean, x1 - x0, y1 - y0),
                     color.stroke_width(3),
                 ))
                 .map_err(e)?
