@@ -316,3 +316,40 @@ fn python_numpy_forward_pass_gives_our_deterministic_action() {
         - ours.iter().fold(f64::INFINITY, |m, &x| m.min(x));
     assert!(spread > 0.05, "actions barely vary: spread {spread}");
 }
+
+#[test]
+fn cli_export_reports_a_run_without_a_saved_policy() {
+    let dir = tempfile::tempdir().unwrap();
+    let run = dir.path().join("run");
+    let oac2 = |args: &[&std::ffi::OsStr]| {
+        let out = Command::new(env!("CARGO_BIN_EXE_oac2"))
+            .args(args)
+            .output()
+            .unwrap();
+        (
+            out.status.code(),
+            String::from_utf8_lossy(&out.stderr).into_owned(),
+        )
+    };
+    let (code, stderr) = oac2(&["export".as_ref(), run.as_os_str()]);
+    assert_eq!(code, Some(1));
+    assert!(stderr.contains("does not exist"), "{stderr}");
+    fs::create_dir_all(&run).unwrap();
+    let (code, stderr) = oac2(&[
+        "export".as_ref(),
+        run.as_os_str(),
+        "--format".as_ref(),
+        "safetensors".as_ref(),
+    ]);
+    assert_eq!(code, Some(1));
+    assert!(stderr.contains("no saved policy"), "{stderr}");
+    assert!(!run.join(DEFAULT_FILE_NAME).exists());
+    // An unknown format is a usage error (exit 2).
+    let (code, _) = oac2(&[
+        "export".as_ref(),
+        run.as_os_str(),
+        "--format".as_ref(),
+        "onnx".as_ref(),
+    ]);
+    assert_eq!(code, Some(2));
+}
