@@ -108,6 +108,9 @@ pub enum ExportError {
     Encode(#[source] SafeTensorError),
     #[error(transparent)]
     Env(#[from] EnvError),
+    /// Reading the run's saved configuration or policy failed.
+    #[error(transparent)]
+    Train(#[from] crate::train::TrainError),
 }
 
 /// Exports the policy of run folder `run` to `out` (see the module docs); refuses to replace
