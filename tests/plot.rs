@@ -380,6 +380,11 @@ fn svg_output_follows_the_extension() {
         plot_runs(&[], &out, &PlotOptions::default()).unwrap_err(),
         PlotError::NoRuns
     ));
+    let nowhere = dir.path().join("no/such/folder/curves.png");
+    assert!(matches!(
+        plot_runs(&runs, &nowhere, &PlotOptions::default()).unwrap_err(),
+        PlotError::NoOutputFolder { path } if path == nowhere
+    ));
 }
 
 #[test]

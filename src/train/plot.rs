@@ -139,6 +139,8 @@ pub enum PlotError {
     ImageTooSmall { width: u32, height: u32 },
     #[error("{}: unsupported output format `{extension}` (use .png or .svg)", path.display())]
     UnsupportedFormat { path: PathBuf, extension: String },
+    #[error("{}: the output folder does not exist", path.display())]
+    NoOutputFolder { path: PathBuf },
     #[error("{}: drawing failed: {message}", path.display())]
     Draw { path: PathBuf, message: String },
 }
@@ -235,6 +237,14 @@ pub fn plot_runs(
         });
     }
     let format = OutputFormat::of(out)?;
+    if let Some(parent) = out.parent()
+        && !parent.as_os_str().is_empty()
+        && !parent.is_dir()
+    {
+        return Err(PlotError::NoOutputFolder {
+            path: out.to_path_buf(),
+        });
+    }
     let data = runs
         .iter()
         .map(|r| load_run(r))
