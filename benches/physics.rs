@@ -1,34 +1,49 @@
 //! Physics throughput of `BatchEnv` against raw MuJoCo.
 //!
-//! Baseline (measured in the same run): a single-thread loop of raw `mj_step` on one instance
-//! of the same model. Measured: `BatchEnv::step` on N ∈ {1, 16, 64, 256} instances with uniform
-//! random actions (episodes end and auto-reset as in training), on rayon's global pool.
-//! Both are counted in physics steps (`mj_step` calls = env steps × frame_skip) per second; the
-//! table at the end prints the ratio. Goal on 2 cores: ≥ 1.9× at N ≥ 64. The last column,
-//! physics steps per CPU-second of the process relative to the raw loop's, is the parallel
-//! efficiency (1.0 = no overhead); unlike the wall-clock ratio, it stays meaningful when other
-//! processes compete for the cores.
+//! Unit: one physics step = one `mj_step` call (an env step is `frame_skip` of them), as in
+//! the issue's peer table. Measured: `BatchEnv::step` on N ∈ {1, 16, 64, 256} instances with
+//! fresh uniform random actions every env step (episodes end and auto-reset as in training's
+//! warm-up phase), on rayon's global pool.
+//!
+//! Two baselines, both a single-thread loop of raw `mj_step` on one instance of the same
+//! model, measured in the same run:
+//! - `raw_episodes` (the unit of the ratio): fresh uniform random controls every `frame_skip`
+//!   steps, and whenever Gymnasium's health check would end the episode (or at 1000 control
+//!   steps) `mj_resetData` + the v5 reset noise + `mj_forward`, so the mix of free flight,
+//!   contacts and resets is the one `BatchEnv` sees (the table shows both mean episode
+//!   lengths). The cost of an `mj_step` depends on that mix (contacts), so this is the fair
+//!   unit.
+//! - `raw_continuous`: one instance never terminated (put back to `qpos0` every 1000 control
+//!   steps, 16 cycled controls): it spends most steps fallen and in contact, so its steps are
+//!   dearer; kept for comparison with earlier figures.
+//!
+//! The last column, physics steps per CPU-second of the process relative to `raw_episodes`'s,
+//! is the parallel efficiency (1.0 = no overhead); unlike the wall-clock ratio, it stays
+//! meaningful when other processes compete for the cores.
 //!
 //! `cargo bench --bench physics` (defaults: 1 s warm-up, 3 s measurement per case; criterion's
 //! `--warm-up-time` / `--measurement-time` override them).
 
 use criterion::{BenchmarkId, Criterion, Throughput};
-use oac2::env::mujoco::{BatchEnv, MujocoConfig};
+use mujoco_rs::prelude::{MjData, MjModel};
+use oac2::env::mujoco::{BatchEnv, MujocoConfig, TaskConfig};
 use oac2::env::{StepOut, VecEnv};
-use oac2::rng::{Purpose, stream, uniform};
+use oac2::rng::{Purpose, standard_normal, stream, uniform};
+use rand_chacha::ChaCha8Rng;
 use std::hint::black_box;
 use std::sync::Mutex;
 use std::time::{Duration, Instant};
 
-/// Every timed call: (task, case, physics steps, elapsed, CPU ticks of the process).
-type Record = (String, String, u64, Duration, u64);
+/// Every timed call: (task, case, physics steps, elapsed, CPU ticks of the process, env
+/// steps, episode ends).
+type Record = (String, String, u64, Duration, u64, u64, u64);
 static RECORDS: Mutex<Vec<Record>> = Mutex::new(Vec::new());
 
-fn record(task: &str, case: &str, steps: u64, t: Duration, cpu: u64) {
+fn record(task: &str, case: &str, steps: u64, t: Duration, cpu: u64, env_steps: u64, ends: u64) {
     RECORDS
         .lock()
         .unwrap()
-        .push((task.into(), case.into(), steps, t, cpu));
+        .push((task.into(), case.into(), steps, t, cpu, env_steps, ends));
 }
 
 /// User + system CPU time of the whole process (all threads), in clock ticks, from
@@ -50,22 +65,116 @@ fn cpu_ticks() -> u64 {
 
 const SIZES: [usize; 4] = [1, 16, 64, 256];
 
+/// Gymnasium v5's health check of the task (the part that ends episodes under random
+/// actions) and its reset noise `(scale, normal qvel)`, read from the task's options.
+struct Episodes {
+    healthy: Box<dyn Fn(&[f64], &[f64]) -> bool>,
+    noise: (f64, bool),
+}
+
+fn episodes(task: &TaskConfig) -> Episodes {
+    match task.clone() {
+        TaskConfig::Hopper(c) => Episodes {
+            healthy: Box::new(move |q, v| {
+                let (s, z, a) = (
+                    c.healthy_state_range,
+                    c.healthy_z_range,
+                    c.healthy_angle_range,
+                );
+                q[2..].iter().chain(v).all(|&x| s.0 < x && x < s.1)
+                    && z.0 < q[1]
+                    && q[1] < z.1
+                    && a.0 < q[2]
+                    && q[2] < a.1
+            }),
+            noise: (c.reset_noise_scale, false),
+        },
+        TaskConfig::Ant(c) => Episodes {
+            healthy: Box::new(move |q, v| {
+                let z = c.healthy_z_range;
+                q.iter().chain(v).all(|x| x.is_finite()) && z.0 <= q[2] && q[2] <= z.1
+            }),
+            noise: (c.reset_noise_scale, true),
+        },
+        _ => unimplemented!("the physics benchmark covers Hopper-v5 and Ant-v5"),
+    }
+}
+
+/// Gymnasium's reset: `mj_resetData`, `qpos0 + U(-s, s)`, `qvel = U(-s, s)` or `s·N(0, 1)`,
+/// `mj_forward`.
+fn raw_reset(
+    d: &mut MjData<&MjModel>,
+    qpos0: &[f64],
+    (s, normal): (f64, bool),
+    rng: &mut ChaCha8Rng,
+) {
+    d.reset();
+    for (q, q0) in d.qpos_mut().iter_mut().zip(qpos0) {
+        *q = q0 + uniform(rng, -s, s);
+    }
+    for v in d.qvel_mut() {
+        *v = if normal {
+            s * standard_normal(rng)
+        } else {
+            uniform(rng, -s, s)
+        };
+    }
+    d.forward();
+}
+
 fn bench_task(c: &mut Criterion, id: &str) {
     let config = MujocoConfig::new(id).unwrap();
     let mut group = c.benchmark_group(format!("physics/{id}"));
-
-    // Baseline: raw mj_step, one thread, one instance, driven by the same kind of random
-    // control (a new draw every frame_skip steps) and put back to its initial state every
-    // 1000 control steps, so the mix of contact states is like the batch's.
     let model = config.load_model().unwrap();
-    let mut data = model.make_data();
     let fs = config.frame_skip;
     let nu = model.ffi().nu as usize;
+    let max_steps = config.max_episode_steps;
+    group.throughput(Throughput::Elements(1));
+
+    // Baseline (the unit): raw mj_step on one instance, fresh random controls every
+    // frame_skip steps, episodes ended and reset as Gymnasium's health check would.
+    let ep = episodes(&config.task);
+    let qpos0 = model.qpos0().to_vec();
+    let mut data = model.make_data();
+    let mut rng = stream(2, Purpose::Testing, 0);
+    raw_reset(&mut data, &qpos0, ep.noise, &mut rng);
+    let (mut t_raw, mut elapsed) = (0usize, 0u32);
+    group.bench_function("raw_episodes", |b| {
+        b.iter_custom(|iters| {
+            let (t, c0, t0) = (Instant::now(), cpu_ticks(), t_raw);
+            let mut ends = 0;
+            for _ in 0..iters {
+                if t_raw.is_multiple_of(fs) {
+                    if t_raw > 0 {
+                        elapsed += 1;
+                        if elapsed >= max_steps || !(ep.healthy)(data.qpos(), data.qvel()) {
+                            raw_reset(&mut data, &qpos0, ep.noise, &mut rng);
+                            elapsed = 0;
+                            ends += 1;
+                        }
+                    }
+                    for u in data.ctrl_mut() {
+                        *u = uniform(&mut rng, -1.0, 1.0);
+                    }
+                }
+                data.step();
+                t_raw += 1;
+            }
+            black_box(data.qpos()[0]);
+            let e = t.elapsed();
+            let env_steps = (t_raw / fs - t0 / fs) as u64;
+            record(id, "raw", iters, e, cpu_ticks() - c0, env_steps, ends);
+            e
+        })
+    });
+
+    // The earlier baseline: one instance never terminated, back to qpos0 every 1000 control
+    // steps, 16 cycled controls.
+    let mut data = model.make_data();
     let mut rng = stream(1, Purpose::Testing, 0);
     let controls: Vec<f64> = (0..16 * nu).map(|_| uniform(&mut rng, -1.0, 1.0)).collect();
     let mut t_raw = 0usize;
-    group.throughput(Throughput::Elements(1));
-    group.bench_function("raw_mj_step", |b| {
+    group.bench_function("raw_continuous", |b| {
         b.iter_custom(|iters| {
             let (t, c0) = (Instant::now(), cpu_ticks());
             for _ in 0..iters {
@@ -83,7 +192,7 @@ fn bench_task(c: &mut Criterion, id: &str) {
             }
             black_box(data.qpos()[0]);
             let e = t.elapsed();
-            record(id, "raw", iters, e, cpu_ticks() - c0);
+            record(id, "raw_continuous", iters, e, cpu_ticks() - c0, 0, 0);
             e
         })
     });
@@ -95,28 +204,39 @@ fn bench_task(c: &mut Criterion, id: &str) {
         let mut obs = vec![0.0; n * od];
         env.reset(0, &mut obs).unwrap();
         let mut out = StepOut::new(n, od, env.term_names().len());
-        // 16 pre-drawn action batches, cycled: the agent's work is not timed.
+        // Fresh uniform actions every step, drawn outside the timed calls (the agent's work
+        // is not timed).
         let mut rng = stream(0, Purpose::Testing, n as u64);
-        let actions: Vec<Vec<f64>> = (0..16)
-            .map(|_| (0..n * ad).map(|_| uniform(&mut rng, -1.0, 1.0)).collect())
-            .collect();
-        let mut k = 0;
+        let mut actions = vec![0.0; n * ad];
         group.throughput(Throughput::Elements(n as u64 * fs));
         group.bench_function(BenchmarkId::new("batch_env", n), |b| {
             b.iter_custom(|iters| {
-                let (t, c0) = (Instant::now(), cpu_ticks());
+                let c0 = cpu_ticks();
+                let mut e = Duration::ZERO;
+                let mut ends = 0;
                 for _ in 0..iters {
-                    env.step(&actions[k % 16], &mut out).unwrap();
-                    k += 1;
+                    for a in actions.iter_mut() {
+                        *a = uniform(&mut rng, -1.0, 1.0);
+                    }
+                    let t = Instant::now();
+                    env.step(&actions, &mut out).unwrap();
+                    e += t.elapsed();
+                    ends += out
+                        .terminated
+                        .iter()
+                        .zip(&out.truncated)
+                        .filter(|&(&a, &b)| a || b)
+                        .count() as u64;
                 }
                 black_box(&out.obs);
-                let e = t.elapsed();
                 record(
                     id,
                     &format!("N={n}"),
                     iters * n as u64 * fs,
                     e,
                     cpu_ticks() - c0,
+                    iters * n as u64,
+                    ends,
                 );
                 e
             })
@@ -145,6 +265,15 @@ fn per_cpu(records: &[Record], task: &str, case: &str) -> f64 {
     steps as f64 / ticks as f64
 }
 
+/// Env steps per episode end over all calls of one case.
+fn mean_episode(records: &[Record], task: &str, case: &str) -> f64 {
+    let (steps, ends) = records
+        .iter()
+        .filter(|r| r.0 == task && r.1 == case)
+        .fold((0u64, 0u64), |(s, e), r| (s + r.5, e + r.6));
+    steps as f64 / ends as f64
+}
+
 fn main() {
     let mut c = Criterion::default()
         .sample_size(10)
@@ -158,15 +287,34 @@ fn main() {
 
     let records = RECORDS.lock().unwrap();
     println!(
-        "\nphysics steps/s (median over criterion's samples), rayon threads = {}",
+        "\nphysics steps/s (mj_step calls; median over criterion's samples), rayon threads = {}",
         rayon::current_num_threads()
     );
     println!(
-        "| task | raw mj_step (1 thread) | N | BatchEnv | ratio | work per CPU-second vs raw |"
+        "unit: raw_episodes = raw mj_step, 1 thread, 1 instance, random controls, Gymnasium's \
+         terminations and resets; raw_continuous = the same instance never terminated"
     );
-    println!("|---|---|---|---|---|---|");
+    for id in ["Hopper-v5", "Ant-v5"] {
+        let (raw, cont) = (
+            median_rate(&records, id, "raw"),
+            median_rate(&records, id, "raw_continuous"),
+        );
+        if raw.is_finite() {
+            println!(
+                "{id}: raw_episodes {raw:.0} steps/s (mean episode {:.0} env steps), \
+                 raw_continuous {cont:.0} steps/s",
+                mean_episode(&records, id, "raw")
+            );
+        }
+    }
+    println!(
+        "| task | N | BatchEnv | ratio vs raw_episodes | ratio vs raw_continuous | \
+         mean episode | work per CPU-second vs raw_episodes |"
+    );
+    println!("|---|---|---|---|---|---|---|");
     for id in ["Hopper-v5", "Ant-v5"] {
         let raw = median_rate(&records, id, "raw");
+        let cont = median_rate(&records, id, "raw_continuous");
         let raw_cpu = per_cpu(&records, id, "raw");
         for n in SIZES {
             let case = format!("N={n}");
@@ -174,8 +322,10 @@ fn main() {
             if r.is_finite() {
                 let eff = per_cpu(&records, id, &case) / raw_cpu;
                 println!(
-                    "| {id} | {raw:.0} | {n} | {r:.0} | {:.2}× | {eff:.2} |",
-                    r / raw
+                    "| {id} | {n} | {r:.0} | {:.2}× | {:.2}× | {:.0} | {eff:.2} |",
+                    r / raw,
+                    r / cont,
+                    mean_episode(&records, id, &case)
                 );
             }
         }

@@ -64,26 +64,45 @@ fn thread_count_determinism_64_hoppers_1000_steps() {
 
 #[test]
 fn an_instance_is_the_same_bits_in_any_batch_size() {
-    // 130 instances are stepped in blocks of 3, 5 instances in blocks of 1.
-    let (big, small) = (130, 5);
-    let mut a = env("Ant-v5", big, &[]);
-    let mut b = env("Ant-v5", small, &[]);
-    let od = a.obs_dim();
-    let (mut oa, mut ob) = (vec![0.0; big * od], vec![0.0; small * od]);
-    a.reset(11, &mut oa).unwrap();
-    b.reset(11, &mut ob).unwrap();
-    assert_eq!(&oa[..small * od], &ob[..]);
-    let (mut sa, mut sb) = (
-        StepOut::new(big, od, a.term_names().len()),
-        StepOut::new(small, od, b.term_names().len()),
-    );
-    for t in 0..60 {
-        let act = actions(t, big * 8, 1.0);
-        a.step(&act, &mut sa).unwrap();
-        b.step(&act[..small * 8], &mut sb).unwrap();
-        assert_eq!(&sa.obs[..small * od], &sb.obs[..], "step {t}");
-        assert_eq!(&sa.reward[..small], &sb.reward[..]);
+    // 130 instances are stepped in blocks of 3, 5 instances in blocks of 1, a single instance
+    // on the calling thread.
+    let sizes = [130, 5, 1];
+    let mut envs: Vec<BatchEnv> = sizes.iter().map(|&n| env("Ant-v5", n, &[])).collect();
+    let od = envs[0].obs_dim();
+    let nt = envs[0].term_names().len();
+    let mut outs: Vec<StepOut> = sizes.iter().map(|&n| StepOut::new(n, od, nt)).collect();
+    let mut first: Vec<Vec<f64>> = Vec::new();
+    for (e, &n) in envs.iter_mut().zip(&sizes) {
+        let mut o = vec![0.0; n * od];
+        e.reset(11, &mut o).unwrap();
+        first.push(o);
     }
+    for (o, &n) in first.iter().zip(&sizes) {
+        assert_eq!(&first[0][..n * od], &o[..]);
+    }
+    let mut ends = 0;
+    for t in 0..60 {
+        let act = actions(t, sizes[0] * 8, 1.0);
+        for ((e, out), &n) in envs.iter_mut().zip(outs.iter_mut()).zip(&sizes) {
+            e.step(&act[..n * 8], out).unwrap();
+        }
+        let (a, rest) = outs.split_first().unwrap();
+        for (b, &n) in rest.iter().zip(&sizes[1..]) {
+            assert_eq!(&a.obs[..n * od], &b.obs[..], "step {t}, N = {n}");
+            assert_eq!(
+                &a.final_obs[..n * od],
+                &b.final_obs[..],
+                "step {t}, N = {n}"
+            );
+            assert_eq!(&a.terms[..n * nt], &b.terms[..], "step {t}, N = {n}");
+            assert_eq!(&a.reward[..n], &b.reward[..], "step {t}, N = {n}");
+            assert_eq!(&a.terminated[..n], &b.terminated[..], "step {t}, N = {n}");
+            assert_eq!(&a.truncated[..n], &b.truncated[..], "step {t}, N = {n}");
+        }
+        ends += a.terminated[..5].iter().filter(|&&d| d).count();
+    }
+    // The comparison covers auto-resets, not only the first episode.
+    assert!(ends > 0, "no episode of the first five instances ended");
 }
 
 #[test]

@@ -66,6 +66,39 @@ fn a_perturbed_observation_and_a_flipped_flag_are_reported() {
     assert_eq!(r.mismatches.len(), 1, "{:?}", r.mismatches);
 }
 
+#[test]
+fn a_perturbed_or_unknown_reset_info_term_is_reported_at_the_reset() {
+    let path = fixtures()
+        .into_iter()
+        .find(|p| p.ends_with("Ant-v5.json"))
+        .unwrap();
+    let mut v: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(path).unwrap()).unwrap();
+    let info = &mut v["episodes"][1]["reset_info"];
+    let d = info["distance_from_origin"].as_f64().unwrap();
+    info["distance_from_origin"] = serde_json::json!(d + 1e-6);
+    let r = verify_str(&v.to_string()).unwrap();
+    assert!(!r.passed(DEFAULT_TOL));
+    assert!(
+        r.worst_abs > 0.9e-6 && r.worst_abs < 1.1e-6,
+        "{}",
+        r.worst_abs
+    );
+    let at = &r.worst_abs_at;
+    assert_eq!(
+        (at.episode, at.step, at.what.as_str()),
+        (1, None, "distance_from_origin")
+    );
+
+    let info = v["episodes"][1]["reset_info"].as_object_mut().unwrap();
+    info.insert("distance_from_origin".into(), serde_json::json!(d));
+    info.insert("z_position".into(), serde_json::json!(0.0));
+    let r = verify_str(&v.to_string()).unwrap();
+    assert!(r.worst_scaled <= DEFAULT_TOL, "{}", r.worst_scaled);
+    assert_eq!(r.mismatches.len(), 1, "{:?}", r.mismatches);
+    assert!(r.mismatches[0].contains("z_position"), "{:?}", r.mismatches);
+}
+
 #[cfg(feature = "cli")]
 #[test]
 fn verify_golden_command_passes_on_all_fixtures_and_fails_on_a_bad_tolerance() {

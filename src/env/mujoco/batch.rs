@@ -173,6 +173,13 @@ impl BatchEnv {
         Ok(())
     }
 
+    /// Gymnasium's reset `info` of instance `i` (`x_position`, …; empty for
+    /// InvertedPendulum), computed from its current state: what `reset` reports when called
+    /// right after one.
+    pub fn reset_info(&self, i: usize) -> Vec<(&'static str, f64)> {
+        self.spec.reset_info(&self.instances[i].data)
+    }
+
     /// Writes the current observation of instance `i` into `obs` (`obs_dim` long).
     pub fn observe(&self, i: usize, obs: &mut [f64]) {
         self.spec.observe(&self.instances[i].data, obs);
@@ -398,6 +405,25 @@ impl VecEnv for BatchEnv {
             *out = StepOut::new(n, od, nt);
         }
         let (spec, block, auto_reset) = (&self.spec, self.block, self.auto_reset);
+        if n == 1 {
+            // One instance: nothing to share out, and handing it to a pool thread and back
+            // would cost two thread wake-ups per step (same code, same bits).
+            let (reward, f) = step_instance(
+                spec,
+                &mut self.instances[0],
+                actions,
+                &mut out.obs,
+                &mut out.final_obs,
+                &mut out.terms,
+                auto_reset,
+            );
+            out.reward[0] = reward;
+            out.terminated[0] = f.terminated;
+            out.truncated[0] = f.truncated;
+            out.unstable[0] = f.unstable;
+            self.unstable_resets += u64::from(f.unstable);
+            return Ok(());
+        }
         (
             self.instances.par_chunks_mut(block),
             actions.par_chunks(block * ad),

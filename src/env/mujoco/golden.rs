@@ -3,8 +3,9 @@
 //! machine (`oac2 verify-golden`).
 //!
 //! Per episode: [`BatchEnv::set_state`] with the recorded `init_qpos`/`init_qvel` (Gymnasium's
-//! reset without the noise), compare `obs0`, then for every recorded step apply its action and
-//! compare obs, qpos, qvel, reward, every `info` term, and the terminated/truncated flags.
+//! reset without the noise), compare `obs0` and the reset `info` (`reset_info`), then for
+//! every recorded step apply its action and compare obs, qpos, qvel, reward, every `info`
+//! term, and the terminated/truncated flags.
 //! The task and its options come from the file's `env_id` and `make_kwargs` (`xml_file` names
 //! Gymnasium's bundled file and is ignored: the embedded model is used).
 //!
@@ -163,6 +164,20 @@ pub fn verify_str(text: &str) -> Result<GoldenReport, GoldenError> {
             None,
             "obs",
         );
+        if let Some(info) = ep.get("reset_info").and_then(Value::as_object) {
+            let ours = env.reset_info(0);
+            for (k, v) in info {
+                match ours.iter().find(|(n, _)| n == k) {
+                    Some(&(_, got)) => {
+                        let want = float(v)?;
+                        report.compare(got, want, || loc(e, None, k, 0));
+                    }
+                    None => report
+                        .mismatches
+                        .push(format!("episode {e} reset: info `{k}` is not computed")),
+                }
+            }
+        }
         let steps = field(ep, "steps")?
             .as_array()
             .ok_or_else(|| GoldenError::Format("steps is not a list".into()))?;

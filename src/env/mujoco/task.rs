@@ -694,6 +694,33 @@ impl Spec {
         }
     }
 
+    /// Gymnasium's `_get_reset_info`: the position terms of the `info` that `reset` returns
+    /// (none for InvertedPendulum), from the state `d` holds.
+    pub fn reset_info(&self, d: &Data) -> Vec<(&'static str, f64)> {
+        let q = d.qpos();
+        match &self.config {
+            TaskConfig::Hopper(_) | TaskConfig::Walker2d(_) => vec![
+                ("x_position", q[0]),
+                ("z_distance_from_origin", q[1] - self.init_qpos[1]),
+            ],
+            TaskConfig::HalfCheetah(_) => vec![("x_position", q[0])],
+            TaskConfig::Ant(_) => vec![
+                ("x_position", q[0]),
+                ("y_position", q[1]),
+                ("distance_from_origin", self.distance_from_origin(q)),
+            ],
+            TaskConfig::InvertedPendulum(_) => vec![],
+        }
+    }
+
+    /// Ant's `np.linalg.norm(qpos[0:2] - init_qpos[0:2])`: BLAS `ddot`, which fuses the
+    /// second product.
+    fn distance_from_origin(&self, q: &[f64]) -> f64 {
+        let dx = q[0] - self.init_qpos[0];
+        let dy = q[1] - self.init_qpos[1];
+        dy.mul_add(dy, dx * dx).sqrt()
+    }
+
     /// Reward, terms and termination of a finished step (Gymnasium's `step` after
     /// `do_simulation`). `before` is [`Spec::position`] before the step, `obs` the observation
     /// already written. Returns `(reward, terminated)`.
@@ -781,13 +808,10 @@ impl Spec {
                 } else {
                     0.0
                 };
-                let dx = qpos[0] - self.init_qpos[0];
-                let dy = qpos[1] - self.init_qpos[1];
                 terms.copy_from_slice(&[
                     qpos[0],
                     qpos[1],
-                    // np.linalg.norm → BLAS ddot, which fuses the second product.
-                    dy.mul_add(dy, dx * dx).sqrt(),
+                    self.distance_from_origin(qpos),
                     x_velocity,
                     y_velocity,
                     forward,
