@@ -65,10 +65,13 @@ fn cpu_ticks() -> u64 {
 
 const SIZES: [usize; 4] = [1, 16, 64, 256];
 
+/// A health check on `(qpos, qvel)`.
+type Healthy = Box<dyn Fn(&[f64], &[f64]) -> bool>;
+
 /// Gymnasium v5's health check of the task (the part that ends episodes under random
 /// actions) and its reset noise `(scale, normal qvel)`, read from the task's options.
 struct Episodes {
-    healthy: Box<dyn Fn(&[f64], &[f64]) -> bool>,
+    healthy: Healthy,
     noise: (f64, bool),
 }
 
