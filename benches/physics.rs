@@ -17,6 +17,11 @@
 //!   steps, 16 cycled controls): it spends most steps fallen and in contact, so its steps are
 //!   dearer; kept for comparison with earlier figures.
 //!
+//! - `raw_episodes_2_threads`: two threads each running the `raw_episodes` loop on its own
+//!   instance, nothing shared: what the two cores give without any synchronisation, i.e. the
+//!   ceiling of the ratio on this machine (the issue calls it 2.0×). The table's "of ceiling"
+//!   column is `BatchEnv` over it.
+//!
 //! The last column, physics steps per CPU-second of the process relative to `raw_episodes`'s,
 //! is the parallel efficiency (1.0 = no overhead); unlike the wall-clock ratio, it stays
 //! meaningful when other processes compete for the cores.
@@ -66,7 +71,7 @@ fn cpu_ticks() -> u64 {
 const SIZES: [usize; 4] = [1, 16, 64, 256];
 
 /// A health check on `(qpos, qvel)`.
-type Healthy = Box<dyn Fn(&[f64], &[f64]) -> bool>;
+type Healthy = Box<dyn Fn(&[f64], &[f64]) -> bool + Send + Sync>;
 
 /// Gymnasium v5's health check of the task (the part that ends episodes under random
 /// actions) and its reset noise `(scale, normal qvel)`, read from the task's options.
@@ -125,6 +130,63 @@ fn raw_reset(
     d.forward();
 }
 
+/// The `raw_episodes` loop on one instance: raw `mj_step` with fresh uniform controls every
+/// `frame_skip` steps, and Gymnasium's reset whenever its health check (or the time limit)
+/// ends the episode.
+struct RawEpisodes<'m> {
+    data: MjData<&'m MjModel>,
+    rng: ChaCha8Rng,
+    t: usize,
+    elapsed: u32,
+}
+
+/// What [`RawEpisodes`] needs from the task.
+struct RawTask<'a> {
+    ep: &'a Episodes,
+    qpos0: &'a [f64],
+    fs: usize,
+    max_steps: u32,
+}
+
+impl<'m> RawEpisodes<'m> {
+    fn new(model: &'m MjModel, task: &RawTask, stream_index: u64) -> Self {
+        let mut data = model.make_data();
+        let mut rng = stream(2, Purpose::Testing, stream_index);
+        raw_reset(&mut data, task.qpos0, task.ep.noise, &mut rng);
+        RawEpisodes {
+            data,
+            rng,
+            t: 0,
+            elapsed: 0,
+        }
+    }
+
+    /// `steps` physics steps; returns (env steps completed, episode ends).
+    fn run(&mut self, steps: u64, task: &RawTask) -> (u64, u64) {
+        let (t0, mut ends) = (self.t, 0);
+        let d = &mut self.data;
+        for _ in 0..steps {
+            if self.t.is_multiple_of(task.fs) {
+                if self.t > 0 {
+                    self.elapsed += 1;
+                    if self.elapsed >= task.max_steps || !(task.ep.healthy)(d.qpos(), d.qvel()) {
+                        raw_reset(d, task.qpos0, task.ep.noise, &mut self.rng);
+                        self.elapsed = 0;
+                        ends += 1;
+                    }
+                }
+                for u in d.ctrl_mut() {
+                    *u = uniform(&mut self.rng, -1.0, 1.0);
+                }
+            }
+            d.step();
+            self.t += 1;
+        }
+        black_box(d.qpos()[0]);
+        ((self.t / task.fs - t0 / task.fs) as u64, ends)
+    }
+}
+
 fn bench_task(c: &mut Criterion, id: &str) {
     let config = MujocoConfig::new(id).unwrap();
     let mut group = c.benchmark_group(format!("physics/{id}"));
@@ -138,38 +200,48 @@ fn bench_task(c: &mut Criterion, id: &str) {
     // frame_skip steps, episodes ended and reset as Gymnasium's health check would.
     let ep = episodes(&config.task);
     let qpos0 = model.qpos0().to_vec();
-    let mut data = model.make_data();
-    let mut rng = stream(2, Purpose::Testing, 0);
-    raw_reset(&mut data, &qpos0, ep.noise, &mut rng);
-    let (mut t_raw, mut elapsed) = (0usize, 0u32);
+    let task = RawTask {
+        ep: &ep,
+        qpos0: &qpos0,
+        fs,
+        max_steps,
+    };
+    let mut raw = RawEpisodes::new(&model, &task, 0);
     group.bench_function("raw_episodes", |b| {
         b.iter_custom(|iters| {
-            let (t, c0, t0) = (Instant::now(), cpu_ticks(), t_raw);
-            let mut ends = 0;
-            for _ in 0..iters {
-                if t_raw.is_multiple_of(fs) {
-                    if t_raw > 0 {
-                        elapsed += 1;
-                        if elapsed >= max_steps || !(ep.healthy)(data.qpos(), data.qvel()) {
-                            raw_reset(&mut data, &qpos0, ep.noise, &mut rng);
-                            elapsed = 0;
-                            ends += 1;
-                        }
-                    }
-                    for u in data.ctrl_mut() {
-                        *u = uniform(&mut rng, -1.0, 1.0);
-                    }
-                }
-                data.step();
-                t_raw += 1;
-            }
-            black_box(data.qpos()[0]);
+            let (t, c0) = (Instant::now(), cpu_ticks());
+            let (env_steps, ends) = raw.run(iters, &task);
             let e = t.elapsed();
-            let env_steps = (t_raw / fs - t0 / fs) as u64;
             record(id, "raw", iters, e, cpu_ticks() - c0, env_steps, ends);
             e
         })
     });
+
+    // The machine's two-core ceiling: two threads each running the raw_episodes loop on its
+    // own instance, with nothing shared and no synchronisation (one thread per core).
+    let mut pair = [
+        RawEpisodes::new(&model, &task, 1),
+        RawEpisodes::new(&model, &task, 2),
+    ];
+    group.throughput(Throughput::Elements(2));
+    group.bench_function("raw_episodes_2_threads", |b| {
+        b.iter_custom(|iters| {
+            let (t, c0) = (Instant::now(), cpu_ticks());
+            let counts: Vec<(u64, u64)> = std::thread::scope(|s| {
+                let task = &task;
+                let handles: Vec<_> = pair
+                    .iter_mut()
+                    .map(|r| s.spawn(move || r.run(iters, task)))
+                    .collect();
+                handles.into_iter().map(|h| h.join().unwrap()).collect()
+            });
+            let e = t.elapsed();
+            let (env_steps, ends) = counts.iter().fold((0, 0), |(a, b), &(s, n)| (a + s, b + n));
+            record(id, "raw_2", 2 * iters, e, cpu_ticks() - c0, env_steps, ends);
+            e
+        })
+    });
+    group.throughput(Throughput::Elements(1));
 
     // The earlier baseline: one instance never terminated, back to qpos0 every 1000 control
     // steps, 16 cycled controls.
@@ -295,29 +367,33 @@ fn main() {
     );
     println!(
         "unit: raw_episodes = raw mj_step, 1 thread, 1 instance, random controls, Gymnasium's \
-         terminations and resets; raw_continuous = the same instance never terminated"
+         terminations and resets; raw_continuous = one instance never terminated"
     );
     for id in ["Hopper-v5", "Ant-v5"] {
-        let (raw, cont) = (
+        let (raw, cont, two) = (
             median_rate(&records, id, "raw"),
             median_rate(&records, id, "raw_continuous"),
+            median_rate(&records, id, "raw_2"),
         );
         if raw.is_finite() {
             println!(
                 "{id}: raw_episodes {raw:.0} steps/s (mean episode {:.0} env steps), \
-                 raw_continuous {cont:.0} steps/s",
-                mean_episode(&records, id, "raw")
+                 raw_continuous {cont:.0} steps/s, raw_episodes on 2 independent threads \
+                 {two:.0} steps/s = {:.2}× (the ceiling of the ratio on this machine)",
+                mean_episode(&records, id, "raw"),
+                two / raw
             );
         }
     }
     println!(
         "| task | N | BatchEnv | ratio vs raw_episodes | ratio vs raw_continuous | \
-         mean episode | work per CPU-second vs raw_episodes |"
+         of ceiling | mean episode | work per CPU-second vs raw_episodes |"
     );
-    println!("|---|---|---|---|---|---|---|");
+    println!("|---|---|---|---|---|---|---|---|");
     for id in ["Hopper-v5", "Ant-v5"] {
         let raw = median_rate(&records, id, "raw");
         let cont = median_rate(&records, id, "raw_continuous");
+        let two = median_rate(&records, id, "raw_2");
         let raw_cpu = per_cpu(&records, id, "raw");
         for n in SIZES {
             let case = format!("N={n}");
@@ -325,9 +401,10 @@ fn main() {
             if r.is_finite() {
                 let eff = per_cpu(&records, id, &case) / raw_cpu;
                 println!(
-                    "| {id} | {n} | {r:.0} | {:.2}× | {:.2}× | {:.0} | {eff:.2} |",
+                    "| {id} | {n} | {r:.0} | {:.2}× | {:.2}× | {:.2} | {:.0} | {eff:.2} |",
                     r / raw,
                     r / cont,
+                    r / two,
                     mean_episode(&records, id, &case)
                 );
             }
