@@ -2,9 +2,12 @@
 //! (105/8) dimensions, and the per-step cost of exploration (SAC, OAC, OAC2) for N = 1 and
 //! N = 64 states as a fraction of one update.
 //!
-//! Baselines measured in the same run: one update (for exploration), and a dense f32 GEMM
-//! of 256×256×256 (for the update: the update's time expressed in GEMM-equivalents, and the
-//! goal of the issue: ≥ 450 updates/s at HalfCheetah dims, ≥ 350 at Ant dims).
+//! Baselines measured in the same run: one update (for exploration); the same update with
+//! the losses on the tape (`Sac::update_tape`, the reference path: the speed-up of the
+//! hand-written passes); and a dense f32 GEMM of 256×256×256 on one core (for the update: its
+//! time in GEMM-equivalents, and the "GEMM ceiling", the time the update's FLOPs would take
+//! at that GEMM speed on both cores). The issue's goals: ≥ 450 updates/s at HalfCheetah dims,
+//! ≥ 350 at Ant dims.
 //!
 //! `cargo bench --bench sac -- --warm-up-time 1 --measurement-time 3`; set
 //! `OAC2_BENCH_DIMS=ant` (comma-separated names) to measure only some of the shapes.
@@ -77,6 +80,25 @@ fn gemm_secs() -> f64 {
     })
 }
 
+/// FLOPs (multiply-adds × 2) of the GEMMs of one update as `Sac::update` runs them (batch
+/// `b`, hidden width `h`, two hidden layers, β_LB = −1 so each row of the actor's pass goes
+/// back through one critic); element-wise work is not counted.
+fn update_flops(o: usize, d: usize, h: usize, b: usize) -> f64 {
+    let mm = |k: usize, n: usize| 2.0 * (b * k * n) as f64;
+    let policy_fwd = mm(o, h) + mm(h, h) + mm(h, 2 * d);
+    let critic_fwd = mm(o + d, h) + mm(h, h) + mm(h, 1);
+    // Critic forward from the shared observation part b₁ + s·W₁[obs].
+    let critic_fwd_shared = mm(d, h) + mm(h, h) + mm(h, 1);
+    let target = policy_fwd + 2.0 * critic_fwd;
+    let critic =
+        2.0 * mm(o, h) + 2.0 * critic_fwd_shared + 2.0 * (critic_fwd + mm(h, h) + mm(1, h));
+    let actor = policy_fwd
+        + 2.0 * critic_fwd_shared
+        + (mm(1, h) + mm(h, h) + mm(h, d))
+        + (policy_fwd + mm(2 * d, h) + mm(h, h));
+    target + critic + actor
+}
+
 fn bench(c: &mut Criterion) {
     let gemm = gemm_secs();
     println!(
@@ -99,16 +121,36 @@ fn bench(c: &mut Criterion) {
         let upd = median_secs(30, || {
             black_box(sac.update(&batch, &mut noise).expect("update"));
         });
+        let tape = median_secs(10, || {
+            black_box(sac.update_tape(&batch, &mut noise).expect("update"));
+        });
         let goal_txt = if goal > 0.0 {
             format!(", goal {goal:.0} → {:.2}× goal", 1.0 / upd / goal)
         } else {
             String::new()
         };
+        let flops = update_flops(o, d, 256, 256);
+        let gflops_per_core = 2.0 * 256f64.powi(3) / gemm;
+        let ceiling = flops / (2.0 * gflops_per_core);
         println!(
             "sac_update/{name} ({o}/{d}): {:.2} ms = {:.0} updates/s = {:.1} GEMM-256 equivalents{goal_txt}",
             upd * 1e3,
             1.0 / upd,
             upd / gemm
+        );
+        println!(
+            "sac_update/{name}: {:.3} GFLOP/update = {:.1} GFLOP/s; GEMM ceiling on 2 cores {:.2} ms = {:.0} updates/s → at {:.2} of the ceiling",
+            flops / 1e9,
+            flops / upd / 1e9,
+            ceiling * 1e3,
+            1.0 / ceiling,
+            ceiling / upd
+        );
+        println!(
+            "sac_update_tape/{name}: {:.2} ms = {:.0} updates/s → hand-written passes {:.2}× faster",
+            tape * 1e3,
+            1.0 / tape,
+            tape / upd
         );
         if name == "hopper" {
             continue;

@@ -14,12 +14,14 @@
 //!
 //! As in rlkit, every loss of one update is computed with the parameters from before the
 //! update (α, the critics inside the actor loss), then all optimisers step, then the targets
-//! move. The losses and their gradients come from the tape ([`crate::nn::sac_loss`]); the noise
+//! move. The losses and their gradients come from [`crate::nn::sac_kernel`] (hand-written
+//! passes, checked against the tape's [`crate::nn::sac_loss`]); the noise
 //! of the reparameterisation is drawn here from the run's
 //! [`Purpose::UpdateNoise`](crate::rng::Purpose::UpdateNoise) stream, so an update is a
 //! deterministic function of (parameters, batch, stream position).
 
 use super::replay::Batch;
+use crate::nn::sac_kernel::{KernelBatch, KernelNets, KernelParams, SacKernel};
 use crate::nn::sac_loss::{SacLosses, alpha_loss_and_grad};
 use crate::nn::{Activation, Adam, AdamConfig, Init, Mlp, NnError};
 use crate::rng::{self, Purpose};
@@ -139,7 +141,9 @@ pub struct Sac {
 
 #[derive(Default)]
 struct Scratch {
-    losses: SacLosses<f32>,
+    kernel: SacKernel<f32>,
+    /// Buffers of [`Sac::update_tape`] (reference path only).
+    tape: Option<SacLosses<f32>>,
     noise: Vec<f32>,
     next_noise: Vec<f32>,
     terminated: Vec<bool>,
@@ -282,11 +286,124 @@ impl Sac {
         let alpha = self.alpha();
         let target_entropy = self.target_entropy();
         let Scratch {
-            losses,
+            kernel,
             noise,
             next_noise,
             terminated,
+            ..
         } = &mut self.scratch;
+        // Reparameterisation noise: first for a ~ π(·|s), then for a' ~ π(·|s').
+        fill_normal(noise, b * d, noise_rng);
+        fill_normal(next_noise, b * d, noise_rng);
+        terminated.clear();
+        terminated.extend(batch.terminated.iter().map(|&t| t != 0.0));
+
+        // ---- The losses with the parameters from before the update. ----
+        // Critics (eq. 3): min-double-Q soft target from the target critics, a' ~ π(·|s').
+        // LOUD: y bootstraps through time-limit truncation (the replay stores only
+        // `terminated`; a truncated transition keeps γ·V(s')). Only a true terminal state
+        // cuts the bootstrap. `next_obs` is the observation that ended the step, before any
+        // auto-reset.
+        // Actor (eq. 11) on Q_LB of the critics held fixed, a ~ π(·|s) reparameterised.
+        // The tape version of the same losses is `crate::nn::sac_loss::SacLosses`.
+        let losses = kernel.compute(
+            KernelNets {
+                policy: &self.policy,
+                q1: &self.q1,
+                q2: &self.q2,
+                q1_target: &self.q1_target,
+                q2_target: &self.q2_target,
+            },
+            KernelBatch {
+                obs: MatRef::from_row_major_slice(&batch.obs, b, o),
+                action: MatRef::from_row_major_slice(&batch.action, b, d),
+                reward: &batch.reward,
+                next_obs: MatRef::from_row_major_slice(&batch.next_obs, b, o),
+                terminated,
+                noise: MatRef::from_row_major_slice(noise, b, d),
+                next_noise: MatRef::from_row_major_slice(next_noise, b, d),
+            },
+            KernelParams {
+                gamma: self.config.gamma,
+                alpha,
+                beta_lb: self.config.beta_lb,
+            },
+        )?;
+        let (critic_loss, actor_loss) = (losses.critic, losses.actor);
+        // Temperature (eq. 18) on the actor's log π.
+        let (alpha_loss, alpha_grad) =
+            alpha_loss_and_grad(self.log_alpha, kernel.log_prob(), target_entropy)?;
+
+        // ---- All optimiser steps, then the targets (Polyak, τ). ----
+        let critic_grads: Vec<&[f32]> = kernel
+            .critic_grads(0)
+            .iter()
+            .chain(kernel.critic_grads(1))
+            .map(|g| g.as_slice())
+            .collect();
+        let tau = self.config.tau;
+        let (critic_step, policy_step) = rayon::join(
+            || -> Result<(), NnError> {
+                let mut critic_params = self.q1.params_mut();
+                critic_params.extend(self.q2.params_mut());
+                self.critic_opt.step(&mut critic_params, &critic_grads)?;
+                self.q1_target.soft_update_from(&self.q1, tau);
+                self.q2_target.soft_update_from(&self.q2, tau);
+                Ok(())
+            },
+            || -> Result<(), NnError> {
+                self.alpha_opt.step(
+                    &mut [std::slice::from_mut(&mut self.log_alpha)],
+                    &[[alpha_grad]],
+                )?;
+                self.policy_opt
+                    .step(&mut self.policy.params_mut(), kernel.policy_grads())
+            },
+        );
+        critic_step?;
+        policy_step?;
+
+        Ok(UpdateStats {
+            critic_loss,
+            actor_loss,
+            alpha_loss,
+            alpha,
+        })
+    }
+
+    /// The same update as [`update`](Self::update) with the losses on the tape
+    /// ([`SacLosses`]): the readable reference, several times slower. Same noise draws, same
+    /// results up to rounding (`tests/sac_kernel.rs`).
+    pub fn update_tape(
+        &mut self,
+        batch: &Batch,
+        noise_rng: &mut ChaCha8Rng,
+    ) -> Result<UpdateStats, AgentError> {
+        let (b, o, d) = (batch.len(), self.obs_dim, self.act_dim);
+        for (field, got, expected) in [
+            ("obs", batch.obs.len(), b * o),
+            ("action", batch.action.len(), b * d),
+            ("next_obs", batch.next_obs.len(), b * o),
+            ("terminated", batch.terminated.len(), b),
+        ] {
+            if got != expected {
+                return Err(AgentError::BatchShape {
+                    field,
+                    got,
+                    expected,
+                });
+            }
+        }
+        let alpha = self.alpha();
+        let target_entropy = self.target_entropy();
+        let Scratch {
+            noise,
+            next_noise,
+            terminated,
+            tape,
+            ..
+        } = &mut self.scratch;
+        let losses = tape.get_or_insert_with(SacLosses::new);
         // Reparameterisation noise: first for a ~ π(·|s), then for a' ~ π(·|s').
         fill_normal(noise, b * d, noise_rng);
         fill_normal(next_noise, b * d, noise_rng);
@@ -456,7 +573,7 @@ mod tests {
 
     #[test]
     fn tape_soft_target_agrees_with_the_hand_computed_formula() {
-        let mut sac = linear_agent(SacConfig::default());
+        let sac = linear_agent(SacConfig::default());
         // s' = 0.4, ε' = 0.3: μ = 0.3, σ = e^{-1}, u = 0.3 + 0.3/e, a' = tanh u.
         let (s, e) = (0.4f64, 0.3f64);
         let u = 0.3 + (-1.0f64).exp() * e;
@@ -466,9 +583,7 @@ mod tests {
         let lp = super::super::policy::sample(&[0.3], &[-1.0], &[e], &mut [0.0]);
         let alpha = 0.5;
         let expected = soft_target(0.7, false, 0.99, q1, q2, alpha, lp);
-        let y = sac
-            .scratch
-            .losses
+        let y = crate::nn::sac_loss::SacLosses::new()
             .soft_q_target(
                 &sac.policy,
                 &sac.q1_target,

@@ -18,7 +18,7 @@
 //! parallelise over independent row blocks with a fixed split (see [`crate::nn::qub`]).
 
 mod hessian;
-mod ops;
+pub(crate) mod ops;
 mod tape;
 
 pub use ops::Unary;

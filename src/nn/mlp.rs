@@ -5,7 +5,11 @@ use super::{Init, Linear, NnError};
 use crate::autodiff::{Real, Tape, Unary, Var};
 use faer::{Mat, MatRef};
 use rand_core::Rng;
+use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
+
+/// Entries per parallel chunk of a Polyak update.
+const POLYAK_CHUNK: usize = 16 * 1024;
 
 /// The activation after a layer.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]
@@ -20,7 +24,7 @@ pub enum Activation {
 }
 
 impl Activation {
-    fn unary(self) -> Option<Unary> {
+    pub(crate) fn unary(self) -> Option<Unary> {
         match self {
             Activation::Identity => None,
             Activation::Relu => Some(Unary::Relu),
@@ -258,8 +262,18 @@ impl<T: Real> Mlp<T> {
         );
         for (d, s) in self.params_mut().into_iter().zip(srcp) {
             assert_eq!(d.len(), s.len(), "soft update between different MLPs");
-            for (d, &s) in d.iter_mut().zip(s) {
-                *d = one_t * *d + t * s;
+            let blend = |(d, s): (&mut [T], &[T])| {
+                for (d, &s) in d.iter_mut().zip(s) {
+                    *d = one_t * *d + t * s;
+                }
+            };
+            if d.len() <= POLYAK_CHUNK {
+                blend((d, s));
+            } else {
+                // Entrywise and independent: any split gives the same bits.
+                d.par_chunks_mut(POLYAK_CHUNK)
+                    .zip(s.par_chunks(POLYAK_CHUNK))
+                    .for_each(blend);
             }
         }
     }

@@ -10,6 +10,7 @@ pub mod init;
 pub mod linear;
 pub mod mlp;
 pub mod qub;
+pub mod sac_kernel;
 pub mod sac_loss;
 
 pub use adam::{Adam, AdamConfig};
