@@ -63,6 +63,41 @@ fn median_secs(reps: usize, mut f: impl FnMut()) -> f64 {
     t[reps / 2]
 }
 
+/// CPU seconds used by the calling thread so far.
+fn thread_cpu_secs() -> f64 {
+    let mut t = libc::timespec {
+        tv_sec: 0,
+        tv_nsec: 0,
+    };
+    // SAFETY: `t` is a valid timespec to write into.
+    let rc = unsafe { libc::clock_gettime(libc::CLOCK_THREAD_CPUTIME_ID, &mut t) };
+    assert_eq!(rc, 0, "clock_gettime");
+    t.tv_sec as f64 + t.tv_nsec as f64 * 1e-9
+}
+
+/// Median CPU seconds per call of `f` on a one-thread pool (all the work on one thread, so
+/// other processes sharing the cores do not count): the work of one call.
+fn work_secs(reps: usize, f: &mut (dyn FnMut() + Send)) -> f64 {
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(1)
+        .build()
+        .expect("pool");
+    pool.install(|| {
+        for _ in 0..2 {
+            f();
+        }
+        let mut t: Vec<f64> = (0..reps)
+            .map(|_| {
+                let s = thread_cpu_secs();
+                f();
+                thread_cpu_secs() - s
+            })
+            .collect();
+        t.sort_by(f64::total_cmp);
+        t[reps / 2]
+    })
+}
+
 fn gemm_secs() -> f64 {
     let a = faer::Mat::<f32>::from_fn(256, 256, |i, j| ((i * 7 + j) % 13) as f32 * 0.01);
     let b = a.clone();
@@ -101,6 +136,27 @@ fn update_flops(o: usize, d: usize, h: usize, b: usize) -> f64 {
 
 fn bench(c: &mut Criterion) {
     let gemm = gemm_secs();
+    let gemm_work = {
+        let a = faer::Mat::<f32>::from_fn(256, 256, |i, j| ((i * 7 + j) % 13) as f32 * 0.01);
+        let b = a.clone();
+        let mut c = faer::Mat::<f32>::zeros(256, 256);
+        work_secs(50, &mut || {
+            faer::linalg::matmul::matmul(
+                c.as_mut(),
+                faer::Accum::Replace,
+                a.as_ref(),
+                b.as_ref(),
+                1.0f32,
+                faer::Par::Seq,
+            );
+            black_box(&c);
+        })
+    };
+    println!(
+        "baseline: 256×256×256 f32 GEMM CPU time (one thread) {:.1} µs = {:.1} GFLOP/s",
+        gemm_work * 1e6,
+        2.0 * 256f64.powi(3) / gemm_work / 1e9
+    );
     println!(
         "baseline: 256×256×256 f32 GEMM (Par::Seq) {:.1} µs = {:.1} GFLOP/s",
         gemm * 1e6,
@@ -124,6 +180,22 @@ fn bench(c: &mut Criterion) {
         let tape = median_secs(10, || {
             black_box(sac.update_tape(&batch, &mut noise).expect("update"));
         });
+        let upd_work = work_secs(20, &mut || {
+            black_box(sac.update(&batch, &mut noise).expect("update"));
+        });
+        let tape_work = work_secs(6, &mut || {
+            black_box(sac.update_tape(&batch, &mut noise).expect("update"));
+        });
+        let flops_w = update_flops(o, d, 256, 256);
+        println!(
+            "sac_update_work/{name}: CPU time on one thread {:.2} ms (tape {:.2} ms: {:.2}×) = {:.1} GFLOP/s = {:.2} of the one-thread GEMM rate; two cores at this efficiency: {:.0} updates/s",
+            upd_work * 1e3,
+            tape_work * 1e3,
+            tape_work / upd_work,
+            flops_w / upd_work / 1e9,
+            flops_w / upd_work / (2.0 * 256f64.powi(3) / gemm_work),
+            2.0 / upd_work
+        );
         let goal_txt = if goal > 0.0 {
             format!(", goal {goal:.0} → {:.2}× goal", 1.0 / upd / goal)
         } else {

@@ -268,6 +268,16 @@ impl Sac {
         batch: &Batch,
         noise_rng: &mut ChaCha8Rng,
     ) -> Result<UpdateStats, AgentError> {
+        // The whole update runs on one pool worker: its parallel sections then hand work to
+        // the other worker directly, instead of each one waking the pool from outside.
+        rayon::scope(|_| self.update_on_worker(batch, noise_rng))
+    }
+
+    fn update_on_worker(
+        &mut self,
+        batch: &Batch,
+        noise_rng: &mut ChaCha8Rng,
+    ) -> Result<UpdateStats, AgentError> {
         let (b, o, d) = (batch.len(), self.obs_dim, self.act_dim);
         for (field, got, expected) in [
             ("obs", batch.obs.len(), b * o),

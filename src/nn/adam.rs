@@ -159,14 +159,21 @@ impl<T: Real> Adam<T> {
             let (p, g) = (p.as_mut(), g.as_ref());
             let (m, v) = (&mut self.m[i], &mut self.v[i]);
             let update = |((p, g), (m, v)): AdamChunk<'_, T>| {
-                for (((p, &g), m), v) in p.iter_mut().zip(g).zip(m.iter_mut()).zip(v.iter_mut()) {
-                    let mm = *m + b1c * (g - *m);
-                    let vv = b2 * *v + b2c * g * g;
-                    *m = mm;
-                    *v = vv;
-                    let denom = vv.sqrt() / bias2_sqrt + eps;
-                    *p -= step_size * (mm / denom);
-                }
+                super::wide(
+                    #[inline(always)]
+                    || {
+                        for (((p, &g), m), v) in
+                            p.iter_mut().zip(g).zip(m.iter_mut()).zip(v.iter_mut())
+                        {
+                            let mm = *m + b1c * (g - *m);
+                            let vv = b2 * *v + b2c * g * g;
+                            *m = mm;
+                            *v = vv;
+                            let denom = vv.sqrt() / bias2_sqrt + eps;
+                            *p -= step_size * (mm / denom);
+                        }
+                    },
+                )
             };
             if p.len() <= ADAM_CHUNK {
                 update(((p, g), (m, v)));

@@ -263,9 +263,14 @@ impl<T: Real> Mlp<T> {
         for (d, s) in self.params_mut().into_iter().zip(srcp) {
             assert_eq!(d.len(), s.len(), "soft update between different MLPs");
             let blend = |(d, s): (&mut [T], &[T])| {
-                for (d, &s) in d.iter_mut().zip(s) {
-                    *d = one_t * *d + t * s;
-                }
+                super::wide(
+                    #[inline(always)]
+                    || {
+                        for (d, &s) in d.iter_mut().zip(s) {
+                            *d = one_t * *d + t * s;
+                        }
+                    },
+                )
             };
             if d.len() <= POLYAK_CHUNK {
                 blend((d, s));

@@ -546,12 +546,15 @@ fn mlp_forward<T: Real>(
 fn activate<T: Real>(u: Option<Unary>, z: &[T], h: &mut [T]) {
     match u {
         None => h.copy_from_slice(z),
-        Some(Unary::Relu) => {
-            for (h, &z) in h.iter_mut().zip(z) {
-                *h = if z > T::ZERO { z } else { T::ZERO };
-            }
-        }
+        Some(Unary::Relu) => super::wide(|| relu(z, h)),
         Some(f) => ops::forward(f, z, h),
+    }
+}
+
+#[inline(always)]
+fn relu<T: Real>(z: &[T], h: &mut [T]) {
+    for (h, &z) in h.iter_mut().zip(z) {
+        *h = if z > T::ZERO { z } else { T::ZERO };
     }
 }
 
@@ -559,18 +562,20 @@ fn activate<T: Real>(u: Option<Unary>, z: &[T], h: &mut [T]) {
 fn d_activate<T: Real>(u: Option<Unary>, z: &[T], h: &[T], dh: &mut [T]) {
     match u {
         None => {}
-        Some(Unary::Relu) => {
-            for (g, &z) in dh.iter_mut().zip(z) {
-                if z <= T::ZERO {
-                    *g = T::ZERO;
-                }
-            }
-        }
+        Some(Unary::Relu) => super::wide(|| d_relu(z, dh)),
         Some(f) => {
             for ((g, &z), &h) in dh.iter_mut().zip(z).zip(h) {
                 *g *= ops::d1(f, z, h);
             }
         }
+    }
+}
+
+/// `dh ⊙ 1[z > 0]` as a select (no branch: the mask is random).
+#[inline(always)]
+fn d_relu<T: Real>(z: &[T], dh: &mut [T]) {
+    for (g, &z) in dh.iter_mut().zip(z) {
+        *g = if z > T::ZERO { *g } else { T::ZERO };
     }
 }
 
@@ -734,10 +739,16 @@ fn action_grad_half<T: Real>(
         for l in (0..n).rev() {
             let layer = &q.layers()[l];
             let (kin, m) = (layer.in_dim(), layer.out_dim());
-            // dz_l = dh_l ⊙ act'(z_l) on the gathered rows.
-            gather(&pass.z[l], rows, m, &g.sel, &mut g.z);
-            gather(&pass.h[l], rows, m, &g.sel, &mut g.h);
-            d_activate(q.activations()[l].unary(), &g.z, &g.h, &mut g.dh);
+            // dz_l = dh_l ⊙ act'(z_l) on the gathered rows (ReLU needs z only, identity
+            // nothing).
+            let act = q.activations()[l].unary();
+            if act.is_some() {
+                gather(&pass.z[l], rows, m, &g.sel, &mut g.z);
+            }
+            if act.is_some_and(|f| f != Unary::Relu) {
+                gather(&pass.h[l], rows, m, &g.sel, &mut g.h);
+            }
+            d_activate(act, &g.z, &g.h, &mut g.dh);
             std::mem::swap(&mut g.dz, &mut g.dh);
             let w = layer.weight_mat();
             if l == 0 {
@@ -764,9 +775,11 @@ fn action_grad_half<T: Real>(
 fn gather<T: Real>(x: &[T], rows: usize, m: usize, sel: &[usize], out: &mut Vec<T>) {
     let k = sel.len();
     out.resize(k * m, T::ZERO);
-    for c in 0..m {
-        let src = &x[c * rows..(c + 1) * rows];
-        for (dst, &r) in out[c * k..(c + 1) * k].iter_mut().zip(sel) {
+    for (src, dst) in x[..rows * m]
+        .chunks_exact(rows)
+        .zip(out.chunks_exact_mut(k))
+    {
+        for (dst, &r) in dst.iter_mut().zip(sel) {
             *dst = src[r];
         }
     }
