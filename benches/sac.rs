@@ -98,6 +98,58 @@ fn work_secs(reps: usize, f: &mut (dyn FnMut() + Send)) -> f64 {
     })
 }
 
+/// faer's sequential f32 GEMM at the shapes of an update (CPU time, one thread): layouts
+/// (`Aᵀ` for weight gradients, `Bᵀ` for input gradients), row splits, small inner and outer
+/// widths.
+fn gemm_shapes() {
+    let mat = |r: usize, c: usize| {
+        faer::Mat::<f32>::from_fn(r, c, |i, j| ((i * 7 + j * 3) % 13) as f32 * 0.01 - 0.05)
+    };
+    // (label, m, k, n, transpose A, transpose B)
+    let shapes = [
+        ("C = A·B 256×256×256", 256, 256, 256, false, false),
+        ("C = Aᵀ·B (weight grad)", 256, 256, 256, true, false),
+        ("C = A·Bᵀ (input grad)", 256, 256, 256, false, true),
+        ("rows 128 (×2 = 256)", 128, 256, 256, false, false),
+        ("rows 64 (×4 = 256)", 64, 256, 256, false, false),
+        ("k = 6 (a·W₁[act])", 256, 6, 256, false, false),
+        ("k = 17 (s·W₁[obs])", 256, 17, 256, false, false),
+        ("n = 1 (critic output)", 256, 256, 1, false, false),
+        ("k = 1 (critic output adjoint)", 256, 1, 256, false, true),
+    ];
+    for (label, m, k, n, ta, tb) in shapes {
+        let a = if ta { mat(k, m) } else { mat(m, k) };
+        let b = if tb { mat(n, k) } else { mat(k, n) };
+        let mut c = faer::Mat::<f32>::zeros(m, n);
+        let t = work_secs(40, &mut || {
+            let av = if ta {
+                a.as_ref().transpose()
+            } else {
+                a.as_ref()
+            };
+            let bv = if tb {
+                b.as_ref().transpose()
+            } else {
+                b.as_ref()
+            };
+            faer::linalg::matmul::matmul(
+                c.as_mut(),
+                faer::Accum::Replace,
+                av,
+                bv,
+                1.0f32,
+                faer::Par::Seq,
+            );
+            black_box(&c);
+        });
+        println!(
+            "gemm_shape/{label}: {:.1} µs = {:.1} GFLOP/s",
+            t * 1e6,
+            2.0 * (m * k * n) as f64 / t / 1e9
+        );
+    }
+}
+
 fn gemm_secs() -> f64 {
     let a = faer::Mat::<f32>::from_fn(256, 256, |i, j| ((i * 7 + j) % 13) as f32 * 0.01);
     let b = a.clone();
@@ -157,6 +209,7 @@ fn bench(c: &mut Criterion) {
         gemm_work * 1e6,
         2.0 * 256f64.powi(3) / gemm_work / 1e9
     );
+    gemm_shapes();
     println!(
         "baseline: 256×256×256 f32 GEMM (Par::Seq) {:.1} µs = {:.1} GFLOP/s",
         gemm * 1e6,

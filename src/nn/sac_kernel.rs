@@ -298,8 +298,7 @@ impl<T: Real> SacKernel<T> {
         for c in [&mut *c1, &mut *c2] {
             let last = c.z.len() - 1;
             let (q, dq) = (&c.h[last], &mut c.dh[last]);
-            let mut sq = vec_sum_sq(q, target);
-            sq = sq * inv;
+            let sq = vec_sum_sq(q, target) * inv;
             critic += sq.to_f64();
             for ((g, &q), &y) in dq.iter_mut().zip(q.iter()).zip(target.iter()) {
                 let e = q - y;
