@@ -262,3 +262,65 @@ fn kernel_rejects_bad_shapes_and_non_finite_input() {
         "{r:?}"
     );
 }
+
+#[test]
+fn sac_update_agrees_with_the_tape_update() {
+    use oac2::agent::replay::Batch;
+    use oac2::agent::sac::{Sac, SacConfig};
+    let (o, d, b) = (7, 3, 96);
+    let config = SacConfig {
+        batch_size: b,
+        hidden: vec![32, 32],
+        ..SacConfig::default()
+    };
+    let lr = config.lr;
+    let mut fast = Sac::new(o, d, config, 3).unwrap();
+    let mut tape = fast.clone();
+    let mut g = rng::stream(5, Purpose::Testing, 0);
+    let mut v = |n: usize| -> Vec<f32> {
+        (0..n)
+            .map(|_| rng::uniform(&mut g, -1.0, 1.0) as f32)
+            .collect()
+    };
+    let batch = Batch {
+        obs: v(b * o),
+        action: v(b * d),
+        reward: v(b),
+        next_obs: v(b * o),
+        terminated: (0..b).map(|i| if i % 7 == 0 { 1.0 } else { 0.0 }).collect(),
+    };
+    let s1 = fast
+        .update(&batch, &mut rng::stream(1, Purpose::UpdateNoise, 0))
+        .unwrap();
+    let s2 = tape
+        .update_tape(&batch, &mut rng::stream(1, Purpose::UpdateNoise, 0))
+        .unwrap();
+    for (what, x, y) in [
+        ("critic loss", s1.critic_loss, s2.critic_loss),
+        ("actor loss", s1.actor_loss, s2.actor_loss),
+        ("alpha loss", s1.alpha_loss, s2.alpha_loss),
+        ("alpha", s1.alpha, s2.alpha),
+    ] {
+        assert!(
+            (x - y).abs() <= 1e-5 * y.abs().max(1.0),
+            "{what}: {x} vs {y}"
+        );
+    }
+    // Adam's first step moves every parameter by about ±lr: the two paths' parameters differ
+    // by less than 2·lr (a sign flip of a gradient that is zero up to rounding) and mostly by
+    // rounding only.
+    let (mut worst, mut n_far, mut n) = (0.0f64, 0usize, 0usize);
+    for ((name, _, x), (_, _, y)) in fast.named_params().iter().zip(tape.named_params()) {
+        for (&x, &y) in x.iter().zip(y) {
+            let e = (x as f64 - y as f64).abs();
+            assert!(e <= 2.0 * lr + 1e-6, "{name}: {x} vs {y}");
+            worst = worst.max(e);
+            n_far += usize::from(e > 1e-3 * lr + 1e-6);
+            n += 1;
+        }
+    }
+    assert!(
+        n_far * 100 <= n,
+        "{n_far} of {n} parameters differ beyond rounding (worst {worst})"
+    );
+}
