@@ -2,9 +2,12 @@
 //! (105/8) dimensions, and the per-step cost of exploration (SAC, OAC, OAC2) for N = 1 and
 //! N = 64 states as a fraction of one update.
 //!
-//! Baselines measured in the same run: one update (for exploration), and a dense f32 GEMM
-//! of 256×256×256 (for the update: the update's time expressed in GEMM-equivalents, and the
-//! goal of the issue: ≥ 450 updates/s at HalfCheetah dims, ≥ 350 at Ant dims).
+//! Baselines measured in the same run: one update (for exploration); the same update with
+//! the losses on the tape (`Sac::update_tape`, the reference path: the speed-up of the
+//! hand-written passes); and a dense f32 GEMM of 256×256×256 on one core (for the update: its
+//! time in GEMM-equivalents, and the "GEMM ceiling", the time the update's FLOPs would take
+//! at that GEMM speed on both cores). The issue's goals: ≥ 450 updates/s at HalfCheetah dims,
+//! ≥ 350 at Ant dims.
 //!
 //! `cargo bench --bench sac -- --warm-up-time 1 --measurement-time 3`; set
 //! `OAC2_BENCH_DIMS=ant` (comma-separated names) to measure only some of the shapes.
@@ -60,6 +63,93 @@ fn median_secs(reps: usize, mut f: impl FnMut()) -> f64 {
     t[reps / 2]
 }
 
+/// CPU seconds used by the calling thread so far.
+fn thread_cpu_secs() -> f64 {
+    let mut t = libc::timespec {
+        tv_sec: 0,
+        tv_nsec: 0,
+    };
+    // SAFETY: `t` is a valid timespec to write into.
+    let rc = unsafe { libc::clock_gettime(libc::CLOCK_THREAD_CPUTIME_ID, &mut t) };
+    assert_eq!(rc, 0, "clock_gettime");
+    t.tv_sec as f64 + t.tv_nsec as f64 * 1e-9
+}
+
+/// Median CPU seconds per call of `f` on a one-thread pool (all the work on one thread, so
+/// other processes sharing the cores do not count): the work of one call.
+fn work_secs(reps: usize, f: &mut (dyn FnMut() + Send)) -> f64 {
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(1)
+        .build()
+        .expect("pool");
+    pool.install(|| {
+        for _ in 0..2 {
+            f();
+        }
+        let mut t: Vec<f64> = (0..reps)
+            .map(|_| {
+                let s = thread_cpu_secs();
+                f();
+                thread_cpu_secs() - s
+            })
+            .collect();
+        t.sort_by(f64::total_cmp);
+        t[reps / 2]
+    })
+}
+
+/// faer's sequential f32 GEMM at the shapes of an update (CPU time, one thread): layouts
+/// (`Aᵀ` for weight gradients, `Bᵀ` for input gradients), row splits, small inner and outer
+/// widths.
+fn gemm_shapes() {
+    let mat = |r: usize, c: usize| {
+        faer::Mat::<f32>::from_fn(r, c, |i, j| ((i * 7 + j * 3) % 13) as f32 * 0.01 - 0.05)
+    };
+    // (label, m, k, n, transpose A, transpose B)
+    let shapes = [
+        ("C = A·B 256×256×256", 256, 256, 256, false, false),
+        ("C = Aᵀ·B (weight grad)", 256, 256, 256, true, false),
+        ("C = A·Bᵀ (input grad)", 256, 256, 256, false, true),
+        ("rows 128 (×2 = 256)", 128, 256, 256, false, false),
+        ("rows 64 (×4 = 256)", 64, 256, 256, false, false),
+        ("k = 6 (a·W₁[act])", 256, 6, 256, false, false),
+        ("k = 17 (s·W₁[obs])", 256, 17, 256, false, false),
+        ("n = 1 (critic output)", 256, 256, 1, false, false),
+        ("k = 1 (critic output adjoint)", 256, 1, 256, false, true),
+    ];
+    for (label, m, k, n, ta, tb) in shapes {
+        let a = if ta { mat(k, m) } else { mat(m, k) };
+        let b = if tb { mat(n, k) } else { mat(k, n) };
+        let mut c = faer::Mat::<f32>::zeros(m, n);
+        let t = work_secs(40, &mut || {
+            let av = if ta {
+                a.as_ref().transpose()
+            } else {
+                a.as_ref()
+            };
+            let bv = if tb {
+                b.as_ref().transpose()
+            } else {
+                b.as_ref()
+            };
+            faer::linalg::matmul::matmul(
+                c.as_mut(),
+                faer::Accum::Replace,
+                av,
+                bv,
+                1.0f32,
+                faer::Par::Seq,
+            );
+            black_box(&c);
+        });
+        println!(
+            "gemm_shape/{label}: {:.1} µs = {:.1} GFLOP/s",
+            t * 1e6,
+            2.0 * (m * k * n) as f64 / t / 1e9
+        );
+    }
+}
+
 fn gemm_secs() -> f64 {
     let a = faer::Mat::<f32>::from_fn(256, 256, |i, j| ((i * 7 + j) % 13) as f32 * 0.01);
     let b = a.clone();
@@ -77,8 +167,49 @@ fn gemm_secs() -> f64 {
     })
 }
 
+/// FLOPs (multiply-adds × 2) of the GEMMs of one update as `Sac::update` runs them (batch
+/// `b`, hidden width `h`, two hidden layers, β_LB = −1 so each row of the actor's pass goes
+/// back through one critic); element-wise work is not counted.
+fn update_flops(o: usize, d: usize, h: usize, b: usize) -> f64 {
+    let mm = |k: usize, n: usize| 2.0 * (b * k * n) as f64;
+    let policy_fwd = mm(o, h) + mm(h, h) + mm(h, 2 * d);
+    let critic_fwd = mm(o + d, h) + mm(h, h) + mm(h, 1);
+    // Critic forward from the shared observation part b₁ + s·W₁[obs].
+    let critic_fwd_shared = mm(d, h) + mm(h, h) + mm(h, 1);
+    let target = policy_fwd + 2.0 * critic_fwd;
+    let critic =
+        2.0 * mm(o, h) + 2.0 * critic_fwd_shared + 2.0 * (critic_fwd + mm(h, h) + mm(1, h));
+    let actor = policy_fwd
+        + 2.0 * critic_fwd_shared
+        + (mm(1, h) + mm(h, h) + mm(h, d))
+        + (policy_fwd + mm(2 * d, h) + mm(h, h));
+    target + critic + actor
+}
+
 fn bench(c: &mut Criterion) {
     let gemm = gemm_secs();
+    let gemm_work = {
+        let a = faer::Mat::<f32>::from_fn(256, 256, |i, j| ((i * 7 + j) % 13) as f32 * 0.01);
+        let b = a.clone();
+        let mut c = faer::Mat::<f32>::zeros(256, 256);
+        work_secs(50, &mut || {
+            faer::linalg::matmul::matmul(
+                c.as_mut(),
+                faer::Accum::Replace,
+                a.as_ref(),
+                b.as_ref(),
+                1.0f32,
+                faer::Par::Seq,
+            );
+            black_box(&c);
+        })
+    };
+    println!(
+        "baseline: 256×256×256 f32 GEMM CPU time (one thread) {:.1} µs = {:.1} GFLOP/s",
+        gemm_work * 1e6,
+        2.0 * 256f64.powi(3) / gemm_work / 1e9
+    );
+    gemm_shapes();
     println!(
         "baseline: 256×256×256 f32 GEMM (Par::Seq) {:.1} µs = {:.1} GFLOP/s",
         gemm * 1e6,
@@ -99,16 +230,52 @@ fn bench(c: &mut Criterion) {
         let upd = median_secs(30, || {
             black_box(sac.update(&batch, &mut noise).expect("update"));
         });
+        let tape = median_secs(10, || {
+            black_box(sac.update_tape(&batch, &mut noise).expect("update"));
+        });
+        let upd_work = work_secs(20, &mut || {
+            black_box(sac.update(&batch, &mut noise).expect("update"));
+        });
+        let tape_work = work_secs(6, &mut || {
+            black_box(sac.update_tape(&batch, &mut noise).expect("update"));
+        });
+        let flops_w = update_flops(o, d, 256, 256);
+        println!(
+            "sac_update_work/{name}: CPU time on one thread {:.2} ms (tape {:.2} ms: {:.2}×) = {:.1} GFLOP/s = {:.2} of the one-thread GEMM rate; two cores at this efficiency: {:.0} updates/s",
+            upd_work * 1e3,
+            tape_work * 1e3,
+            tape_work / upd_work,
+            flops_w / upd_work / 1e9,
+            flops_w / upd_work / (2.0 * 256f64.powi(3) / gemm_work),
+            2.0 / upd_work
+        );
         let goal_txt = if goal > 0.0 {
             format!(", goal {goal:.0} → {:.2}× goal", 1.0 / upd / goal)
         } else {
             String::new()
         };
+        let flops = update_flops(o, d, 256, 256);
+        let gflops_per_core = 2.0 * 256f64.powi(3) / gemm;
+        let ceiling = flops / (2.0 * gflops_per_core);
         println!(
             "sac_update/{name} ({o}/{d}): {:.2} ms = {:.0} updates/s = {:.1} GEMM-256 equivalents{goal_txt}",
             upd * 1e3,
             1.0 / upd,
             upd / gemm
+        );
+        println!(
+            "sac_update/{name}: {:.3} GFLOP/update = {:.1} GFLOP/s; GEMM ceiling on 2 cores {:.2} ms = {:.0} updates/s → at {:.2} of the ceiling",
+            flops / 1e9,
+            flops / upd / 1e9,
+            ceiling * 1e3,
+            1.0 / ceiling,
+            ceiling / upd
+        );
+        println!(
+            "sac_update_tape/{name}: {:.2} ms = {:.0} updates/s → hand-written passes {:.2}× faster",
+            tape * 1e3,
+            1.0 / tape,
+            tape / upd
         );
         if name == "hopper" {
             continue;
