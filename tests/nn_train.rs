@@ -118,6 +118,26 @@ fn run_all() -> Vec<u64> {
             .chain(&out.hessian)
             .map(|v| v.to_bits()),
     );
+    // One state: the lean row path (one critic on the calling thread, one on the pool).
+    assert!(QubEvaluator::uses_row_path(&q1, &q2, 1));
+    let mut one = QubOutput::default();
+    ev.evaluate(
+        &q1,
+        &q2,
+        obs.as_ref().subrows(3, 1),
+        u.as_ref().subrows(3, 1),
+        4.66,
+        true,
+        &mut one,
+    )
+    .unwrap();
+    bits.extend(
+        one.value
+            .iter()
+            .chain(&one.grad)
+            .chain(&one.hessian)
+            .map(|v| v.to_bits()),
+    );
     let mut l = SacLosses::new();
     let c = l
         .critic(&q1, &q2, obs.as_ref(), act.as_ref(), &target)

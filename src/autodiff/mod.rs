@@ -54,11 +54,17 @@ pub trait Real:
     fn sqrt(self) -> Self;
     fn abs(self) -> Self;
     fn is_finite(self) -> bool;
+    /// `s` as `f32`s if `Self` is `f32` (lets kernels take an f32-only SIMD path).
+    fn as_f32s(s: &[Self]) -> Option<&[f32]>;
 }
 
 macro_rules! impl_real {
-    ($t:ty) => {
+    ($t:ty, $s:ident => $as_f32s:expr) => {
         impl Real for $t {
+            #[inline(always)]
+            fn as_f32s($s: &[Self]) -> Option<&[f32]> {
+                $as_f32s
+            }
             const ZERO: Self = 0.0;
             const ONE: Self = 1.0;
             #[inline(always)]
@@ -104,5 +110,8 @@ macro_rules! impl_real {
         }
     };
 }
-impl_real!(f32);
-impl_real!(f64);
+impl_real!(f32, s => Some(s));
+impl_real!(f64, s => {
+    let _ = s;
+    None
+});

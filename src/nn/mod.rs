@@ -8,6 +8,7 @@
 pub mod adam;
 pub mod init;
 pub mod linear;
+pub mod matvec;
 pub mod mlp;
 pub mod qub;
 pub mod sac_loss;

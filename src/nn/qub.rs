@@ -22,14 +22,29 @@
 //! parallel (rayon). Each job gives one critic's value, gradient and Hessian w.r.t. `u`; they are
 //! combined in f64 by `h = ½(g₁+g₂) + β_UB·½·sign(Q1−Q2)(g₁−g₂)` and likewise for `H` (`|·|''` is
 //! zero). Jobs are independent, so results are bit-identical for any thread count.
+//!
+//! Small batches (`B ≤` [`QUB_ROW_PATH_MAX_ROWS`]) of critics whose activations are all ReLU or
+//! identity take a lean path instead: one job per (row, critic) runs the layers as
+//! matrix–vector products straight over the weights ([`super::matvec`]; no tape, no
+//! allocation once warmed up), skipping the columns of units a ReLU switched off in the
+//! backward products. It computes the same derivatives (ReLU critics: `H_a = 0`, so
+//! `H = diag(g ⊙ tanh''(u))`), but its f32 sums run in a different order than faer's matmuls:
+//! the two paths agree to rounding, not to the bit (tested against each other). Each path on
+//! its own is bit-identical for any thread count.
 
-use super::{Mlp, NnError, check_finite, mat_entries};
+use super::matvec::{self, Isa};
+use super::{Activation, Mlp, NnError, check_finite, mat_entries};
 use crate::autodiff::{Real, Seed, Tape, Workspace};
 use faer::MatRef;
 use rayon::prelude::*;
 
 /// Rows per parallel block (fixed: the split never depends on the pool size).
 pub const QUB_BLOCK_ROWS: usize = 64;
+
+/// Largest batch evaluated row by row by the lean matrix–vector path (critics with ReLU or
+/// identity activations only); larger batches use the tape's matmuls, which reuse each weight
+/// across rows.
+pub const QUB_ROW_PATH_MAX_ROWS: usize = 1;
 
 /// `Q_UB`, `h` and optionally `H` for a batch, all f64, row-major.
 #[derive(Clone, Debug, Default, PartialEq)]
@@ -71,6 +86,16 @@ struct Job<T: Real> {
     q: Vec<f64>,
     g: Vec<f64>,
     h: Vec<f64>,
+    /// Row path: per-layer pre-activations, the input row and two adjoint buffers.
+    row: RowScratch<T>,
+}
+
+#[derive(Default)]
+struct RowScratch<T> {
+    x: Vec<T>,
+    z: Vec<Vec<T>>,
+    bar: [Vec<T>; 2],
+    active: Vec<usize>,
 }
 
 /// Evaluates `Q_UB`, `h`, `H` for batches, reusing its buffers across calls (keep one per
@@ -78,11 +103,37 @@ struct Job<T: Real> {
 #[derive(Default)]
 pub struct QubEvaluator<T: Real> {
     jobs: Vec<Job<T>>,
+    isa: Option<Isa>,
+    tape_only: bool,
 }
 
 impl<T: Real> QubEvaluator<T> {
     pub fn new() -> Self {
-        QubEvaluator { jobs: Vec::new() }
+        QubEvaluator {
+            jobs: Vec::new(),
+            isa: None,
+            tape_only: false,
+        }
+    }
+
+    /// An evaluator that always takes the tape's blocked path (the reference the row path is
+    /// tested and benchmarked against).
+    pub fn tape_only() -> Self {
+        QubEvaluator {
+            tape_only: true,
+            ..Self::new()
+        }
+    }
+
+    /// Whether a batch of `batch` rows for these critics takes the lean row path (see the
+    /// module docs); otherwise the tape's blocked path.
+    pub fn uses_row_path(q1: &Mlp<T>, q2: &Mlp<T>, batch: usize) -> bool {
+        let pl = |q: &Mlp<T>| {
+            q.activations()
+                .iter()
+                .all(|a| matches!(a, Activation::Relu | Activation::Identity))
+        };
+        (1..=QUB_ROW_PATH_MAX_ROWS).contains(&batch) && pl(q1) && pl(q2)
     }
 
     /// Fills `out` with `Q_UB`, `h` and (if `hessian`) `H` for every row.
@@ -143,7 +194,10 @@ impl<T: Real> QubEvaluator<T> {
         out.value.resize(b, 0.0);
         out.grad.resize(b * d, 0.0);
         out.hessian.resize(if hessian { b * d * d } else { 0 }, 0.0);
-        let blocks = b.div_ceil(QUB_BLOCK_ROWS);
+        let row_path = !self.tape_only && Self::uses_row_path(q1, q2, b);
+        let block_rows = if row_path { 1 } else { QUB_BLOCK_ROWS };
+        let isa = *self.isa.get_or_insert_with(matvec::detect);
+        let blocks = b.div_ceil(block_rows);
         let njobs = 2 * blocks;
         if self.jobs.len() < njobs {
             self.jobs.resize_with(njobs, Job::default);
@@ -151,23 +205,34 @@ impl<T: Real> QubEvaluator<T> {
         let critics = [q1, q2];
         let run = |(ji, job): (usize, &mut Job<T>)| {
             let (bi, ci) = (ji / 2, ji % 2);
-            let start = bi * QUB_BLOCK_ROWS;
-            let rows = QUB_BLOCK_ROWS.min(b - start);
-            critic_block(
-                critics[ci],
-                obs.subrows(start, rows),
-                u.subrows(start, rows),
-                hessian,
-                job,
-            );
+            let start = bi * block_rows;
+            let rows = block_rows.min(b - start);
+            let (o, uu) = (obs.subrows(start, rows), u.subrows(start, rows));
+            if row_path {
+                critic_row_dispatch(isa, critics[ci], o, uu, hessian, job);
+            } else {
+                critic_block(critics[ci], o, uu, hessian, job);
+            }
         };
-        self.jobs[..njobs].par_iter_mut().enumerate().for_each(run);
+        if row_path {
+            // Job 0 on the calling thread, the others on the pool (no hand-off of the caller's
+            // own share: for one state, one critic here and one on a pool thread).
+            let (first, rest) = self.jobs[..njobs].split_at_mut(1);
+            rayon::in_place_scope(|s| {
+                for (ji, job) in rest.iter_mut().enumerate() {
+                    s.spawn(move |_| run((ji + 1, job)));
+                }
+                run((0, &mut first[0]));
+            });
+        } else {
+            self.jobs[..njobs].par_iter_mut().enumerate().for_each(run);
+        }
         // Combine the critics per row (f64).
         let half_beta = 0.5 * beta_ub;
         for bi in 0..blocks {
             let (j1, j2) = (&self.jobs[2 * bi], &self.jobs[2 * bi + 1]);
-            let start = bi * QUB_BLOCK_ROWS;
-            let rows = QUB_BLOCK_ROWS.min(b - start);
+            let start = bi * block_rows;
+            let rows = block_rows.min(b - start);
             for r in 0..rows {
                 let (a, c) = (j1.q[r], j2.q[r]);
                 let diff = a - c;
@@ -261,4 +326,163 @@ fn critic_block<T: Real, U: Real>(
         }
     }
     job.ws = tape.into_workspace();
+}
+
+/// [`critic_row`] compiled for the widest instruction set the CPU has (same bits for all).
+fn critic_row_dispatch<T: Real, U: Real>(
+    isa: Isa,
+    q: &Mlp<T>,
+    obs: MatRef<'_, U>,
+    u: MatRef<'_, f64>,
+    hessian: bool,
+    job: &mut Job<T>,
+) {
+    #[cfg(target_arch = "x86_64")]
+    {
+        #[target_feature(enable = "avx512f,avx512vl,avx2,avx")]
+        fn avx512<T: Real, U: Real>(
+            isa: Isa,
+            q: &Mlp<T>,
+            obs: MatRef<'_, U>,
+            u: MatRef<'_, f64>,
+            hessian: bool,
+            job: &mut Job<T>,
+        ) {
+            critic_row(isa, q, obs, u, hessian, job)
+        }
+        #[target_feature(enable = "avx2,avx")]
+        fn avx2<T: Real, U: Real>(
+            isa: Isa,
+            q: &Mlp<T>,
+            obs: MatRef<'_, U>,
+            u: MatRef<'_, f64>,
+            hessian: bool,
+            job: &mut Job<T>,
+        ) {
+            critic_row(isa, q, obs, u, hessian, job)
+        }
+        match isa {
+            // SAFETY: `matvec::detect` found AVX-512F on this CPU (the other features it
+            // enables are implied by it).
+            Isa::Avx512 => return unsafe { avx512(isa, q, obs, u, hessian, job) },
+            // SAFETY: `matvec::detect` found AVX2 on this CPU.
+            Isa::Avx2 => return unsafe { avx2(isa, q, obs, u, hessian, job) },
+            Isa::Baseline => {}
+        }
+    }
+    critic_row(isa, q, obs, u, hessian, job)
+}
+
+/// One critic on one row (ReLU / identity activations), by matrix–vector products: the same
+/// results as [`critic_block`] up to the order of the f32 sums.
+///
+/// Forward `z_l = W_lᵀ h_{l−1} + b_l`, `h_l = act(z_l)`; reverse from `q̄ = 1`:
+/// `z̄_l = h̄_l ⊙ act'(z_l)` (`relu'(0) = 0`, as on the tape), `h̄_{l−1} = W_l z̄_l`, and for the
+/// first layer only the action rows, `ā = W_0[obs_dim.., :] z̄_0`. Piecewise-linear layers
+/// have `H_a = 0`, so `∂²Q/∂u_i∂u_j = δ_ij g_i t''_i` (see [`critic_block`] for the chain rule).
+#[inline(always)]
+fn critic_row<T: Real, U: Real>(
+    isa: Isa,
+    q: &Mlp<T>,
+    obs: MatRef<'_, U>,
+    u: MatRef<'_, f64>,
+    hessian: bool,
+    job: &mut Job<T>,
+) {
+    let (obs_dim, d) = (obs.ncols(), u.ncols());
+    job.a.clear();
+    job.a.extend((0..d).map(|i| u.get(0, i).tanh()));
+    let sc = &mut job.row;
+    sc.x.clear();
+    sc.x.extend((0..obs_dim).map(|i| T::from_f64(obs.get(0, i).to_f64())));
+    sc.x.extend(job.a.iter().map(|&a| T::from_f64(a)));
+    let layers = q.layers();
+    let acts = q.activations();
+    if sc.z.len() < layers.len() {
+        sc.z.resize_with(layers.len(), Vec::new);
+    }
+    let nl = layers.len();
+    // With ≥ 2 hidden layers and one linear output, the last hidden layer's forward and
+    // reverse share one pass over its weights (its output adjoint is the output weights).
+    let fused = nl >= 3 && layers[nl - 1].out_dim() == 1 && acts[nl - 1] == Activation::Identity;
+    let fwd_end = if fused { nl - 2 } else { nl };
+    // Forward, keeping the pre-activations; `cur` holds the running activation.
+    let [cur, next] = &mut sc.bar;
+    cur.clear();
+    cur.extend_from_slice(&sc.x);
+    let act_into = |z: &[T], act: Activation, out: &mut Vec<T>| {
+        out.clear();
+        out.extend(z.iter().map(|&v| match act {
+            Activation::Relu if v > T::ZERO => v,
+            Activation::Relu => T::ZERO,
+            _ => v,
+        }));
+    };
+    for l in 0..fwd_end {
+        let layer = &layers[l];
+        let z = &mut sc.z[l];
+        z.resize(layer.out_dim(), T::ZERO);
+        matvec::dot_cols(isa, layer.weight(), cur, layer.bias(), z);
+        act_into(z, acts[l], next);
+        std::mem::swap(cur, next);
+    }
+    // Reverse: `cur` holds h̄_l, then z̄_l in place; `next` receives h̄_{l−1}.
+    let rev_start = if fused {
+        let (l, out_l) = (nl - 2, &layers[nl - 1]);
+        let layer = &layers[l];
+        let z = &mut sc.z[l];
+        z.resize(layer.out_dim(), T::ZERO);
+        next.resize(layer.in_dim(), T::ZERO);
+        let relu = acts[l] == Activation::Relu;
+        let (w, b) = (layer.weight(), layer.bias());
+        matvec::dot_axpy_cols(isa, w, cur, b, relu, out_l.weight(), z, next);
+        // `next` = h̄_{l−1}; the output from h_l.
+        act_into(z, acts[l], cur);
+        let mut qv = [T::ZERO];
+        matvec::dot_cols(isa, out_l.weight(), cur, out_l.bias(), &mut qv);
+        job.q.clear();
+        job.q.push(qv[0].to_f64());
+        std::mem::swap(cur, next);
+        l
+    } else {
+        job.q.clear();
+        job.q.push(cur[0].to_f64());
+        cur.clear();
+        cur.push(T::ONE);
+        nl
+    };
+    for l in (0..rev_start).rev() {
+        if acts[l] == Activation::Relu {
+            for (g, &z) in cur.iter_mut().zip(&sc.z[l]) {
+                if z <= T::ZERO {
+                    *g = T::ZERO;
+                }
+            }
+        }
+        let layer = &layers[l];
+        let (lo, len) = if l == 0 {
+            (obs_dim, d)
+        } else {
+            (0, layer.in_dim())
+        };
+        next.resize(len, T::ZERO);
+        matvec::axpy_cols(layer.weight(), cur, lo, next, &mut sc.active);
+        std::mem::swap(cur, next);
+    }
+    // `cur` = ā = ∂Q/∂a; chain rule through tanh in f64.
+    job.g.clear();
+    job.g.extend(
+        job.a
+            .iter()
+            .zip(cur.iter())
+            .map(|(&t, &ga)| ga.to_f64() * (1.0 - t * t)),
+    );
+    if hessian {
+        job.h.clear();
+        job.h.resize(d * d, 0.0);
+        for i in 0..d {
+            let t = job.a[i];
+            job.h[i * d + i] = cur[i].to_f64() * (-2.0 * t * (1.0 - t * t));
+        }
+    }
 }

@@ -1,0 +1,326 @@
+//! Lean matrix–vector kernels for one row through a dense layer (the `B = 1` exploration path
+//! of [`super::qub`]), over the layer's own weight memory (no copies, no tape).
+//!
+//! A layer stores `W` column-major `in × out` (PyTorch's `out × in` row-major), so
+//!
+//! - the forward `y = xᵀW + b` is one dot product per output over a contiguous column
+//!   ([`dot_cols`]), and
+//! - the input adjoint `x̄ = W ȳ` is a sum of columns scaled by `ȳ_j` ([`axpy_cols`]), where
+//!   columns with `ȳ_j = 0` (units a ReLU switched off) are skipped: they add nothing.
+//!
+//! Every result has a fixed summation order written out explicitly (16 interleaved lanes
+//! combined by a fixed tree for dot products, column order for the scaled sums), with separate
+//! multiplies and adds (no fused multiply–add), so the bits are the same for every instruction
+//! set: the code is compiled three times — AVX-512, AVX2 and the baseline — and the widest one
+//! the CPU has is chosen at run time; LLVM vectorises the fixed lane structure but may not
+//! reorder it. The order differs from faer's matmuls, so results agree with the tape's to
+//! rounding, not to the bit.
+
+use crate::autodiff::Real;
+
+/// Lanes of a dot product (one AVX-512 register of f32).
+pub const LANES: usize = 16;
+
+/// Sixteen lanes held as one value (so LLVM keeps it in registers and vectorises its ops).
+#[derive(Clone, Copy)]
+struct V<T>([T; LANES]);
+
+impl<T: Real> V<T> {
+    #[inline(always)]
+    fn zero() -> Self {
+        V([T::ZERO; LANES])
+    }
+    #[inline(always)]
+    fn load(s: &[T]) -> Self {
+        let a: &[T; LANES] = s[..LANES].try_into().expect("16 entries");
+        V(*a)
+    }
+    #[inline(always)]
+    fn splat(v: T) -> Self {
+        V([v; LANES])
+    }
+    /// `self + w ⊙ x` (a multiply, then an add: no fusion).
+    #[inline(always)]
+    fn add_mul(self, w: Self, x: Self) -> Self {
+        let mut r = self.0;
+        for l in 0..LANES {
+            r[l] = r[l] + w.0[l] * x.0[l];
+        }
+        V(r)
+    }
+    /// The fixed halving tree: `(l, l+8)`, then `(l, l+4)`, `(l, l+2)`, `(0, 1)`.
+    #[inline(always)]
+    fn reduce(self) -> T {
+        let a = self.0;
+        let mut b = [T::ZERO; 8];
+        for l in 0..8 {
+            b[l] = a[l] + a[l + 8];
+        }
+        let mut c = [T::ZERO; 4];
+        for l in 0..4 {
+            c[l] = b[l] + b[l + 4];
+        }
+        let e = [c[0] + c[2], c[1] + c[3]];
+        e[0] + e[1]
+    }
+}
+
+/// `y_j = b_j + Σ_i W[i, j] x_i` for `j < out` (`W` column-major `in × out`, `x.len() == in`).
+///
+/// Order: lane `l` sums `W[i, j] x_i` for `i ≡ l (mod 16)` in increasing `i` (the last chunk of
+/// 16 may be partial: its missing lanes are left as they are), the lanes are combined by a
+/// fixed halving tree ([`V::reduce`]), then the bias is added.
+///
+/// `isa` must come from [`detect`]; f32 on AVX-512 runs [`dot_cols_f32_avx512`], the same sums.
+#[inline(always)]
+pub fn dot_cols<T: Real>(isa: Isa, w: &[T], x: &[T], bias: &[T], y: &mut [T]) {
+    let n = x.len();
+    let out = y.len();
+    assert_eq!(w.len(), n * out, "dot_cols: weight length");
+    assert_eq!(bias.len(), out, "dot_cols: bias length");
+    #[cfg(target_arch = "x86_64")]
+    if isa == Isa::Avx512
+        && let (Some(w), Some(x), Some(b)) = (T::as_f32s(w), T::as_f32s(x), T::as_f32s(bias))
+    {
+        // SAFETY: `detect` found AVX-512F on this CPU.
+        unsafe { dot_cols_f32_avx512(w, x, b, |j, v| y[j] = T::from_f64(v as f64)) };
+        return;
+    }
+    let _ = isa;
+    let full = n / LANES * LANES;
+    let rem = n - full;
+    for j in 0..out {
+        let c = &w[j * n..(j + 1) * n];
+        let mut a = V::zero();
+        for (xc, wc) in x[..full]
+            .chunks_exact(LANES)
+            .zip(c[..full].chunks_exact(LANES))
+        {
+            a = a.add_mul(V::load(wc), V::load(xc));
+        }
+        for l in 0..rem {
+            a.0[l] = a.0[l] + c[full + l] * x[full + l];
+        }
+        y[j] = a.reduce() + bias[j];
+    }
+}
+
+/// [`dot_cols`] for f32 with AVX-512 intrinsics: the same lane structure (lane `l` = entries
+/// `i ≡ l mod 16`, multiply then add, the partial chunk by masked lanes), the same reduction
+/// tree, eight columns at a time. Writes through `put(j, y_j)`.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+fn dot_cols_f32_avx512(w: &[f32], x: &[f32], bias: &[f32], mut put: impl FnMut(usize, f32)) {
+    use std::arch::x86_64::*;
+    let n = x.len();
+    let out = bias.len();
+    assert_eq!(w.len(), n * out, "dot_cols: weight length");
+    let full = n / LANES * LANES;
+    let rem = n - full;
+    let mask: __mmask16 = ((1u32 << rem) - 1) as __mmask16;
+    let (wp, xp) = (w.as_ptr(), x.as_ptr());
+    // Loads at entry offset `o` of `w` (or `x`): full chunks need `o + 16 ≤` the length, the
+    // partial chunk reads only the `rem` lanes of `mask` (masked-off lanes are not accessed).
+    // Every offset below is `c·n + o` with `c < out` and `o + 16 ≤ full ≤ n` (full chunks) or
+    // `o = full` (partial chunk, `full + rem = n`), inside the `n·out` entries of `w`.
+    // SAFETY (for the `unsafe` blocks below): the offsets are in bounds as just argued.
+    let ld_w = |o: usize| unsafe { _mm512_loadu_ps(wp.add(o)) };
+    let ld_w_rem = |o: usize| unsafe { _mm512_maskz_loadu_ps(mask, wp.add(o)) };
+    // The halving tree of `V::reduce`: (l, l+8), (l, l+4), (l, l+2), (0, 1).
+    let reduce = |a: __m512| -> f32 {
+        let hi = _mm512_shuffle_f32x4::<0b11_10_11_10>(a, a);
+        let b = _mm256_add_ps(_mm512_castps512_ps256(a), _mm512_castps512_ps256(hi));
+        let c = _mm_add_ps(_mm256_castps256_ps128(b), _mm256_extractf128_ps::<1>(b));
+        let e = _mm_add_ps(c, _mm_movehl_ps(c, c));
+        _mm_cvtss_f32(_mm_add_ss(e, _mm_shuffle_ps::<1>(e, e)))
+    };
+    const G: usize = 8;
+    let mut j = 0;
+    while j + G <= out {
+        let base = j * n;
+        let mut acc = [_mm512_setzero_ps(); G];
+        let mut o = 0;
+        while o < full {
+            // SAFETY: `o + 16 ≤ full ≤ n = x.len()`.
+            let xv = unsafe { _mm512_loadu_ps(xp.add(o)) };
+            for (k, a) in acc.iter_mut().enumerate() {
+                *a = _mm512_add_ps(*a, _mm512_mul_ps(ld_w(base + k * n + o), xv));
+            }
+            o += LANES;
+        }
+        if rem > 0 {
+            // SAFETY: the `rem` masked lanes at `full` are the last entries of `x`.
+            let xv = unsafe { _mm512_maskz_loadu_ps(mask, xp.add(full)) };
+            for (k, a) in acc.iter_mut().enumerate() {
+                let p = _mm512_mul_ps(ld_w_rem(base + k * n + full), xv);
+                *a = _mm512_mask_add_ps(*a, mask, *a, p);
+            }
+        }
+        for (k, &a) in acc.iter().enumerate() {
+            put(j + k, reduce(a) + bias[j + k]);
+        }
+        j += G;
+    }
+    while j < out {
+        let base = j * n;
+        let mut a = _mm512_setzero_ps();
+        let mut o = 0;
+        while o < full {
+            // SAFETY: `o + 16 ≤ full ≤ n = x.len()`.
+            let xv = unsafe { _mm512_loadu_ps(xp.add(o)) };
+            a = _mm512_add_ps(a, _mm512_mul_ps(ld_w(base + o), xv));
+            o += LANES;
+        }
+        if rem > 0 {
+            // SAFETY: as above.
+            let xv = unsafe { _mm512_maskz_loadu_ps(mask, xp.add(full)) };
+            let p = _mm512_mul_ps(ld_w_rem(base + full), xv);
+            a = _mm512_mask_add_ps(a, mask, a, p);
+        }
+        put(j, reduce(a) + bias[j]);
+        j += 1;
+    }
+}
+
+/// Forward and reverse of a layer in one pass over `W` (the last hidden layer of a
+/// one-output network, whose output adjoint `v_j` per unit is known before the forward):
+/// `z_j = b_j + Σ_i W[i, j] x_i` as in [`dot_cols`]; `z̄_j = v_j` if `!relu` or `z_j > 0`,
+/// else `0`; `x̄ = W z̄` as in [`axpy_cols`] (`lo = 0`, all rows). Same bits as the two
+/// separately; column `j`'s scaled add follows its dot product while it is still in L1.
+#[inline(always)]
+pub fn dot_axpy_cols<T: Real>(
+    isa: Isa,
+    w: &[T],
+    x: &[T],
+    bias: &[T],
+    relu: bool,
+    v: &[T],
+    z: &mut [T],
+    xbar: &mut [T],
+) {
+    let n = x.len();
+    let out = z.len();
+    assert_eq!(w.len(), n * out, "dot_axpy_cols: weight length");
+    assert_eq!(bias.len(), out, "dot_axpy_cols: bias length");
+    assert_eq!(v.len(), out, "dot_axpy_cols: adjoint length");
+    assert_eq!(xbar.len(), n, "dot_axpy_cols: input adjoint length");
+    xbar.fill(T::ZERO);
+    let zbar = |zj: T, vj: T| if relu && zj <= T::ZERO { T::ZERO } else { vj };
+    #[cfg(target_arch = "x86_64")]
+    if isa == Isa::Avx512
+        && let (Some(wf), Some(xf), Some(bf)) = (T::as_f32s(w), T::as_f32s(x), T::as_f32s(bias))
+    {
+        // Blocks of 8 columns: their dot products, then their scaled adds (columns in L1).
+        let mut j = 0;
+        while j < out {
+            let g = (out - j).min(8);
+            let cols = &wf[j * n..(j + g) * n];
+            // SAFETY: `detect` found AVX-512F on this CPU.
+            unsafe {
+                dot_cols_f32_avx512(cols, xf, &bf[j..j + g], |k, val| {
+                    z[j + k] = T::from_f64(val as f64)
+                })
+            };
+            for k in 0..g {
+                let zb = zbar(z[j + k], v[j + k]);
+                if zb != T::ZERO {
+                    let c = &w[(j + k) * n..(j + k + 1) * n];
+                    for (xb, &wi) in xbar.iter_mut().zip(c) {
+                        *xb = *xb + wi * zb;
+                    }
+                }
+            }
+            j += g;
+        }
+        return;
+    }
+    let _ = isa;
+    dot_cols(Isa::Baseline, w, x, bias, z);
+    for j in 0..out {
+        let zb = zbar(z[j], v[j]);
+        if zb != T::ZERO {
+            let c = &w[j * n..(j + 1) * n];
+            for (xb, &wi) in xbar.iter_mut().zip(c) {
+                *xb = *xb + wi * zb;
+            }
+        }
+    }
+}
+
+/// `x̄_i = Σ_j W[lo + i, j] ȳ_j` for `i < x̄.len()` (`W` column-major `in × out` with
+/// `in = w.len() / ȳ.len()`), summed over `j` in increasing order starting from `+0`, skipping
+/// every `j` with `ȳ_j = 0`.
+///
+/// `active` is scratch for the indices of the non-zero `ȳ_j`.
+#[inline(always)]
+pub fn axpy_cols<T: Real>(w: &[T], ybar: &[T], lo: usize, xbar: &mut [T], active: &mut Vec<usize>) {
+    let out = ybar.len();
+    let n = if out == 0 { 0 } else { w.len() / out };
+    assert_eq!(w.len(), n * out, "axpy_cols: weight length");
+    assert!(lo + xbar.len() <= n, "axpy_cols: rows out of range");
+    active.clear();
+    active.extend((0..out).filter(|&j| ybar[j] != T::ZERO));
+    let m = xbar.len();
+    let mut i0 = 0;
+    // Blocks of 8 × 16 rows held in registers while the active columns stream past.
+    while i0 + 8 * LANES <= m {
+        let mut a = [V::zero(); 8];
+        for &j in active.iter() {
+            let yj = V::splat(ybar[j]);
+            let c = &w[j * n + lo + i0..j * n + lo + i0 + 8 * LANES];
+            a[0] = a[0].add_mul(V::load(&c[0..]), yj);
+            a[1] = a[1].add_mul(V::load(&c[LANES..]), yj);
+            a[2] = a[2].add_mul(V::load(&c[2 * LANES..]), yj);
+            a[3] = a[3].add_mul(V::load(&c[3 * LANES..]), yj);
+            a[4] = a[4].add_mul(V::load(&c[4 * LANES..]), yj);
+            a[5] = a[5].add_mul(V::load(&c[5 * LANES..]), yj);
+            a[6] = a[6].add_mul(V::load(&c[6 * LANES..]), yj);
+            a[7] = a[7].add_mul(V::load(&c[7 * LANES..]), yj);
+        }
+        for (q, v) in a.iter().enumerate() {
+            xbar[i0 + q * LANES..i0 + (q + 1) * LANES].copy_from_slice(&v.0);
+        }
+        i0 += 8 * LANES;
+    }
+    while i0 + LANES <= m {
+        let mut a = V::zero();
+        for &j in active.iter() {
+            a = a.add_mul(V::load(&w[j * n + lo + i0..]), V::splat(ybar[j]));
+        }
+        xbar[i0..i0 + LANES].copy_from_slice(&a.0);
+        i0 += LANES;
+    }
+    if i0 < m {
+        let rest = &mut xbar[i0..];
+        rest.fill(T::ZERO);
+        for &j in active.iter() {
+            let yj = ybar[j];
+            let c = &w[j * n + lo + i0..j * n + lo + m];
+            for (x, &wv) in rest.iter_mut().zip(c) {
+                *x = *x + wv * yj;
+            }
+        }
+    }
+}
+
+/// The instruction sets the kernels are compiled for.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Isa {
+    Avx512,
+    Avx2,
+    Baseline,
+}
+
+/// The widest instruction set this CPU supports (the choice changes speed, never bits).
+pub fn detect() -> Isa {
+    #[cfg(target_arch = "x86_64")]
+    {
+        if std::arch::is_x86_feature_detected!("avx512f") {
+            return Isa::Avx512;
+        }
+        if std::arch::is_x86_feature_detected!("avx2") {
+            return Isa::Avx2;
+        }
+    }
+    Isa::Baseline
+}
