@@ -6,7 +6,11 @@
 //! (f32, `Par::Seq` kernels, the same fixed 64-row blocks in parallel on the rayon pool),
 //! measured in the same run: the ratio is the tape's overhead.
 //!
+//! At `B = 1` the evaluator takes its lean row path (matrix–vector kernels); it is also printed
+//! as a ratio to the tape's blocked path (`QubEvaluator::tape_only`) measured in the same run.
+//!
 //! Run: `cargo bench --bench tape -- --warm-up-time 1 --measurement-time 3`
+//! (`OAC2_TAPE_BENCH=b1` runs only the `B = 1` cases.)
 
 use criterion::{Criterion, criterion_group, criterion_main};
 use faer::{Accum, Mat, MatMut, MatRef, Par};
@@ -158,23 +162,43 @@ fn times(n: usize, mut f: impl FnMut()) -> (f64, f64) {
 
 /// [`compare_on`] on the global pool (2 cores here) and on a 1-thread pool: on a shared
 /// machine the single-thread ratio is the steadier measure of the tape's overhead.
-fn compare(
+fn compare(name: &str, n: usize, tape: impl FnMut() + Send, bare: impl FnMut() + Send) -> f64 {
+    compare_as(name, ("tape", "bare faer matmuls"), n, tape, bare)
+}
+
+/// [`compare`] with other names for the two sides.
+fn compare_as(
     name: &str,
+    labels: (&str, &str),
     n: usize,
     mut tape: impl FnMut() + Send,
     mut bare: impl FnMut() + Send,
 ) -> f64 {
-    let t = compare_on(name, n, &mut tape, &mut bare);
+    let t = compare_on(name, labels, n, &mut tape, &mut bare);
     let one = rayon::ThreadPoolBuilder::new()
         .num_threads(1)
         .build()
         .unwrap();
-    one.install(|| compare_on(&format!("{name} [1 thread]"), n, &mut tape, &mut bare));
+    one.install(|| {
+        compare_on(
+            &format!("{name} [1 thread]"),
+            labels,
+            n,
+            &mut tape,
+            &mut bare,
+        )
+    });
     t
 }
 
 /// Interleaves tape and bare runs (so both see the same machine load) and prints the ratio.
-fn compare_on(name: &str, n: usize, mut tape: impl FnMut(), mut bare: impl FnMut()) -> f64 {
+fn compare_on(
+    name: &str,
+    labels: (&str, &str),
+    n: usize,
+    mut tape: impl FnMut(),
+    mut bare: impl FnMut(),
+) -> f64 {
     let (mut t, mut b) = ((f64::INFINITY, 0.0), (f64::INFINITY, 0.0));
     let mut tm = Vec::new();
     let mut bm = Vec::new();
@@ -190,10 +214,12 @@ fn compare_on(name: &str, n: usize, mut tape: impl FnMut(), mut bare: impl FnMut
     bm.sort_by(|a, b| a.partial_cmp(b).unwrap());
     (t.1, b.1) = (tm[2], bm[2]);
     println!(
-        "RATIO {name}: tape min {:.1} µs (median {:.1}), bare faer matmuls min {:.1} µs (median {:.1}), \
+        "RATIO {name}: {} min {:.1} µs (median {:.1}), {} min {:.1} µs (median {:.1}), \
          ratio of minima {:.3} (overhead {:+.1} %)",
+        labels.0,
         t.0 * 1e6,
         t.1 * 1e6,
+        labels.1,
         b.0 * 1e6,
         b.1 * 1e6,
         t.0 / b.0,
@@ -202,12 +228,20 @@ fn compare_on(name: &str, n: usize, mut tape: impl FnMut(), mut bare: impl FnMut
     t.0
 }
 
+/// `OAC2_TAPE_BENCH=b1`: only the one-state cases.
+fn only_b1() -> bool {
+    std::env::var("OAC2_TAPE_BENCH").is_ok_and(|v| v == "b1")
+}
+
 fn qub_benches(c: &mut Criterion) {
     for (env, obs_dim, d) in [("halfcheetah", 17, 6), ("ant", 105, 8)] {
         let sizes = [obs_dim + d, HIDDEN, HIDDEN, 1];
         let q1 = net(&sizes, 1);
         let q2 = net(&sizes, 2);
         for b in [1usize, 256] {
+            if b != 1 && only_b1() {
+                continue;
+            }
             let obs = mat_f32(b, obs_dim, 3);
             let u = mat_f64(b, d, 4);
             let mut ev = QubEvaluator::new();
@@ -237,6 +271,33 @@ fn qub_benches(c: &mut Criterion) {
                 });
                 let n = if b == 1 { 20_000 } else { 400 };
                 compare(&id, n, &mut call, || run_blocks(&mut plans));
+                if QubEvaluator::uses_row_path(&q1, &q2, b) {
+                    // Baseline in the same run: the tape's blocked path for the same rows.
+                    let mut ev_tape = QubEvaluator::tape_only();
+                    let mut out_tape = QubOutput::default();
+                    let mut call_tape = || {
+                        ev_tape
+                            .evaluate(
+                                &q1,
+                                &q2,
+                                obs.as_ref(),
+                                u.as_ref(),
+                                4.66,
+                                hessian,
+                                &mut out_tape,
+                            )
+                            .unwrap();
+                        black_box(&out_tape);
+                    };
+                    c.bench_function(&format!("{id}/tape_path"), |bch| bch.iter(&mut call_tape));
+                    compare_as(
+                        &format!("{id} row path vs tape path"),
+                        ("row path", "tape path"),
+                        n,
+                        &mut call,
+                        &mut call_tape,
+                    );
+                }
             }
         }
     }
@@ -343,6 +404,9 @@ impl Update {
 }
 
 fn sac_bench(c: &mut Criterion) {
+    if only_b1() {
+        return;
+    }
     let (obs_dim, d, b) = (17, 6, 256);
     let mut up = Update::new(obs_dim, d, b);
     c.bench_function("sac_update/halfcheetah/B256", |bch| bch.iter(|| up.step()));
