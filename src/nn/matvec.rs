@@ -16,6 +16,9 @@
 //! reorder it. The order differs from faer's matmuls, so results agree with the tape's to
 //! rounding, not to the bit.
 
+// The kernels index several buffers with the same offsets.
+#![allow(clippy::needless_range_loop)]
+
 use crate::autodiff::Real;
 
 /// Lanes of a dot product (one AVX-512 register of f32).
@@ -44,7 +47,7 @@ impl<T: Real> V<T> {
     fn add_mul(self, w: Self, x: Self) -> Self {
         let mut r = self.0;
         for l in 0..LANES {
-            r[l] = r[l] + w.0[l] * x.0[l];
+            r[l] += w.0[l] * x.0[l];
         }
         V(r)
     }
@@ -99,7 +102,7 @@ pub fn dot_cols<T: Real>(isa: Isa, w: &[T], x: &[T], bias: &[T], y: &mut [T]) {
             a = a.add_mul(V::load(wc), V::load(xc));
         }
         for l in 0..rem {
-            a.0[l] = a.0[l] + c[full + l] * x[full + l];
+            a.0[l] += c[full + l] * x[full + l];
         }
         y[j] = a.reduce() + bias[j];
     }
@@ -188,6 +191,7 @@ fn dot_cols_f32_avx512(w: &[f32], x: &[f32], bias: &[f32], mut put: impl FnMut(u
 /// else `0`; `x̄ = W z̄` as in [`axpy_cols`] (`lo = 0`, all rows). Same bits as the two
 /// separately; column `j`'s scaled add follows its dot product while it is still in L1.
 #[inline(always)]
+#[allow(clippy::too_many_arguments)]
 pub fn dot_axpy_cols<T: Real>(
     isa: Isa,
     w: &[T],
@@ -226,7 +230,7 @@ pub fn dot_axpy_cols<T: Real>(
                 if zb != T::ZERO {
                     let c = &w[(j + k) * n..(j + k + 1) * n];
                     for (xb, &wi) in xbar.iter_mut().zip(c) {
-                        *xb = *xb + wi * zb;
+                        *xb += wi * zb;
                     }
                 }
             }
@@ -241,7 +245,7 @@ pub fn dot_axpy_cols<T: Real>(
         if zb != T::ZERO {
             let c = &w[j * n..(j + 1) * n];
             for (xb, &wi) in xbar.iter_mut().zip(c) {
-                *xb = *xb + wi * zb;
+                *xb += wi * zb;
             }
         }
     }
@@ -255,7 +259,7 @@ pub fn dot_axpy_cols<T: Real>(
 #[inline(always)]
 pub fn axpy_cols<T: Real>(w: &[T], ybar: &[T], lo: usize, xbar: &mut [T], active: &mut Vec<usize>) {
     let out = ybar.len();
-    let n = if out == 0 { 0 } else { w.len() / out };
+    let n = w.len().checked_div(out).unwrap_or(0);
     assert_eq!(w.len(), n * out, "axpy_cols: weight length");
     assert!(lo + xbar.len() <= n, "axpy_cols: rows out of range");
     active.clear();
@@ -297,7 +301,7 @@ pub fn axpy_cols<T: Real>(w: &[T], ybar: &[T], lo: usize, xbar: &mut [T], active
             let yj = ybar[j];
             let c = &w[j * n + lo + i0..j * n + lo + m];
             for (x, &wv) in rest.iter_mut().zip(c) {
-                *x = *x + wv * yj;
+                *x += wv * yj;
             }
         }
     }

@@ -381,6 +381,7 @@ fn critic_row_dispatch<T: Real, U: Real>(
 /// first layer only the action rows, `ā = W_0[obs_dim.., :] z̄_0`. Piecewise-linear layers
 /// have `H_a = 0`, so `∂²Q/∂u_i∂u_j = δ_ij g_i t''_i` (see [`critic_block`] for the chain rule).
 #[inline(always)]
+#[allow(clippy::needless_range_loop)]
 fn critic_row<T: Real, U: Real>(
     isa: Isa,
     q: &Mlp<T>,
