@@ -215,6 +215,14 @@ fn bench(c: &mut Criterion) {
         gemm * 1e6,
         2.0 * 256f64.powi(3) / gemm / 1e9
     );
+    let peak = fma_peak_gflops();
+    if let Some((g, isa)) = peak {
+        println!(
+            "baseline: f32 FMA peak of one core ({isa}, 16 independent chains) {g:.1} GFLOP/s; \
+             faer's GEMM runs at {:.2} of it",
+            2.0 * 256f64.powi(3) / gemm / 1e9 / g
+        );
+    }
     let only = std::env::var("OAC2_BENCH_DIMS").ok();
     for (name, o, d, goal) in DIMS {
         if let Some(only) = &only
@@ -271,6 +279,14 @@ fn bench(c: &mut Criterion) {
             1.0 / ceiling,
             ceiling / upd
         );
+        if let Some((g, _)) = peak {
+            println!(
+                "sac_update/{name}: at the FMA peak on both cores ({:.0} GFLOP/s) these FLOPs \
+                 allow at most {:.0} updates/s",
+                2.0 * g,
+                2.0 * g * 1e9 / flops
+            );
+        }
         println!(
             "sac_update_tape/{name}: {:.2} ms = {:.0} updates/s → hand-written passes {:.2}× faster",
             tape * 1e3,
@@ -314,6 +330,74 @@ fn bench(c: &mut Criterion) {
             }
         }
     }
+}
+
+/// The f32 multiply-add peak of one core: 16 independent FMA chains of 16 (AVX-512) or 8
+/// (AVX2) lanes, which hides the FMA latency on every x86 core we know of. `None` without FMA.
+fn fma_peak_gflops() -> Option<(f64, &'static str)> {
+    #[cfg(target_arch = "x86_64")]
+    {
+        const ITERS: usize = 2_000_000;
+        let run = |f: &dyn Fn() -> f32, lanes: usize| {
+            let _ = black_box(f());
+            let t = Instant::now();
+            black_box(f());
+            let s = t.elapsed().as_secs_f64();
+            (2 * 16 * lanes * ITERS) as f64 / s / 1e9
+        };
+        if is_x86_feature_detected!("avx512f") {
+            // SAFETY: the CPU has AVX-512F (checked just above).
+            let g = run(&|| unsafe { fma_chains_avx512(ITERS) }, 16);
+            return Some((g, "AVX-512"));
+        }
+        if is_x86_feature_detected!("avx2") && is_x86_feature_detected!("fma") {
+            // SAFETY: the CPU has AVX2 and FMA (checked just above).
+            let g = run(&|| unsafe { fma_chains_avx2(ITERS) }, 8);
+            return Some((g, "AVX2"));
+        }
+    }
+    None
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+fn fma_chains_avx512(iters: usize) -> f32 {
+    use std::arch::x86_64::*;
+    let a = _mm512_set1_ps(black_box(0.999_999));
+    let b = _mm512_set1_ps(black_box(1e-7));
+    let mut acc = [_mm512_set1_ps(1.0); 16];
+    for _ in 0..black_box(iters) {
+        for x in acc.iter_mut() {
+            *x = _mm512_fmadd_ps(*x, a, b);
+        }
+    }
+    let mut s = _mm512_setzero_ps();
+    for x in acc {
+        s = _mm512_add_ps(s, x);
+    }
+    _mm512_reduce_add_ps(s)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+fn fma_chains_avx2(iters: usize) -> f32 {
+    use std::arch::x86_64::*;
+    let a = _mm256_set1_ps(black_box(0.999_999));
+    let b = _mm256_set1_ps(black_box(1e-7));
+    let mut acc = [_mm256_set1_ps(1.0); 16];
+    for _ in 0..black_box(iters) {
+        for x in acc.iter_mut() {
+            *x = _mm256_fmadd_ps(*x, a, b);
+        }
+    }
+    let mut s = _mm256_setzero_ps();
+    for x in acc {
+        s = _mm256_add_ps(s, x);
+    }
+    let mut out = [0.0f32; 8];
+    // SAFETY: `out` holds exactly the 8 floats written.
+    unsafe { _mm256_storeu_ps(out.as_mut_ptr(), s) };
+    out.iter().sum()
 }
 
 criterion_group! {
