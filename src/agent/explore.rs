@@ -69,6 +69,7 @@ impl Algo {
 
 /// Exploration hyperparameters; the defaults are the paper's.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
 pub struct ExploreConfig {
     /// KL budget δ (OAC and OAC2).
     pub delta: f64,

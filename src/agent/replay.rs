@@ -244,6 +244,84 @@ impl Replay {
     }
 }
 
+/// The whole ring of a [`Replay`] as plain arrays (for checkpoints): the dimensions, the
+/// write position `head`, the count `len` and the stored rows in slot order. Generic over the
+/// array type: borrowed slices to save without copying, vectors to restore.
+#[derive(Clone, Debug, PartialEq)]
+pub struct ReplayParts<F, B> {
+    pub obs_dim: usize,
+    pub act_dim: usize,
+    pub capacity: usize,
+    pub head: usize,
+    pub len: usize,
+    pub obs: F,
+    pub action: F,
+    pub reward: F,
+    pub next_obs: F,
+    pub terminated: B,
+}
+
+impl Replay {
+    /// The ring, borrowed.
+    pub fn parts(&self) -> ReplayParts<&[f32], &[bool]> {
+        ReplayParts {
+            obs_dim: self.obs_dim,
+            act_dim: self.act_dim,
+            capacity: self.capacity,
+            head: self.head,
+            len: self.len,
+            obs: &self.obs,
+            action: &self.action,
+            reward: &self.reward,
+            next_obs: &self.next_obs,
+            terminated: &self.terminated,
+        }
+    }
+
+    /// The buffer holding `parts`; checks the dimensions, `len ≤ capacity`, the write
+    /// position (`head = len` while growing, `head < capacity` when full) and every array
+    /// length (`len` rows).
+    pub fn from_parts(p: ReplayParts<Vec<f32>, Vec<bool>>) -> Result<Self, ReplayError> {
+        let mut r = Replay::new(p.obs_dim, p.act_dim, p.capacity)?;
+        let head_ok = if p.len < p.capacity {
+            p.head == p.len
+        } else {
+            p.head < p.capacity
+        };
+        if p.len > p.capacity || !head_ok {
+            return Err(ReplayError::Length {
+                field: "head/len",
+                got: p.head,
+                expected: p.len % p.capacity,
+            });
+        }
+        let (o, a, n) = (p.obs_dim, p.act_dim, p.len);
+        for (field, got, expected) in [
+            ("obs", p.obs.len(), n * o),
+            ("action", p.action.len(), n * a),
+            ("reward", p.reward.len(), n),
+            ("next_obs", p.next_obs.len(), n * o),
+            ("terminated", p.terminated.len(), n),
+        ] {
+            if got != expected {
+                return Err(ReplayError::Length {
+                    field,
+                    got,
+                    expected,
+                });
+            }
+        }
+        r.head = p.head;
+        r.len = p.len;
+        r.obs = p.obs;
+        r.action = p.action;
+        r.reward = p.reward;
+        r.next_obs = p.next_obs;
+        r.terminated = p.terminated;
+        Ok(r)
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -28,8 +28,12 @@ use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 use sha2::{Digest, Sha256};
 
+mod state;
+pub use state::SacState;
+
 /// Hyperparameters of the SAC update; the defaults are the paper's (Appendix B).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
 pub struct SacConfig {
     /// Discount γ.
     pub gamma: f64,

@@ -1,14 +1,17 @@
 //! The `oac2` command-line tool: parses arguments, calls the library, prints.
 //!
-//! Exit codes: 0 success, 1 a failed run or check, 2 bad usage (clap).
+//! Exit codes: 0 success, 1 a failed run or check, 2 bad usage (clap), 128 + signal number
+//! when a run was stopped by SIGINT (130) or SIGTERM (143) after writing its checkpoint.
 
 use clap::{Parser, Subcommand, ValueEnum};
 use indicatif::{ProgressBar, ProgressStyle};
 use oac2::agent::explore::Algo;
-use oac2::train::{self, Progress, RunOptions, TrainConfig};
+use oac2::train::{self, Outcome, Progress, RunOptions, TrainConfig};
 use std::ops::ControlFlow;
 use std::path::PathBuf;
 use std::process::ExitCode;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, AtomicUsize};
 
 #[derive(Parser)]
 #[command(
@@ -26,8 +29,13 @@ enum Command {
     /// Solve exploration problems: JSON lines on stdin, one answer line each on stdout
     /// (`{"error":...}` for a bad line). Format: see `oac2::explore::jsonl`.
     Explore,
-    /// Train SAC, OAC or OAC2 (Algorithm 1) and write a run folder.
+    /// Train SAC, OAC or OAC2 (Algorithm 1) and write a run folder. SIGINT/SIGTERM write a
+    /// checkpoint and stop (exit code 128 + signal); continue with `oac2 resume`.
     Train(TrainArgs),
+    /// Continue an interrupted run exactly where its newest checkpoint left it.
+    Resume(ResumeArgs),
+    /// Evaluate the deterministic policy of a run's newest checkpoint.
+    Eval(EvalArgs),
     /// Replay golden trajectories (Gymnasium v5 recordings) and report the worst deviation.
     #[cfg(feature = "mujoco")]
     VerifyGolden {
@@ -66,56 +74,108 @@ impl From<AlgoArg> for Algo {
 
 #[derive(clap::Args)]
 struct TrainArgs {
+    /// TOML file with the run configuration (every hyperparameter; keys not given keep the
+    /// paper's defaults). The flags below override it.
+    #[arg(long, value_name = "FILE")]
+    config: Option<PathBuf>,
+    /// Print the resolved configuration (file + flags + defaults) as TOML and exit.
+    #[arg(long)]
+    print_config: bool,
     /// Environment (e.g. Pendulum-v1, Hopper-v5).
     #[arg(long)]
-    env: String,
-    /// Task option `name=value` (repeatable), e.g. `ctrl_cost_weight=0.1`.
+    env: Option<String>,
+    /// Task option `name=value` (repeatable), e.g. `ctrl_cost_weight=0.1`; replaces the
+    /// same option of the file.
     #[arg(long = "env-opt", value_name = "NAME=VALUE")]
     env_opt: Vec<String>,
     /// Exploration rule.
     #[arg(long, value_enum)]
-    algo: AlgoArg,
+    algo: Option<AlgoArg>,
     /// Seed of every random stream.
-    #[arg(long, default_value_t = 0)]
-    seed: u64,
-    /// Environment steps in total, warm-up included.
     #[arg(long)]
-    total_steps: u64,
-    /// Run folder (metrics.csv, timing.csv, summary.json).
+    seed: Option<u64>,
+    /// Environment steps in total, warm-up included (paper: 1000000).
     #[arg(long)]
-    out: PathBuf,
+    total_steps: Option<u64>,
+    /// Run folder (config.toml, metrics.csv, timing.csv, events.jsonl, checkpoint/,
+    /// summary.json).
+    #[arg(long, required_unless_present = "print_config")]
+    out: Option<PathBuf>,
     /// Environment instances stepped together.
-    #[arg(long, default_value_t = 1)]
-    num_envs: usize,
+    #[arg(long)]
+    num_envs: Option<usize>,
     /// Warm-up steps with uniform random actions (paper: 10000).
-    #[arg(long, default_value_t = 10_000)]
-    warmup: u64,
-    /// Environment steps (and updates) per epoch.
-    #[arg(long, default_value_t = 1000)]
-    epoch_steps: u64,
-    /// Evaluation episodes per epoch.
-    #[arg(long, default_value_t = 10)]
-    eval_episodes: usize,
+    #[arg(long)]
+    warmup: Option<u64>,
+    /// Environment steps (and updates) per epoch (paper: 1000).
+    #[arg(long)]
+    epoch_steps: Option<u64>,
+    /// Evaluation episodes per epoch (paper: 10).
+    #[arg(long)]
+    eval_episodes: Option<usize>,
+    /// Write a checkpoint every this many epochs.
+    #[arg(long)]
+    checkpoint_every: Option<u64>,
     /// Replace the run files if the folder already holds files.
     #[arg(long)]
     force: bool,
 }
 
-fn train(args: TrainArgs) -> Result<(), train::TrainError> {
-    let options = oac2::env::EnvOptions::parse(&args.env_opt)?;
-    let config = TrainConfig {
-        env: args.env,
-        env_options: options.overrides,
-        algo: args.algo.into(),
-        seed: args.seed,
-        total_steps: args.total_steps,
-        num_envs: args.num_envs,
-        warmup: args.warmup,
-        epoch_steps: args.epoch_steps,
-        eval_episodes: args.eval_episodes,
-        ..TrainConfig::default()
+#[derive(clap::Args)]
+struct ResumeArgs {
+    /// Run folder of an interrupted run.
+    run: PathBuf,
+    /// Resume from this checkpoint file instead of the newest in RUN/checkpoint/.
+    #[arg(long, value_name = "FILE")]
+    checkpoint: Option<PathBuf>,
+}
+
+#[derive(clap::Args)]
+struct EvalArgs {
+    /// Run folder (its newest checkpoint's policy is evaluated).
+    run: PathBuf,
+    /// Episodes (one evaluation instance each).
+    #[arg(long, default_value_t = 10)]
+    episodes: usize,
+    /// Seed of the evaluation resets (default: the run's seed).
+    #[arg(long)]
+    seed: Option<u64>,
+}
+
+/// Defaults < `--config` file < flags.
+fn resolve_config(args: &TrainArgs) -> Result<TrainConfig, train::TrainError> {
+    let mut c = match &args.config {
+        Some(p) => TrainConfig::load(p)?,
+        None => TrainConfig::default(),
     };
-    let bar = ProgressBar::new(config.total_steps);
+    if let Some(v) = &args.env {
+        c.env = v.clone();
+    }
+    for (k, v) in oac2::env::EnvOptions::parse(&args.env_opt)?.overrides {
+        c.env_options.retain(|(name, _)| *name != k);
+        c.env_options.push((k, v));
+    }
+    if let Some(a) = args.algo {
+        c.algo = a.into();
+    }
+    macro_rules! set {
+        ($($f:ident),*) => { $( if let Some(v) = args.$f { c.$f = v; } )* };
+    }
+    set!(
+        seed,
+        total_steps,
+        num_envs,
+        warmup,
+        epoch_steps,
+        eval_episodes,
+        checkpoint_every
+    );
+    c.validate()?;
+    Ok(c)
+}
+
+fn progress_bar(total: u64, start: u64) -> ProgressBar {
+    let bar = ProgressBar::new(total).with_position(start);
     bar.set_style(
         ProgressStyle::with_template(
             "{elapsed_precise} [{bar:40}] {pos}/{len} steps ({per_sec}, eta {eta}) {msg}",
@@ -123,6 +183,42 @@ fn train(args: TrainArgs) -> Result<(), train::TrainError> {
         .expect("valid progress template")
         .progress_chars("=> "),
     );
+    bar.reset_eta();
+    bar
+}
+
+/// SIGINT and SIGTERM store their number in the returned flag; the run checkpoints at its
+/// next safe point and stops. A second SIGINT or SIGTERM exits at once (no checkpoint).
+fn stop_flag() -> Arc<AtomicUsize> {
+    use signal_hook::consts::{SIGINT, SIGTERM};
+    let flag = Arc::new(AtomicUsize::new(0));
+    let again = Arc::new(AtomicBool::new(false));
+    for sig in [SIGINT, SIGTERM] {
+        // Registration fails only for forbidden signals; these two are allowed.
+        let _ = signal_hook::flag::register_conditional_shutdown(sig, 128 + sig, again.clone());
+        let _ = signal_hook::flag::register(sig, again.clone());
+        let _ = signal_hook::flag::register_usize(sig, flag.clone(), sig as usize);
+    }
+    flag
+}
+
+fn signal_name(sig: usize) -> String {
+    match sig as i32 {
+        signal_hook::consts::SIGINT => "SIGINT".into(),
+        signal_hook::consts::SIGTERM => "SIGTERM".into(),
+        s => format!("signal {s}"),
+    }
+}
+
+/// Drives a run with the progress bar and the stop flag; prints how it ended.
+fn drive(
+    run_dir: &std::path::Path,
+    total: u64,
+    start: u64,
+    go: impl FnOnce(train::Hooks<'_>) -> Result<Outcome, train::TrainError>,
+) -> Result<ExitCode, train::TrainError> {
+    let flag = stop_flag();
+    let bar = progress_bar(total, start);
     let mut on_progress = |p: &Progress| {
         bar.set_position(p.env_steps);
         if let Some(r) = p.eval_return_mean {
@@ -133,27 +229,80 @@ fn train(args: TrainArgs) -> Result<(), train::TrainError> {
         }
         ControlFlow::Continue(())
     };
-    let summary = train::run(
-        &config,
-        &args.out,
-        RunOptions { force: args.force },
-        &mut on_progress,
-    );
+    let outcome = go(train::Hooks {
+        progress: &mut on_progress,
+        stop: Some(&flag),
+    });
     bar.finish();
-    let summary = summary?;
+    match outcome? {
+        Outcome::Finished(summary) => {
+            println!(
+                "{} {} seed {}: {} epochs, {} env steps, final eval return {:.1} (best {:.1}); params sha256 {}; run folder {}",
+                summary.env,
+                summary.algo,
+                summary.seed,
+                summary.epochs,
+                summary.env_steps,
+                summary.final_eval_return_mean,
+                summary.best_eval_return_mean,
+                summary.params_sha256,
+                run_dir.display()
+            );
+            Ok(ExitCode::SUCCESS)
+        }
+        Outcome::Stopped {
+            reason,
+            env_steps,
+            checkpoint,
+        } => {
+            eprintln!(
+                "stopped by {} after {env_steps} env steps; checkpoint {}\n\
+                 resume with: oac2 resume {}",
+                signal_name(reason),
+                checkpoint.display(),
+                run_dir.display()
+            );
+            Ok(ExitCode::from((128 + reason).min(255) as u8))
+        }
+    }
+}
+
+fn train(args: TrainArgs) -> Result<ExitCode, train::TrainError> {
+    let config = resolve_config(&args)?;
+    if args.print_config {
+        print!("{}", config.to_toml());
+        return Ok(ExitCode::SUCCESS);
+    }
+    let out = args.out.clone().expect("clap requires --out");
+    let options = RunOptions { force: args.force };
+    drive(&out, config.run_steps(), 0, |hooks| {
+        train::train(&config, &out, options, hooks)
+    })
+}
+
+fn resume(args: ResumeArgs) -> Result<ExitCode, train::TrainError> {
+    let config = TrainConfig::load(&args.run.join("config.toml"))?;
+    let done = std::fs::read_to_string(args.run.join("metrics.csv"))
+        .map(|m| m.lines().count().saturating_sub(1) as u64)
+        .unwrap_or(0);
+    let start = (config.warmup_steps() + done * config.epoch_steps).min(config.run_steps());
+    drive(&args.run, config.run_steps(), start, |hooks| {
+        train::resume(&args.run, args.checkpoint.as_deref(), hooks)
+    })
+}
+
+fn eval(args: EvalArgs) -> Result<ExitCode, train::TrainError> {
+    let (config, sac) = train::load_policy(&args.run)?;
+    let seed = args.seed.unwrap_or(config.seed);
+    let (mean, std, _) = train::evaluate_policy(&config, &sac, args.episodes, seed)?;
     println!(
-        "{} {} seed {}: {} epochs, {} env steps, final eval return {:.1} (best {:.1}); params sha256 {}; run folder {}",
-        summary.env,
-        summary.algo,
-        summary.seed,
-        summary.epochs,
-        summary.env_steps,
-        summary.final_eval_return_mean,
-        summary.best_eval_return_mean,
-        summary.params_sha256,
-        args.out.display()
+        "{} {} seed {}: deterministic policy, {} episodes (eval seed {seed}): return {mean:.2} ± {std:.2}",
+        config.env,
+        config.algo.name(),
+        config.seed,
+        args.episodes
     );
-    Ok(())
+    Ok(ExitCode::SUCCESS)
 }
 
 fn main() -> ExitCode {
@@ -179,11 +328,13 @@ fn main() -> ExitCode {
             };
         }
         Command::Train(args) => train(args),
+        Command::Resume(args) => resume(args),
+        Command::Eval(args) => eval(args),
         #[cfg(feature = "mujoco")]
         Command::VerifyGolden { files, tol } => return verify_golden(&files, tol),
     };
     match result {
-        Ok(()) => ExitCode::SUCCESS,
+        Ok(code) => code,
         Err(e) => {
             eprintln!("error: {e}");
             let mut source = std::error::Error::source(&e);

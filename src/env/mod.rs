@@ -101,6 +101,29 @@ pub trait VecEnv: Send {
     fn reset(&mut self, seed: u64, obs: &mut [f64]) -> Result<(), EnvError>;
     /// Steps every instance with `actions` (`N × act_dim`), auto-resetting finished episodes.
     fn step(&mut self, actions: &[f64], out: &mut StepOut) -> Result<(), EnvError>;
+    /// Everything needed to continue every instance bit for bit (for checkpoints); `None`
+    /// for an environment that cannot be saved.
+    fn save_state(&self) -> Option<EnvState> {
+        None
+    }
+    /// Continues from `state`, saved by an environment of the same task and size.
+    fn load_state(&mut self, state: &EnvState) -> Result<(), EnvError> {
+        let _ = state;
+        Err(EnvError::InvalidOption {
+            field: "snapshot",
+            value: "a saved state".into(),
+            expected: "an environment that can restore its state",
+        })
+    }
+}
+
+/// The saved state of a [`VecEnv`] (see [`VecEnv::save_state`]).
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+#[non_exhaustive]
+pub enum EnvState {
+    Pendulum(pendulum::PendulumSnapshot),
+    #[cfg(feature = "mujoco")]
+    Mujoco(mujoco::EnvSnapshot),
 }
 
 /// How [`make`] builds an environment: the reset-noise stream purpose and task options by

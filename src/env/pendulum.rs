@@ -131,7 +131,61 @@ impl Pendulum {
     }
 }
 
+/// Everything needed to continue a [`Pendulum`] bit for bit: per instance `(θ, θ̇)`, the step
+/// count of the episode and the reset stream.
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct PendulumSnapshot {
+    pub instances: Vec<(f64, f64, u32, rng::StreamState)>,
+}
+
+impl Pendulum {
+    /// Captures every instance.
+    pub fn snapshot(&self) -> PendulumSnapshot {
+        PendulumSnapshot {
+            instances: self
+                .instances
+                .iter()
+                .map(|s| (s.th, s.thdot, s.steps, rng::StreamState::capture(&s.rng)))
+                .collect(),
+        }
+    }
+
+    /// Continues from `snap`, taken from a `Pendulum` with as many instances.
+    pub fn restore(&mut self, snap: &PendulumSnapshot) -> Result<(), EnvError> {
+        if snap.instances.len() != self.instances.len() {
+            return Err(EnvError::InvalidOption {
+                field: "snapshot",
+                value: format!("{} instances", snap.instances.len()),
+                expected: "a snapshot of as many Pendulum-v1 instances",
+            });
+        }
+        for (s, (th, thdot, steps, r)) in self.instances.iter_mut().zip(&snap.instances) {
+            s.th = *th;
+            s.thdot = *thdot;
+            s.steps = *steps;
+            s.rng = r.restore();
+        }
+        Ok(())
+    }
+}
+
 impl VecEnv for Pendulum {
+    fn save_state(&self) -> Option<crate::env::EnvState> {
+        Some(crate::env::EnvState::Pendulum(self.snapshot()))
+    }
+
+    fn load_state(&mut self, state: &crate::env::EnvState) -> Result<(), EnvError> {
+        match state {
+            crate::env::EnvState::Pendulum(s) => self.restore(s),
+            #[allow(unreachable_patterns)]
+            _ => Err(EnvError::InvalidOption {
+                field: "snapshot",
+                value: "the state of another environment".into(),
+                expected: "a Pendulum-v1 snapshot",
+            }),
+        }
+    }
+
     fn num_envs(&self) -> usize {
         self.instances.len()
     }

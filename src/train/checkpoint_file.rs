@@ -305,6 +305,17 @@ pub fn write_atomic<T: Serialize + ?Sized>(
     schema: u32,
     payload: &T,
 ) -> Result<WriteInfo, CheckpointError> {
+    write_atomic_with(path, schema, payload, &mut || {})
+}
+
+/// [`write_atomic`], calling `before_rename` once the temporary file is complete and fsynced
+/// and before it is renamed over `path` (a hook for crash tests).
+pub fn write_atomic_with<T: Serialize + ?Sized>(
+    path: &Path,
+    schema: u32,
+    payload: &T,
+    before_rename: &mut dyn FnMut(),
+) -> Result<WriteInfo, CheckpointError> {
     let (dir, name) = split_path(path)?;
     let removed_stale = remove_stale_temps(path)?;
     let tmp = dir.join(format!("{}{}", temp_prefix(&name), std::process::id()));
@@ -323,6 +334,7 @@ pub fn write_atomic<T: Serialize + ?Sized>(
             .open(&tmp)
             .map_err(io_err("create the temporary file", &tmp))?;
         let file_len = write_to(file, schema, payload, &tmp)?;
+        before_rename();
         fs::rename(&tmp, path).map_err(io_err("rename the temporary file over it", path))?;
         sync_dir(&dir).map_err(io_err("fsync its directory", &dir))?;
         Ok(file_len)

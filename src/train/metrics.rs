@@ -1,5 +1,6 @@
 //! The run folder's files: `metrics.csv` (seed-determined, one row per epoch), `timing.csv`
-//! (wall clock) and `summary.json`.
+//! (wall clock), `events.jsonl` (what happened when: one JSON object per line) and
+//! `summary.json`.
 //!
 //! Every row is written with one `write_all` on an unbuffered file, so whatever has been
 //! written survives an error (or a crash) later in the run. Numbers are printed with Rust's
@@ -39,8 +40,14 @@ pub const TIMING_COLUMNS: &[&str] = &[
     "updates_per_s",
 ];
 
-/// The files a run writes (and `--force` replaces).
-pub const RUN_FILES: &[&str] = &["metrics.csv", "timing.csv", "summary.json"];
+/// The files a run writes (and `--force` replaces, with the `checkpoint/` folder).
+pub const RUN_FILES: &[&str] = &[
+    "config.toml",
+    "metrics.csv",
+    "timing.csv",
+    "events.jsonl",
+    "summary.json",
+];
 
 /// One epoch's seed-determined metrics.
 #[derive(Clone, Debug, PartialEq)]
@@ -173,6 +180,8 @@ pub struct MetricsWriter {
     dir: PathBuf,
     metrics: File,
     timing: File,
+    metrics_bytes: u64,
+    timing_bytes: u64,
 }
 
 fn io(path: &Path) -> impl FnOnce(std::io::Error) -> TrainError + '_ {
@@ -200,6 +209,10 @@ impl MetricsWriter {
                     fs::remove_file(&p).map_err(io(&p))?;
                 }
             }
+            let ck = dir.join("checkpoint");
+            if ck.exists() {
+                fs::remove_dir_all(&ck).map_err(io(&ck))?;
+            }
         } else {
             fs::create_dir_all(dir).map_err(io(dir))?;
         }
@@ -214,7 +227,70 @@ impl MetricsWriter {
             dir: dir.to_path_buf(),
             metrics: open("metrics.csv", METRICS_COLUMNS)?,
             timing: open("timing.csv", TIMING_COLUMNS)?,
+            metrics_bytes: METRICS_COLUMNS.join(",").len() as u64 + 1,
+            timing_bytes: TIMING_COLUMNS.join(",").len() as u64 + 1,
         })
+    }
+
+    /// Reopens the CSV files of run folder `dir` to continue after a checkpoint that saw
+    /// them `metrics_bytes` and `timing_bytes` long: rows written after it are cut off.
+    /// Checks both files (present, long enough, `metrics.csv` starting with the header)
+    /// before changing either.
+    pub fn resume(dir: &Path, metrics_bytes: u64, timing_bytes: u64) -> Result<Self, TrainError> {
+        let mut files = Vec::new();
+        for (name, keep, header) in [
+            ("metrics.csv", metrics_bytes, METRICS_COLUMNS),
+            ("timing.csv", timing_bytes, TIMING_COLUMNS),
+        ] {
+            let p = dir.join(name);
+            let f = fs::OpenOptions::new()
+                .read(true)
+                .write(true)
+                .open(&p)
+                .map_err(io(&p))?;
+            let len = f.metadata().map_err(io(&p))?.len();
+            let mut head = vec![0u8; header.join(",").len()];
+            let starts_ok = {
+                use std::io::Read;
+                (&f).read_exact(&mut head).is_ok() && head == header.join(",").as_bytes()
+            };
+            if len < keep || !starts_ok {
+                return Err(TrainError::RunMismatch {
+                    path: p,
+                    detail: format!(
+                        "{len} bytes{}; the checkpoint saw {keep} bytes",
+                        if starts_ok {
+                            ""
+                        } else {
+                            " without the expected header"
+                        }
+                    ),
+                });
+            }
+            files.push((p, f, keep));
+        }
+        let mut opened = Vec::new();
+        for (p, mut f, keep) in files {
+            use std::io::{Seek, SeekFrom};
+            f.set_len(keep)
+                .and_then(|_| f.seek(SeekFrom::Start(keep)).map(|_| ()))
+                .map_err(io(&p))?;
+            opened.push(f);
+        }
+        let timing = opened.pop().expect("two files");
+        let metrics = opened.pop().expect("two files");
+        Ok(MetricsWriter {
+            dir: dir.to_path_buf(),
+            metrics,
+            timing,
+            metrics_bytes,
+            timing_bytes,
+        })
+    }
+
+    /// Bytes written so far to `metrics.csv` and `timing.csv`.
+    pub fn bytes(&self) -> (u64, u64) {
+        (self.metrics_bytes, self.timing_bytes)
     }
 
     /// The run folder.
@@ -224,10 +300,13 @@ impl MetricsWriter {
 
     pub fn write_epoch(&mut self, row: &EpochRow) -> Result<(), TrainError> {
         let p = self.dir.join("metrics.csv");
+        let line = row.to_csv();
         self.metrics
-            .write_all(row.to_csv().as_bytes())
+            .write_all(line.as_bytes())
             .and_then(|_| self.metrics.flush())
-            .map_err(io(&p))
+            .map_err(io(&p))?;
+        self.metrics_bytes += line.len() as u64;
+        Ok(())
     }
 
     pub fn write_timing(&mut self, row: &TimingRow) -> Result<(), TrainError> {
@@ -239,12 +318,55 @@ impl MetricsWriter {
         self.timing
             .write_all(line.as_bytes())
             .and_then(|_| self.timing.flush())
-            .map_err(io(&p))
+            .map_err(io(&p))?;
+        self.timing_bytes += line.len() as u64;
+        Ok(())
     }
 
     pub fn write_summary(&mut self, summary: &Summary) -> Result<(), TrainError> {
         let p = self.dir.join("summary.json");
         fs::write(&p, summary.to_json()).map_err(io(&p))
+    }
+}
+
+/// `events.jsonl`: one JSON object per line, `{"time": unix seconds, "event": name, ...}`,
+/// appended and flushed line by line. Wall-clock only: nothing in it is seed-determined.
+#[derive(Debug)]
+pub struct EventLog {
+    path: PathBuf,
+    file: File,
+}
+
+impl EventLog {
+    /// Opens (creating or appending to) `dir/events.jsonl`.
+    pub fn open(dir: &Path) -> Result<Self, TrainError> {
+        let path = dir.join("events.jsonl");
+        let file = fs::OpenOptions::new()
+            .create(true)
+            .append(true)
+            .open(&path)
+            .map_err(io(&path))?;
+        Ok(EventLog { path, file })
+    }
+
+    /// Appends event `name` with the fields of the JSON object `fields`.
+    pub fn log(&mut self, name: &str, fields: serde_json::Value) -> Result<(), TrainError> {
+        let time = std::time::SystemTime::now()
+            .duration_since(std::time::UNIX_EPOCH)
+            .map(|d| d.as_secs_f64())
+            .unwrap_or(0.0);
+        let mut obj = serde_json::Map::new();
+        obj.insert("time".into(), serde_json::json!(time));
+        obj.insert("event".into(), serde_json::json!(name));
+        if let serde_json::Value::Object(m) = fields {
+            obj.extend(m);
+        }
+        let mut line = serde_json::Value::Object(obj).to_string();
+        line.push('\n');
+        self.file
+            .write_all(line.as_bytes())
+            .and_then(|_| self.file.flush())
+            .map_err(io(&self.path))
     }
 }
 

@@ -1,4 +1,4 @@
-//! The training loop (the paper's Algorithm 1), evaluation and the run folder.
+//! The training loop (the paper's Algorithm 1), evaluation, checkpoints and the run folder.
 //!
 //! ```text
 //! warm-up:  W env steps with uniform random actions in the action bounds
@@ -7,10 +7,17 @@
 //!           and one row of metrics
 //! ```
 //!
-//! The run folder holds `metrics.csv` (one row per epoch, only seed-determined numbers, each
-//! row flushed as it is written), `timing.csv` (wall-clock figures, same rows) and, at the
-//! end, `summary.json` (with `params_sha256`). A run never overwrites a folder that already
-//! holds files unless asked to ([`RunOptions::force`]).
+//! The run folder holds `config.toml` (the resolved [`TrainConfig`]), `metrics.csv` (one row
+//! per epoch, only seed-determined numbers, each row flushed as it is written),
+//! `timing.csv` (wall-clock figures, same rows), `events.jsonl` (start, checkpoints with
+//! size and write time, signals, resumes, the end or an error), `checkpoint/` (see
+//! [`checkpoint`]) and, at the end, `summary.json` (with `params_sha256`). A run never
+//! overwrites a folder that already holds files unless asked to ([`RunOptions::force`]).
+//!
+//! Checkpoints are written every `checkpoint_every` epochs, after the last epoch, and when
+//! the stop flag is raised (SIGINT/SIGTERM in the CLI) at the next safe point (after a step
+//! of the `N` envs and its updates). [`resume`] continues a run exactly: at the end its
+//! `metrics.csv` and `params_sha256` are byte-identical to an uninterrupted run's.
 //!
 //! Randomness, all from `rng::stream(seed, purpose, index)`: training env resets
 //! (`EnvReset`, index = instance), evaluation env resets (`EvalEnvReset`, reset with
@@ -19,122 +26,30 @@
 //! (`ReplaySample`, 0), reparameterisation noise (`UpdateNoise`, 0) and network
 //! initialisation (`NetworkInit`, 0–2).
 
+pub mod checkpoint;
 pub mod checkpoint_file;
+pub mod config;
 pub mod metrics;
 pub mod plot;
 
-use crate::agent::explore::{Algo, ExploreConfig, ExploreTotals, Explorer};
+pub use config::TrainConfig;
+
+use crate::agent::explore::{ExploreTotals, Explorer};
 use crate::agent::policy::scale_action;
-use crate::agent::replay::{Batch, DEFAULT_CAPACITY, Replay, ReplayError};
-use crate::agent::sac::{AgentError, Sac, SacConfig};
+use crate::agent::replay::{Batch, Replay, ReplayError};
+use crate::agent::sac::{AgentError, Sac};
 use crate::env::{self, EnvError, EnvOptions, StepOut, VecEnv};
-use crate::rng::{self, Purpose};
-use metrics::{EpochRow, MetricsWriter, Summary, TimingRow};
+use crate::rng::{self, Purpose, StreamState};
+use checkpoint::{EpochAccum, Position, ReplaySave, RolloutState, RunCheckpoint, Streams};
+use checkpoint_file::CheckpointError;
+use metrics::{EpochRow, EventLog, MetricsWriter, Summary, TimingRow};
 use rand_chacha::ChaCha8Rng;
-use serde::{Deserialize, Serialize};
+use serde_json::json;
 use std::ops::ControlFlow;
 use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicUsize, Ordering};
 use std::time::Instant;
 use thiserror::Error;
-
-/// Everything that determines a run. Defaults are the paper's (Appendix B), except the
-/// environment.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-pub struct TrainConfig {
-    /// Task name, e.g. `Pendulum-v1`, `Hopper-v5`.
-    pub env: String,
-    /// Task options `(name, value)` passed to [`env::make`] (e.g. `ctrl_cost_weight`).
-    pub env_options: Vec<(String, String)>,
-    /// Exploration rule.
-    pub algo: Algo,
-    /// The run's seed (keys every random stream).
-    pub seed: u64,
-    /// Environment steps in total, warm-up included.
-    pub total_steps: u64,
-    /// Training environment instances `N`, stepped together.
-    pub num_envs: usize,
-    /// Warm-up steps with uniform random actions (rounded up to a multiple of `N`).
-    pub warmup: u64,
-    /// Environment steps per epoch (a multiple of `N`); also the updates per epoch.
-    pub epoch_steps: u64,
-    /// Evaluation episodes per epoch (run as that many eval instances).
-    pub eval_episodes: usize,
-    /// Replay capacity.
-    pub replay_capacity: usize,
-    /// The SAC update.
-    pub sac: SacConfig,
-    /// OAC/OAC2 exploration.
-    pub explore: ExploreConfig,
-}
-
-impl Default for TrainConfig {
-    fn default() -> Self {
-        TrainConfig {
-            env: "Pendulum-v1".into(),
-            env_options: Vec::new(),
-            algo: Algo::Sac,
-            seed: 0,
-            total_steps: 1_000_000,
-            num_envs: 1,
-            warmup: 10_000,
-            epoch_steps: 1000,
-            eval_episodes: 10,
-            replay_capacity: DEFAULT_CAPACITY,
-            sac: SacConfig::default(),
-            explore: ExploreConfig::default(),
-        }
-    }
-}
-
-impl TrainConfig {
-    /// Warm-up steps actually taken (a multiple of `N`).
-    pub fn warmup_steps(&self) -> u64 {
-        self.warmup.div_ceil(self.num_envs.max(1) as u64) * self.num_envs.max(1) as u64
-    }
-
-    /// Number of epochs after the warm-up that fit in `total_steps`.
-    pub fn epochs(&self) -> u64 {
-        self.total_steps.saturating_sub(self.warmup_steps()) / self.epoch_steps.max(1)
-    }
-
-    fn validate(&self) -> Result<(), TrainError> {
-        let bad = |field, value: String, expected| {
-            Err(TrainError::InvalidConfig {
-                field,
-                value,
-                expected,
-            })
-        };
-        if self.num_envs == 0 {
-            return bad("num_envs", "0".into(), "at least 1");
-        }
-        if self.epoch_steps == 0 || !self.epoch_steps.is_multiple_of(self.num_envs as u64) {
-            return bad(
-                "epoch_steps",
-                self.epoch_steps.to_string(),
-                "a positive multiple of num_envs",
-            );
-        }
-        if self.warmup_steps() == 0 {
-            return bad(
-                "warmup",
-                "0".into(),
-                "at least 1 (the replay must hold a transition before the first update)",
-            );
-        }
-        if self.epochs() == 0 {
-            return bad(
-                "total_steps",
-                self.total_steps.to_string(),
-                "at least warmup + epoch_steps",
-            );
-        }
-        if self.eval_episodes == 0 {
-            return bad("eval_episodes", "0".into(), "at least 1");
-        }
-        Ok(())
-    }
-}
 
 /// How to treat the run folder.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
@@ -156,6 +71,30 @@ pub struct Progress {
     pub eval_return_mean: Option<f64>,
 }
 
+/// What the caller can do to a running loop.
+pub struct Hooks<'a> {
+    /// Called after every step of the `N` envs and after every epoch; returning
+    /// `ControlFlow::Break` after an epoch ends the run there (checkpoint and summary written).
+    pub progress: &'a mut dyn FnMut(&Progress) -> ControlFlow<()>,
+    /// A non-zero value (e.g. the signal number) asks the loop to stop: it writes a
+    /// checkpoint at its next safe point and returns [`Outcome::Stopped`].
+    pub stop: Option<&'a AtomicUsize>,
+}
+
+/// How a run ended.
+#[derive(Clone, Debug, PartialEq)]
+pub enum Outcome {
+    /// All epochs done (or ended by the progress callback); `summary.json` written.
+    Finished(Summary),
+    /// Stopped on request after writing `checkpoint`; continue with [`resume`].
+    Stopped {
+        /// The stop flag's value (the signal number in the CLI).
+        reason: usize,
+        env_steps: u64,
+        checkpoint: PathBuf,
+    },
+}
+
 /// Errors of a training run.
 #[derive(Debug, Error)]
 #[non_exhaustive]
@@ -166,6 +105,8 @@ pub enum TrainError {
     Agent(#[from] AgentError),
     #[error(transparent)]
     Replay(#[from] ReplayError),
+    #[error(transparent)]
+    Checkpoint(#[from] CheckpointError),
     #[error(
         "environment instance {env_index} returned a non-finite {field} at step {step} \
          (component {component}: {value})"
@@ -188,12 +129,25 @@ pub enum TrainError {
         path: PathBuf,
         source: std::io::Error,
     },
+    #[error("cannot read {}: {source}", path.display())]
+    Read {
+        path: PathBuf,
+        source: std::io::Error,
+    },
     #[error("invalid training option `{field}` = {value}: expected {expected}")]
     InvalidConfig {
         field: &'static str,
         value: String,
         expected: &'static str,
     },
+    #[error("configuration {}: {message}", path.display())]
+    ConfigFile { path: PathBuf, message: String },
+    #[error("no checkpoint in {} (nothing to resume or evaluate)", path.display())]
+    NoCheckpoint { path: PathBuf },
+    #[error("{} does not match the checkpoint: {detail}", path.display())]
+    RunMismatch { path: PathBuf, detail: String },
+    #[error("run {} is already finished (summary.json written)", path.display())]
+    AlreadyFinished { path: PathBuf },
 }
 
 /// Trains `config` into the run folder `out`, building the environments with [`env::make`].
@@ -205,7 +159,18 @@ pub fn run(
     options: RunOptions,
     progress: &mut dyn FnMut(&Progress) -> ControlFlow<()>,
 ) -> Result<Summary, TrainError> {
-    config.validate()?;
+    let hooks = Hooks {
+        progress,
+        stop: None,
+    };
+    match train(config, out, options, hooks)? {
+        Outcome::Finished(s) => Ok(s),
+        Outcome::Stopped { .. } => unreachable!("no stop flag was given"),
+    }
+}
+
+/// The training and evaluation environments of `config`.
+fn make_envs(config: &TrainConfig) -> Result<(Box<dyn VecEnv>, Box<dyn VecEnv>), TrainError> {
     let env_options = |purpose| EnvOptions {
         purpose,
         overrides: config.env_options.clone(),
@@ -220,22 +185,53 @@ pub fn run(
         config.eval_episodes,
         &env_options(Purpose::EvalEnvReset),
     )?;
-    run_with_envs(config, train_env, eval_env, out, options, progress)
+    Ok((train_env, eval_env))
+}
+
+/// [`run`] with a stop flag: trains `config` into `out`.
+pub fn train(
+    config: &TrainConfig,
+    out: &Path,
+    options: RunOptions,
+    hooks: Hooks<'_>,
+) -> Result<Outcome, TrainError> {
+    config.validate()?;
+    let (train_env, eval_env) = make_envs(config)?;
+    train_with_envs(config, train_env, eval_env, out, options, hooks)
 }
 
 /// [`run`] with given environments (`num_envs` and `eval_episodes` instances).
 pub fn run_with_envs(
     config: &TrainConfig,
-    mut train_env: Box<dyn VecEnv>,
-    mut eval_env: Box<dyn VecEnv>,
+    train_env: Box<dyn VecEnv>,
+    eval_env: Box<dyn VecEnv>,
     out: &Path,
     options: RunOptions,
     progress: &mut dyn FnMut(&Progress) -> ControlFlow<()>,
 ) -> Result<Summary, TrainError> {
+    let hooks = Hooks {
+        progress,
+        stop: None,
+    };
+    match train_with_envs(config, train_env, eval_env, out, options, hooks)? {
+        Outcome::Finished(s) => Ok(s),
+        Outcome::Stopped { .. } => unreachable!("no stop flag was given"),
+    }
+}
+
+/// [`train`] with given environments. Checkpoints need environments that can save their
+/// state ([`VecEnv::save_state`]); with others the run goes on without checkpoints.
+pub fn train_with_envs(
+    config: &TrainConfig,
+    train_env: Box<dyn VecEnv>,
+    eval_env: Box<dyn VecEnv>,
+    out: &Path,
+    options: RunOptions,
+    hooks: Hooks<'_>,
+) -> Result<Outcome, TrainError> {
     config.validate()?;
-    let n = train_env.num_envs();
     for (field, got, want) in [
-        ("num_envs", n, config.num_envs),
+        ("num_envs", train_env.num_envs(), config.num_envs),
         ("eval_episodes", eval_env.num_envs(), config.eval_episodes),
     ] {
         if got != want {
@@ -246,138 +242,520 @@ pub fn run_with_envs(
             });
         }
     }
-    let mut writer = MetricsWriter::create(out, options.force)?;
-    let (o, d) = (train_env.obs_dim(), train_env.act_dim());
-    let (low, high) = {
-        let (l, h) = train_env.action_bounds();
-        (l.to_vec(), h.to_vec())
-    };
-    let mut sac = Sac::new(o, d, config.sac.clone(), config.seed)?;
-    let mut explorer = Explorer::new(config.algo, config.explore);
-    let mut replay = Replay::new(o, d, config.replay_capacity)?;
-    let seed = config.seed;
-    let streams =
-        |p| -> Vec<ChaCha8Rng> { (0..n as u64).map(|i| rng::stream(seed, p, i)).collect() };
-    let mut warmup_rngs = streams(Purpose::WarmupAction);
-    let mut explore_rngs = streams(Purpose::Exploration);
-    let mut replay_rng = rng::stream(seed, Purpose::ReplaySample, 0);
-    let mut noise_rng = rng::stream(seed, Purpose::UpdateNoise, 0);
+    let mut trainer = Trainer::new(config.clone(), train_env, eval_env)?;
+    let writer = MetricsWriter::create(out, options.force)?;
+    let config_path = out.join("config.toml");
+    std::fs::write(&config_path, config.to_toml()).map_err(|source| TrainError::Io {
+        path: config_path,
+        source,
+    })?;
+    let mut folder = RunFolder::new(out, writer)?;
+    folder.events.log(
+        "start",
+        json!({"env": config.env, "algo": config.algo.name(), "seed": config.seed,
+               "total_steps": config.run_steps(), "pid": std::process::id()}),
+    )?;
+    trainer.rollout.reset(&mut *trainer.train_env)?;
+    trainer.drive(&mut folder, hooks)
+}
 
-    let mut rollout = Rollout::new(&*train_env, seed)?;
-    rollout.reset(&mut *train_env)?;
-    let mut actions = vec![0.0; n * d];
-    let mut batch = Batch::default();
-    let total = config.warmup_steps() + config.epochs() * config.epoch_steps;
-    let epochs = config.epochs();
-    let mut report = |env_steps, epoch, eval| {
-        progress(&Progress {
-            env_steps,
-            total_steps: total,
-            epoch,
-            epochs,
+/// Continues the run in folder `run` from its newest checkpoint (or from `checkpoint`), exactly
+/// where it stopped: `metrics.csv` and `timing.csv` are cut back to what the checkpoint saw and
+/// appended to. Everything is read and checked before anything on disk changes.
+pub fn resume(
+    run: &Path,
+    checkpoint: Option<&Path>,
+    hooks: Hooks<'_>,
+) -> Result<Outcome, TrainError> {
+    let path = match checkpoint {
+        Some(p) => p.to_path_buf(),
+        None => checkpoint::latest_checkpoint(run)?,
+    };
+    let ckpt = checkpoint::read(&path)?;
+    let config = TrainConfig::from_toml(&ckpt.config_toml, &path)?;
+    let folder_config = TrainConfig::load(&run.join("config.toml"))?;
+    if folder_config != config {
+        return Err(TrainError::RunMismatch {
+            path: run.join("config.toml"),
+            detail: "its configuration differs from the one the checkpoint was taken with".into(),
+        });
+    }
+    if run.join("summary.json").exists() && ckpt.position.epochs_done >= config.epochs() {
+        return Err(TrainError::AlreadyFinished {
+            path: run.to_path_buf(),
+        });
+    }
+    let (train_env, eval_env) = make_envs(&config)?;
+    let mut trainer = Trainer::new(config, train_env, eval_env)?;
+    let (metrics_bytes, timing_bytes) = (ckpt.metrics_bytes, ckpt.timing_bytes);
+    let env_steps = ckpt.rollout.env_steps;
+    trainer.restore(ckpt, &path)?;
+    // Everything checked: from here on the run folder changes.
+    let writer = MetricsWriter::resume(run, metrics_bytes, timing_bytes)?;
+    let mut folder = RunFolder::new(run, writer)?;
+    let _ = std::fs::remove_file(run.join("summary.json"));
+    folder.events.log(
+        "resumed",
+        json!({"checkpoint": path.display().to_string(), "env_steps": env_steps,
+               "pid": std::process::id()}),
+    )?;
+    trainer.drive(&mut folder, hooks)
+}
+
+/// The latest checkpoint's configuration and agent (policy, critics, α) of run folder `run`,
+/// e.g. to evaluate or export the policy. Reads only.
+pub fn load_policy(run: &Path) -> Result<(TrainConfig, Sac), TrainError> {
+    let path = checkpoint::latest_checkpoint(run)?;
+    let ckpt = checkpoint::read(&path)?;
+    let config = TrainConfig::from_toml(&ckpt.config_toml, &path)?;
+    let sac = Sac::from_state(ckpt.sac)?;
+    Ok((config, sac))
+}
+
+/// Evaluates `sac`'s deterministic policy `tanh(μ_T)` for `episodes` episodes of `config`'s
+/// task (evaluation env streams of `seed`, one instance per episode): `(mean, std, returns)`.
+pub fn evaluate_policy(
+    config: &TrainConfig,
+    sac: &Sac,
+    episodes: usize,
+    seed: u64,
+) -> Result<(f64, f64, Vec<f64>), TrainError> {
+    if episodes == 0 {
+        return Err(TrainError::InvalidConfig {
+            field: "episodes",
+            value: "0".into(),
+            expected: "at least 1",
+        });
+    }
+    let mut env = env::make(
+        &config.env,
+        episodes,
+        &EnvOptions {
+            purpose: Purpose::EvalEnvReset,
+            overrides: config.env_options.clone(),
+        },
+    )?;
+    let mut explorer = Explorer::new(config.algo, config.explore);
+    let (mean, std, returns) = evaluate(sac, &mut explorer, &mut *env, seed, 0)?;
+    Ok((mean, std, returns))
+}
+
+/// The open run folder: CSV writers, events log, checkpoint count.
+struct RunFolder {
+    dir: PathBuf,
+    writer: MetricsWriter,
+    events: EventLog,
+    /// Checkpoints written by this process (for the test hook).
+    written: u64,
+    pause_at: Option<u64>,
+}
+
+impl RunFolder {
+    fn new(dir: &Path, writer: MetricsWriter) -> Result<Self, TrainError> {
+        Ok(RunFolder {
+            dir: dir.to_path_buf(),
+            writer,
+            events: EventLog::open(dir)?,
+            written: 0,
+            pause_at: std::env::var(checkpoint::PAUSE_ENV)
+                .ok()
+                .and_then(|v| v.parse().ok()),
+        })
+    }
+}
+
+/// The whole state of a run in memory.
+struct Trainer {
+    config: TrainConfig,
+    config_toml: String,
+    train_env: Box<dyn VecEnv>,
+    eval_env: Box<dyn VecEnv>,
+    sac: Sac,
+    explorer: Explorer,
+    replay: Replay,
+    warmup_rngs: Vec<ChaCha8Rng>,
+    explore_rngs: Vec<ChaCha8Rng>,
+    replay_rng: ChaCha8Rng,
+    noise_rng: ChaCha8Rng,
+    rollout: Rollout,
+    pos: Position,
+    acc: EpochAccum,
+    evals: Vec<f64>,
+    low: Vec<f64>,
+    high: Vec<f64>,
+    actions: Vec<f64>,
+    batch: Batch,
+}
+
+impl Trainer {
+    /// A fresh run (the environments still need their reset).
+    fn new(
+        config: TrainConfig,
+        train_env: Box<dyn VecEnv>,
+        eval_env: Box<dyn VecEnv>,
+    ) -> Result<Self, TrainError> {
+        let n = train_env.num_envs();
+        let (o, d) = (train_env.obs_dim(), train_env.act_dim());
+        let (low, high) = {
+            let (l, h) = train_env.action_bounds();
+            (l.to_vec(), h.to_vec())
+        };
+        let seed = config.seed;
+        let streams =
+            |p| -> Vec<ChaCha8Rng> { (0..n as u64).map(|i| rng::stream(seed, p, i)).collect() };
+        Ok(Trainer {
+            sac: Sac::new(o, d, config.sac.clone(), seed)?,
+            explorer: Explorer::new(config.algo, config.explore),
+            replay: Replay::new(o, d, config.replay_capacity)?,
+            warmup_rngs: streams(Purpose::WarmupAction),
+            explore_rngs: streams(Purpose::Exploration),
+            replay_rng: rng::stream(seed, Purpose::ReplaySample, 0),
+            noise_rng: rng::stream(seed, Purpose::UpdateNoise, 0),
+            rollout: Rollout::new(&*train_env, seed)?,
+            pos: Position::default(),
+            acc: EpochAccum::default(),
+            evals: Vec::new(),
+            low,
+            high,
+            actions: vec![0.0; n * d],
+            batch: Batch::default(),
+            config_toml: config.to_toml(),
+            config,
+            train_env,
+            eval_env,
+        })
+    }
+
+    /// Takes over the state saved in `ckpt` (read from `path`), checking every size.
+    fn restore(
+        &mut self,
+        ckpt: RunCheckpoint<checkpoint::ReplayLoad>,
+        path: &Path,
+    ) -> Result<(), TrainError> {
+        let mismatch = |detail: String| TrainError::RunMismatch {
+            path: path.to_path_buf(),
+            detail,
+        };
+        let n = self.config.num_envs;
+        let (o, d) = (self.train_env.obs_dim(), self.train_env.act_dim());
+        let sac = Sac::from_state(ckpt.sac)?;
+        if (sac.obs_dim(), sac.act_dim()) != (o, d) || sac.config != self.config.sac {
+            return Err(mismatch(format!(
+                "its agent is {}→{}, the environment {o}→{d}, or its [sac] differs",
+                sac.obs_dim(),
+                sac.act_dim()
+            )));
+        }
+        let parts = ckpt
+            .replay
+            .into_parts()
+            .ok_or_else(|| mismatch("replay sizes beyond this machine's usize".into()))?;
+        let replay = Replay::from_parts(parts)?;
+        if (replay.obs_dim(), replay.act_dim(), replay.capacity())
+            != (o, d, self.config.replay_capacity)
+        {
+            return Err(mismatch("replay dimensions differ from the run's".into()));
+        }
+        let s = &ckpt.streams;
+        if s.warmup.len() != n || s.explore.len() != n {
+            return Err(mismatch(format!(
+                "{} warm-up and {} exploration streams for {n} envs",
+                s.warmup.len(),
+                s.explore.len()
+            )));
+        }
+        let r = &ckpt.rollout;
+        if r.obs.len() != n * o || r.ep_return.len() != n {
+            return Err(mismatch("rollout buffers of the wrong size".into()));
+        }
+        let per_epoch = self.config.epoch_steps / n as u64;
+        let p = ckpt.position;
+        let expected_steps = self.config.warmup_steps().min(r.env_steps)
+            + (p.epochs_done * per_epoch + p.epoch_step) * n as u64;
+        if p.epochs_done > self.config.epochs()
+            || p.epoch_step > per_epoch
+            || (p.epochs_done + p.epoch_step > 0 && expected_steps != r.env_steps)
+            || ckpt.evals.len() as u64 != p.epochs_done
+        {
+            return Err(mismatch(format!(
+                "inconsistent position (epoch {}, step {}, {} env steps)",
+                p.epochs_done, p.epoch_step, r.env_steps
+            )));
+        }
+        self.train_env.load_state(&ckpt.train_env)?;
+        self.eval_env.load_state(&ckpt.eval_env)?;
+        self.sac = sac;
+        self.replay = replay;
+        self.warmup_rngs = s.warmup.iter().map(StreamState::restore).collect();
+        self.explore_rngs = s.explore.iter().map(StreamState::restore).collect();
+        self.replay_rng = s.replay.restore();
+        self.noise_rng = s.noise.restore();
+        self.rollout.restore(&ckpt.rollout);
+        self.pos = p;
+        self.acc = ckpt.accum;
+        self.evals = ckpt.evals;
+        Ok(())
+    }
+
+    fn progress(&self, hooks: &mut Hooks<'_>, eval: Option<f64>) -> ControlFlow<()> {
+        (hooks.progress)(&Progress {
+            env_steps: self.rollout.env_steps,
+            total_steps: self.config.run_steps(),
+            epoch: self.pos.epochs_done,
+            epochs: self.config.epochs(),
             eval_return_mean: eval,
         })
-    };
-
-    // ---- Warm-up: uniform random actions. ----
-    while rollout.env_steps < config.warmup_steps() {
-        for (i, r) in warmup_rngs.iter_mut().enumerate() {
-            for j in 0..d {
-                actions[i * d + j] = rng::uniform(r, -1.0, 1.0);
-            }
-        }
-        rollout.step(&mut *train_env, &actions, &low, &high, &mut replay)?;
-        let _ = report(rollout.env_steps, 0, None);
     }
-    rollout.episode_returns.clear();
 
-    // ---- Epochs: explore, step, update once per env step. ----
-    let mut summary_evals = Vec::new();
-    let mut updates = 0u64;
-    let mut epoch = 0;
-    while epoch < epochs {
-        epoch += 1;
-        let t0 = Instant::now();
-        let (mut t_act, mut t_update) = (0.0f64, 0.0f64);
-        let mut totals = ExploreTotals::default();
-        let mut loss_sums = [0.0f64; 3];
-        let mut epoch_updates = 0u64;
-        for _ in 0..config.epoch_steps / n as u64 {
-            let ta = Instant::now();
-            explorer.act(
-                &sac,
-                &rollout.obs,
-                &mut explore_rngs,
-                &mut actions,
-                &mut totals,
-            )?;
-            rollout.step(&mut *train_env, &actions, &low, &high, &mut replay)?;
-            t_act += ta.elapsed().as_secs_f64();
-            let tu = Instant::now();
-            for _ in 0..n {
-                replay.sample_into(config.sac.batch_size, &mut replay_rng, &mut batch)?;
-                let s = sac.update(&batch, &mut noise_rng)?;
-                for (acc, v) in
-                    loss_sums
-                        .iter_mut()
-                        .zip([s.critic_loss, s.actor_loss, s.alpha_loss])
-                {
-                    *acc += v;
-                }
-                epoch_updates += 1;
-            }
-            t_update += tu.elapsed().as_secs_f64();
-            let _ = report(rollout.env_steps, epoch - 1, None);
+    /// Runs from the current position to the end (or to a stop request).
+    fn drive(&mut self, folder: &mut RunFolder, hooks: Hooks<'_>) -> Result<Outcome, TrainError> {
+        let result = self.drive_inner(folder, hooks);
+        if let Err(e) = &result {
+            let _ = folder.events.log(
+                "error",
+                json!({"env_steps": self.rollout.env_steps, "message": e.to_string()}),
+            );
         }
-        updates += epoch_updates;
-        let (eval_mean, eval_std) = evaluate(&sac, &mut explorer, &mut *eval_env, seed, epoch)?;
-        summary_evals.push(eval_mean);
-        let k = epoch_updates.max(1) as f64;
-        let train = std::mem::take(&mut rollout.episode_returns);
+        result
+    }
+
+    fn drive_inner(
+        &mut self,
+        folder: &mut RunFolder,
+        mut hooks: Hooks<'_>,
+    ) -> Result<Outcome, TrainError> {
+        let stop = |h: &Hooks<'_>| h.stop.map(|s| s.load(Ordering::SeqCst)).filter(|&v| v != 0);
+        let n = self.config.num_envs;
+        let d = self.train_env.act_dim();
+        let warmup = self.config.warmup_steps();
+
+        // ---- Warm-up: uniform random actions. ----
+        while self.rollout.env_steps < warmup {
+            for (i, r) in self.warmup_rngs.iter_mut().enumerate() {
+                for j in 0..d {
+                    self.actions[i * d + j] = rng::uniform(r, -1.0, 1.0);
+                }
+            }
+            self.rollout.step(
+                &mut *self.train_env,
+                &self.actions,
+                &self.low,
+                &self.high,
+                &mut self.replay,
+            )?;
+            if self.rollout.env_steps >= warmup {
+                self.rollout.episode_returns.clear();
+            }
+            let _ = self.progress(&mut hooks, None);
+            if let Some(reason) = stop(&hooks) {
+                return self.stopped(folder, reason);
+            }
+        }
+
+        // ---- Epochs: explore, step, update once per env step. ----
+        let per_epoch = self.config.epoch_steps / n as u64;
+        let epochs = self.config.epochs();
+        while self.pos.epochs_done < epochs {
+            while self.pos.epoch_step < per_epoch {
+                self.epoch_step()?;
+                let _ = self.progress(&mut hooks, None);
+                if let Some(reason) = stop(&hooks) {
+                    return self.stopped(folder, reason);
+                }
+            }
+            let eval_mean = self.finish_epoch(folder)?;
+            let done = self.pos.epochs_done;
+            let brk = self.progress(&mut hooks, Some(eval_mean)).is_break();
+            let reason = stop(&hooks);
+            if reason.is_none()
+                && (done.is_multiple_of(self.config.checkpoint_every) || done == epochs || brk)
+            {
+                self.checkpoint(folder)?;
+            }
+            if let Some(reason) = reason {
+                return self.stopped(folder, reason);
+            }
+            if brk {
+                break;
+            }
+        }
+
+        let summary = Summary {
+            env: self.config.env.clone(),
+            algo: self.config.algo.name().to_string(),
+            seed: self.config.seed,
+            num_envs: n,
+            epochs: self.pos.epochs_done,
+            env_steps: self.rollout.env_steps,
+            updates: self.pos.updates,
+            final_eval_return_mean: self.evals.last().copied().unwrap_or(f64::NAN),
+            best_eval_return_mean: self.evals.iter().copied().fold(f64::NEG_INFINITY, f64::max),
+            params_sha256: self.sac.params_sha256(),
+        };
+        folder.writer.write_summary(&summary)?;
+        folder.events.log(
+            "finished",
+            json!({"env_steps": summary.env_steps, "epochs": summary.epochs,
+                   "params_sha256": summary.params_sha256}),
+        )?;
+        Ok(Outcome::Finished(summary))
+    }
+
+    /// One step of the `N` envs with exploration, then `N` updates.
+    fn epoch_step(&mut self) -> Result<(), TrainError> {
+        let n = self.config.num_envs;
+        let ta = Instant::now();
+        let mut totals: ExploreTotals = self.acc.totals();
+        self.explorer.act(
+            &self.sac,
+            &self.rollout.obs,
+            &mut self.explore_rngs,
+            &mut self.actions,
+            &mut totals,
+        )?;
+        self.acc.set_totals(&totals);
+        self.rollout.step(
+            &mut *self.train_env,
+            &self.actions,
+            &self.low,
+            &self.high,
+            &mut self.replay,
+        )?;
+        let t_act = ta.elapsed().as_secs_f64();
+        let tu = Instant::now();
+        for _ in 0..n {
+            self.replay.sample_into(
+                self.config.sac.batch_size,
+                &mut self.replay_rng,
+                &mut self.batch,
+            )?;
+            let s = self.sac.update(&self.batch, &mut self.noise_rng)?;
+            for (acc, v) in
+                self.acc
+                    .loss_sums
+                    .iter_mut()
+                    .zip([s.critic_loss, s.actor_loss, s.alpha_loss])
+            {
+                *acc += v;
+            }
+            self.acc.epoch_updates += 1;
+        }
+        let t_update = tu.elapsed().as_secs_f64();
+        self.acc.t_act += t_act;
+        self.acc.t_update += t_update;
+        self.acc.wall += t_act + t_update;
+        self.pos.epoch_step += 1;
+        Ok(())
+    }
+
+    /// Evaluation and the epoch's rows; resets the accumulators. Returns the eval mean.
+    fn finish_epoch(&mut self, folder: &mut RunFolder) -> Result<f64, TrainError> {
+        let te = Instant::now();
+        let epoch = self.pos.epochs_done + 1;
+        let (eval_mean, eval_std, _) = evaluate(
+            &self.sac,
+            &mut self.explorer,
+            &mut *self.eval_env,
+            self.config.seed,
+            epoch,
+        )?;
+        self.evals.push(eval_mean);
+        self.pos.updates += self.acc.epoch_updates;
+        let k = self.acc.epoch_updates.max(1) as f64;
         let row = EpochRow {
             epoch,
-            env_steps: rollout.env_steps,
+            env_steps: self.rollout.env_steps,
             eval_return_mean: eval_mean,
             eval_return_std: eval_std,
-            train_returns: train,
-            updates,
-            critic_loss: loss_sums[0] / k,
-            actor_loss: loss_sums[1] / k,
-            alpha_loss: loss_sums[2] / k,
-            alpha: sac.alpha(),
-            explore: totals.means(),
+            train_returns: std::mem::take(&mut self.rollout.episode_returns),
+            updates: self.pos.updates,
+            critic_loss: self.acc.loss_sums[0] / k,
+            actor_loss: self.acc.loss_sums[1] / k,
+            alpha_loss: self.acc.loss_sums[2] / k,
+            alpha: self.sac.alpha(),
+            explore: self.acc.totals().means(),
         };
-        writer.write_epoch(&row)?;
-        let wall = t0.elapsed().as_secs_f64();
-        writer.write_timing(&TimingRow {
+        folder.writer.write_epoch(&row)?;
+        let wall = self.acc.wall + te.elapsed().as_secs_f64();
+        folder.writer.write_timing(&TimingRow {
             epoch,
-            env_steps: rollout.env_steps,
+            env_steps: self.rollout.env_steps,
             wall_s: wall,
-            env_steps_per_s: config.epoch_steps as f64 / t_act.max(1e-12),
-            updates_per_s: epoch_updates as f64 / t_update.max(1e-12),
+            env_steps_per_s: self.config.epoch_steps as f64 / self.acc.t_act.max(1e-12),
+            updates_per_s: self.acc.epoch_updates as f64 / self.acc.t_update.max(1e-12),
         })?;
-        if report(rollout.env_steps, epoch, Some(eval_mean)).is_break() {
-            break;
-        }
+        self.pos.epochs_done = epoch;
+        self.pos.epoch_step = 0;
+        self.acc = EpochAccum::default();
+        Ok(eval_mean)
     }
 
-    let summary = Summary {
-        env: config.env.clone(),
-        algo: config.algo.name().to_string(),
-        seed,
-        num_envs: n,
-        epochs: epoch,
-        env_steps: rollout.env_steps,
-        updates,
-        final_eval_return_mean: summary_evals.last().copied().unwrap_or(f64::NAN),
-        best_eval_return_mean: summary_evals
-            .iter()
-            .copied()
-            .fold(f64::NEG_INFINITY, f64::max),
-        params_sha256: sac.params_sha256(),
-    };
-    writer.write_summary(&summary)?;
-    Ok(summary)
+    /// Writes a checkpoint of the current state (if the environments can be saved).
+    fn checkpoint(&mut self, folder: &mut RunFolder) -> Result<Option<PathBuf>, TrainError> {
+        let (Some(train_env), Some(eval_env)) =
+            (self.train_env.save_state(), self.eval_env.save_state())
+        else {
+            folder.events.log(
+                "checkpoint_skipped",
+                json!({"env_steps": self.rollout.env_steps,
+                       "reason": "the environment cannot save its state"}),
+            )?;
+            return Ok(None);
+        };
+        let (metrics_bytes, timing_bytes) = folder.writer.bytes();
+        let ckpt = RunCheckpoint {
+            config_toml: self.config_toml.clone(),
+            position: self.pos,
+            accum: self.acc,
+            evals: self.evals.clone(),
+            metrics_bytes,
+            timing_bytes,
+            streams: Streams {
+                warmup: self.warmup_rngs.iter().map(StreamState::capture).collect(),
+                explore: self.explore_rngs.iter().map(StreamState::capture).collect(),
+                replay: StreamState::capture(&self.replay_rng),
+                noise: StreamState::capture(&self.noise_rng),
+            },
+            rollout: self.rollout.state(),
+            train_env,
+            eval_env,
+            sac: self.sac.state(),
+            replay: ReplaySave::from(self.replay.parts()),
+        };
+        folder.written += 1;
+        let pause = folder.pause_at == Some(folder.written);
+        let w = checkpoint::write(&folder.dir, self.rollout.env_steps, &ckpt, pause)?;
+        folder.events.log(
+            "checkpoint",
+            json!({"env_steps": self.rollout.env_steps, "epoch": self.pos.epochs_done,
+                   "path": w.path.display().to_string(), "bytes": w.bytes,
+                   "write_s": w.seconds,
+                   "removed": w.removed.iter().map(|p| p.display().to_string()).collect::<Vec<_>>()}),
+        )?;
+        Ok(Some(w.path))
+    }
+
+    /// Checkpoint on a stop request, then [`Outcome::Stopped`].
+    fn stopped(&mut self, folder: &mut RunFolder, reason: usize) -> Result<Outcome, TrainError> {
+        folder.events.log(
+            "stop_requested",
+            json!({"signal": reason, "env_steps": self.rollout.env_steps}),
+        )?;
+        let path = match self.checkpoint(folder)? {
+            Some(p) => p,
+            None => checkpoint::latest_checkpoint(&folder.dir)?,
+        };
+        folder.events.log(
+            "stopped",
+            json!({"signal": reason, "env_steps": self.rollout.env_steps,
+                   "checkpoint": path.display().to_string()}),
+        )?;
+        Ok(Outcome::Stopped {
+            reason,
+            env_steps: self.rollout.env_steps,
+            checkpoint: path,
+        })
+    }
 }
 
 /// The training environments' current observations, episode bookkeeping and the step that
@@ -411,6 +789,23 @@ impl Rollout {
             env_steps: 0,
             episode_returns: Vec::new(),
         })
+    }
+
+    fn state(&self) -> RolloutState {
+        RolloutState {
+            obs: self.obs.clone(),
+            ep_return: self.ep_return.clone(),
+            env_steps: self.env_steps,
+            episode_returns: self.episode_returns.clone(),
+        }
+    }
+
+    /// Takes over `s` (sizes checked by the caller).
+    fn restore(&mut self, s: &RolloutState) {
+        self.obs.copy_from_slice(&s.obs);
+        self.ep_return.copy_from_slice(&s.ep_return);
+        self.env_steps = s.env_steps;
+        self.episode_returns = s.episode_returns.clone();
     }
 
     fn reset(&mut self, env: &mut dyn VecEnv) -> Result<(), TrainError> {
@@ -478,14 +873,14 @@ fn check_finite(
 }
 
 /// One episode per eval instance with the deterministic policy `tanh(μ_T)`: returns the
-/// mean and (population) standard deviation of the returns.
+/// mean and (population) standard deviation of the returns, and the returns.
 fn evaluate(
     sac: &Sac,
     explorer: &mut Explorer,
     env: &mut dyn VecEnv,
     seed: u64,
     epoch: u64,
-) -> Result<(f64, f64), TrainError> {
+) -> Result<(f64, f64, Vec<f64>), TrainError> {
     let (m, o, d) = (env.num_envs(), env.obs_dim(), env.act_dim());
     let (low, high) = {
         let (l, h) = env.action_bounds();
@@ -518,5 +913,5 @@ fn evaluate(
     }
     let mean = returns.iter().sum::<f64>() / m as f64;
     let var = returns.iter().map(|r| (r - mean).powi(2)).sum::<f64>() / m as f64;
-    Ok((mean, var.sqrt()))
+    Ok((mean, var.sqrt(), returns))
 }

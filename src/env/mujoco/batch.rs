@@ -334,6 +334,21 @@ fn step_instance(
 }
 
 impl VecEnv for BatchEnv {
+    fn save_state(&self) -> Option<crate::env::EnvState> {
+        Some(crate::env::EnvState::Mujoco(self.snapshot()))
+    }
+
+    fn load_state(&mut self, state: &crate::env::EnvState) -> Result<(), EnvError> {
+        match state {
+            crate::env::EnvState::Mujoco(s) => self.restore(s),
+            _ => Err(EnvError::InvalidOption {
+                field: "snapshot",
+                value: "the state of another environment".into(),
+                expected: "a MuJoCo snapshot",
+            }),
+        }
+    }
+
     fn num_envs(&self) -> usize {
         self.instances.len()
     }

@@ -1,0 +1,340 @@
+//! Run checkpoints: what a checkpoint holds and where it lives in the run folder.
+//!
+//! `RUN/checkpoint/step-<env steps, 12 digits>.ckpt`, written with
+//! [`checkpoint_file::write_atomic`] (temp file, fsync, rename, fsync of the directory), payload
+//! schema [`RUN_SCHEMA`]. After a new checkpoint is safely renamed into place, all but it and
+//! the one before it are removed, so a crash at any moment leaves at least one complete
+//! checkpoint; resuming takes the newest (the highest step number).
+//!
+//! The payload ([`RunCheckpoint`]) is everything the loop reads: the configuration (its TOML
+//! text), the loop position and the partial-epoch accumulators, the SAC state (networks,
+//! targets, Adam moments and steps, log α), the whole replay ring (f32 arrays in bulk),
+//! every random stream, the training and evaluation environments' states, the rollout's
+//! bookkeeping, the evaluation means so far (for the summary) and the byte lengths of
+//! `metrics.csv` and `timing.csv` at that moment (resume truncates them there).
+//!
+//! Test hook: with `OAC2_TEST_PAUSE_BEFORE_RENAME=k` in the environment, the `k`-th
+//! checkpoint written by the process (1-based) stops after its temporary file is complete and
+//! fsynced and before the rename: it prints `oac2-test: paused before rename` to stderr and
+//! sleeps for ten minutes, so a test can SIGKILL it there.
+
+use super::TrainError;
+use super::checkpoint_file::{self, CheckpointError, f32_vec};
+use crate::agent::explore::ExploreTotals;
+use crate::agent::replay::ReplayParts;
+use crate::agent::sac::SacState;
+use crate::env::EnvState;
+use crate::rng::StreamState;
+use serde::{Deserialize, Serialize};
+use std::path::{Path, PathBuf};
+
+/// Payload schema of run checkpoints: `"RC"` and the payload version (1).
+pub const RUN_SCHEMA: u32 = 0x5243_0001;
+
+/// The environment variable of the test hook (see the module docs).
+pub const PAUSE_ENV: &str = "OAC2_TEST_PAUSE_BEFORE_RENAME";
+
+/// The checkpoint folder of run folder `run`.
+pub fn checkpoint_dir(run: &Path) -> PathBuf {
+    run.join("checkpoint")
+}
+
+/// The file name of the checkpoint taken after `env_steps` environment steps.
+pub fn checkpoint_name(env_steps: u64) -> String {
+    format!("step-{env_steps:012}.ckpt")
+}
+
+/// The checkpoints in `run`'s checkpoint folder, oldest first, as `(env steps, path)`.
+pub fn list_checkpoints(run: &Path) -> Result<Vec<(u64, PathBuf)>, TrainError> {
+    let dir = checkpoint_dir(run);
+    let entries = match std::fs::read_dir(&dir) {
+        Ok(e) => e,
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(Vec::new()),
+        Err(source) => return Err(TrainError::Read { path: dir, source }),
+    };
+    let mut found = Vec::new();
+    for entry in entries {
+        let entry = entry.map_err(|source| TrainError::Read {
+            path: dir.clone(),
+            source,
+        })?;
+        let name = entry.file_name();
+        if let Some(steps) = name
+            .to_str()
+            .and_then(|s| s.strip_prefix("step-"))
+            .and_then(|s| s.strip_suffix(".ckpt"))
+            .filter(|s| s.len() == 12 && s.bytes().all(|b| b.is_ascii_digit()))
+            .and_then(|s| s.parse::<u64>().ok())
+        {
+            found.push((steps, entry.path()));
+        }
+    }
+    found.sort();
+    Ok(found)
+}
+
+/// The newest checkpoint of run folder `run`.
+pub fn latest_checkpoint(run: &Path) -> Result<PathBuf, TrainError> {
+    list_checkpoints(run)?
+        .pop()
+        .map(|(_, p)| p)
+        .ok_or_else(|| TrainError::NoCheckpoint {
+            path: checkpoint_dir(run),
+        })
+}
+
+/// Where the loop is. `epoch_step` counts steps of the `N` envs inside the epoch after
+/// `epochs_done` finished epochs (0 at an epoch boundary; during the warm-up both are 0).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct Position {
+    pub epochs_done: u64,
+    pub epoch_step: u64,
+    /// SAC updates so far.
+    pub updates: u64,
+}
+
+/// Sums over the unfinished epoch's steps and updates.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct EpochAccum {
+    /// Critic, actor and α losses summed over the epoch's updates.
+    pub loss_sums: [f64; 3],
+    pub epoch_updates: u64,
+    /// [`ExploreTotals`] fields: states, concave, λ sum, ω sum, KL sum.
+    pub explore: (u64, u64, f64, f64, f64),
+    /// Wall-clock seconds spent acting + stepping, updating, and in total (timing.csv only).
+    pub t_act: f64,
+    pub t_update: f64,
+    pub wall: f64,
+}
+
+impl EpochAccum {
+    pub fn totals(&self) -> ExploreTotals {
+        let (states, concave, lambda_sum, omega_sum, kl_sum) = self.explore;
+        ExploreTotals {
+            states,
+            concave,
+            lambda_sum,
+            omega_sum,
+            kl_sum,
+        }
+    }
+
+    pub fn set_totals(&mut self, t: &ExploreTotals) {
+        self.explore = (t.states, t.concave, t.lambda_sum, t.omega_sum, t.kl_sum);
+    }
+}
+
+/// The training envs' current observations and episode bookkeeping.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct RolloutState {
+    /// `N × obs_dim`, the observations the next action is chosen from.
+    pub obs: Vec<f64>,
+    /// Return of each instance's episode so far.
+    pub ep_return: Vec<f64>,
+    /// Environment steps so far (all instances).
+    pub env_steps: u64,
+    /// Returns of the training episodes finished in the unfinished epoch.
+    pub episode_returns: Vec<f64>,
+}
+
+/// Every random stream of the loop.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Streams {
+    pub warmup: Vec<StreamState>,
+    pub explore: Vec<StreamState>,
+    pub replay: StreamState,
+    pub noise: StreamState,
+}
+
+/// The replay ring as saved: dimensions and positions, then the arrays as byte strings
+/// (f32 little-endian, booleans as 0/1 bytes), borrowed from the buffer.
+#[derive(Serialize)]
+pub struct ReplaySave<'a> {
+    pub obs_dim: u64,
+    pub act_dim: u64,
+    pub capacity: u64,
+    pub head: u64,
+    pub len: u64,
+    #[serde(serialize_with = "f32_vec::serialize")]
+    pub obs: &'a [f32],
+    #[serde(serialize_with = "f32_vec::serialize")]
+    pub action: &'a [f32],
+    #[serde(serialize_with = "f32_vec::serialize")]
+    pub reward: &'a [f32],
+    #[serde(serialize_with = "f32_vec::serialize")]
+    pub next_obs: &'a [f32],
+    #[serde(serialize_with = "bool_wire::serialize")]
+    pub terminated: &'a [bool],
+}
+
+/// The replay ring as loaded: the fields of [`ReplaySave`], in the same order, owned.
+#[derive(Deserialize)]
+pub struct ReplayLoad {
+    pub obs_dim: u64,
+    pub act_dim: u64,
+    pub capacity: u64,
+    pub head: u64,
+    pub len: u64,
+    #[serde(deserialize_with = "f32_vec::deserialize")]
+    pub obs: Vec<f32>,
+    #[serde(deserialize_with = "f32_vec::deserialize")]
+    pub action: Vec<f32>,
+    #[serde(deserialize_with = "f32_vec::deserialize")]
+    pub reward: Vec<f32>,
+    #[serde(deserialize_with = "f32_vec::deserialize")]
+    pub next_obs: Vec<f32>,
+    #[serde(deserialize_with = "bool_wire::deserialize")]
+    pub terminated: Vec<bool>,
+}
+
+impl<'a> From<ReplayParts<&'a [f32], &'a [bool]>> for ReplaySave<'a> {
+    fn from(p: ReplayParts<&'a [f32], &'a [bool]>) -> Self {
+        ReplaySave {
+            obs_dim: p.obs_dim as u64,
+            act_dim: p.act_dim as u64,
+            capacity: p.capacity as u64,
+            head: p.head as u64,
+            len: p.len as u64,
+            obs: p.obs,
+            action: p.action,
+            reward: p.reward,
+            next_obs: p.next_obs,
+            terminated: p.terminated,
+        }
+    }
+}
+
+impl ReplayLoad {
+    /// The replay parts, or `None` if a size does not fit this machine's `usize`.
+    pub fn into_parts(self) -> Option<ReplayParts<Vec<f32>, Vec<bool>>> {
+        let u = |x: u64| usize::try_from(x).ok();
+        Some(ReplayParts {
+            obs_dim: u(self.obs_dim)?,
+            act_dim: u(self.act_dim)?,
+            capacity: u(self.capacity)?,
+            head: u(self.head)?,
+            len: u(self.len)?,
+            obs: self.obs,
+            action: self.action,
+            reward: self.reward,
+            next_obs: self.next_obs,
+            terminated: self.terminated,
+        })
+    }
+}
+
+/// A run checkpoint (see the module docs); `R` is [`ReplaySave`] or [`ReplayLoad`].
+#[derive(Serialize, Deserialize)]
+pub struct RunCheckpoint<R> {
+    /// The resolved configuration, as `config.toml` holds it.
+    pub config_toml: String,
+    pub position: Position,
+    pub accum: EpochAccum,
+    /// Mean evaluation return of every finished epoch.
+    pub evals: Vec<f64>,
+    /// Bytes of `metrics.csv` and `timing.csv` (header and `epochs_done` rows).
+    pub metrics_bytes: u64,
+    pub timing_bytes: u64,
+    pub streams: Streams,
+    pub rollout: RolloutState,
+    pub train_env: EnvState,
+    pub eval_env: EnvState,
+    pub sac: SacState,
+    pub replay: R,
+}
+
+/// What [`write`] did.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Written {
+    pub path: PathBuf,
+    pub bytes: u64,
+    pub seconds: f64,
+    /// Older checkpoints removed after the rename.
+    pub removed: Vec<PathBuf>,
+}
+
+/// Writes `ckpt` as the checkpoint of `env_steps` into `run`'s checkpoint folder, then removes
+/// all but it and the one before it. `pause` is the test hook (see the module docs).
+pub fn write(
+    run: &Path,
+    env_steps: u64,
+    ckpt: &RunCheckpoint<ReplaySave<'_>>,
+    pause: bool,
+) -> Result<Written, TrainError> {
+    let dir = checkpoint_dir(run);
+    std::fs::create_dir_all(&dir).map_err(|source| TrainError::Io {
+        path: dir.clone(),
+        source,
+    })?;
+    let path = dir.join(checkpoint_name(env_steps));
+    let t0 = std::time::Instant::now();
+    let info = checkpoint_file::write_atomic_with(&path, RUN_SCHEMA, ckpt, &mut || {
+        if pause {
+            eprintln!("oac2-test: paused before rename");
+            std::thread::sleep(std::time::Duration::from_secs(600));
+        }
+    })?;
+    let seconds = t0.elapsed().as_secs_f64();
+    let mut removed = Vec::new();
+    let all = list_checkpoints(run)?;
+    let keep_from = all.len().saturating_sub(2);
+    for (steps, p) in &all[..keep_from] {
+        if *steps < env_steps {
+            std::fs::remove_file(p).map_err(|source| TrainError::Io {
+                path: p.clone(),
+                source,
+            })?;
+            removed.push(p.clone());
+        }
+    }
+    Ok(Written {
+        path,
+        bytes: info.file_len,
+        seconds,
+        removed,
+    })
+}
+
+/// Reads and decodes the checkpoint at `path` (changes nothing on disk).
+pub fn read(path: &Path) -> Result<RunCheckpoint<ReplayLoad>, CheckpointError> {
+    checkpoint_file::read(path, RUN_SCHEMA)
+}
+
+/// Booleans as one byte string of 0/1 bytes; any other byte is an error.
+mod bool_wire {
+    use serde::de::{self, Visitor};
+    use serde::{Deserializer, Serializer};
+    use std::fmt;
+
+    pub fn serialize<S: Serializer>(v: &[bool], s: S) -> Result<S::Ok, S::Error> {
+        let bytes: Vec<u8> = v.iter().map(|&b| b as u8).collect();
+        s.serialize_bytes(&bytes)
+    }
+
+    pub fn deserialize<'de, D: Deserializer<'de>>(d: D) -> Result<Vec<bool>, D::Error> {
+        d.deserialize_bytes(Bools)
+    }
+
+    struct Bools;
+
+    impl<'de> Visitor<'de> for Bools {
+        type Value = Vec<bool>;
+
+        fn expecting(&self, f: &mut fmt::Formatter) -> fmt::Result {
+            f.write_str("a byte string of 0/1 bytes")
+        }
+
+        fn visit_bytes<E: de::Error>(self, b: &[u8]) -> Result<Vec<bool>, E> {
+            b.iter()
+                .map(|&x| match x {
+                    0 => Ok(false),
+                    1 => Ok(true),
+                    other => Err(E::invalid_value(
+                        de::Unexpected::Unsigned(other as u64),
+                        &self,
+                    )),
+                })
+                .collect()
+        }
+    }
+}

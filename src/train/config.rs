@@ -1,0 +1,403 @@
+//! The run configuration: every hyperparameter of a run in one TOML file.
+//!
+//! Defaults are the paper's (Appendix B) except the environment; a file needs only the keys
+//! it changes. Unknown keys are errors naming the key (with line and column), out-of-range
+//! values are errors naming the key and the value ([`TrainConfig::validate`]). The resolved
+//! configuration is saved as `config.toml` in the run folder; `oac2 train --print-config`
+//! prints it.
+//!
+//! ```toml
+//! env = "Hopper-v5"
+//! algo = "oac2"
+//! seed = 0
+//! total_steps = 1000000
+//! checkpoint_every = 10
+//!
+//! [env_options]              # Gymnasium keyword arguments, checked by env::make
+//! ctrl_cost_weight = 0.001
+//!
+//! [sac]
+//! hidden = [256, 256]
+//!
+//! [explore]
+//! delta = 23.53
+//! ```
+
+use super::TrainError;
+use crate::agent::explore::{Algo, ExploreConfig};
+use crate::agent::replay::DEFAULT_CAPACITY;
+use crate::agent::sac::SacConfig;
+use serde::{Deserialize, Serialize};
+use std::path::Path;
+
+/// Everything that determines a run. Defaults are the paper's (Appendix B), except the
+/// environment. Field order is the order of `config.toml` (plain keys, then tables).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct TrainConfig {
+    /// Task name, e.g. `Pendulum-v1`, `Hopper-v5`.
+    pub env: String,
+    /// Exploration rule: `sac`, `oac`, `oac2` or `oac2-trust-region`.
+    pub algo: Algo,
+    /// The run's seed (keys every random stream).
+    pub seed: u64,
+    /// Environment steps in total, warm-up included (paper: 1e6).
+    pub total_steps: u64,
+    /// Training environment instances `N`, stepped together.
+    pub num_envs: usize,
+    /// Warm-up steps with uniform random actions, rounded up to a multiple of `N`
+    /// (paper: 10 000).
+    pub warmup: u64,
+    /// Environment steps per epoch (a multiple of `N`); also the updates per epoch (paper: 1000).
+    pub epoch_steps: u64,
+    /// Evaluation episodes per epoch, run as that many eval instances (paper: 10).
+    pub eval_episodes: usize,
+    /// Replay capacity in transitions (paper: 1e6).
+    pub replay_capacity: usize,
+    /// Write a checkpoint every this many epochs (and at the end, and on SIGINT/SIGTERM).
+    pub checkpoint_every: u64,
+    /// Task options (Gymnasium keyword arguments such as `ctrl_cost_weight`, plus
+    /// `frame_skip`, `max_episode_steps`, `xml_file`), applied in order by [`crate::env::make`],
+    /// which checks names and values. In TOML a table of strings or numbers.
+    #[serde(with = "env_table")]
+    pub env_options: Vec<(String, String)>,
+    /// The SAC update (`[sac]`).
+    pub sac: SacConfig,
+    /// OAC/OAC2 exploration (`[explore]`).
+    pub explore: ExploreConfig,
+}
+
+impl Default for TrainConfig {
+    fn default() -> Self {
+        TrainConfig {
+            env: "Pendulum-v1".into(),
+            algo: Algo::Sac,
+            seed: 0,
+            total_steps: 1_000_000,
+            num_envs: 1,
+            warmup: 10_000,
+            epoch_steps: 1000,
+            eval_episodes: 10,
+            replay_capacity: DEFAULT_CAPACITY,
+            checkpoint_every: 10,
+            env_options: Vec::new(),
+            sac: SacConfig::default(),
+            explore: ExploreConfig::default(),
+        }
+    }
+}
+
+impl TrainConfig {
+    /// Warm-up steps actually taken (a multiple of `N`).
+    pub fn warmup_steps(&self) -> u64 {
+        self.warmup.div_ceil(self.num_envs.max(1) as u64) * self.num_envs.max(1) as u64
+    }
+
+    /// Number of epochs after the warm-up that fit in `total_steps`.
+    pub fn epochs(&self) -> u64 {
+        self.total_steps.saturating_sub(self.warmup_steps()) / self.epoch_steps.max(1)
+    }
+
+    /// Environment steps a complete run takes (warm-up plus whole epochs).
+    pub fn run_steps(&self) -> u64 {
+        self.warmup_steps() + self.epochs() * self.epoch_steps
+    }
+
+    /// Parses a TOML document (keys not given keep their defaults) and validates it. `origin`
+    /// names the document in errors.
+    pub fn from_toml(text: &str, origin: &Path) -> Result<Self, TrainError> {
+        let config: TrainConfig = toml::from_str(text).map_err(|e| TrainError::ConfigFile {
+            path: origin.to_path_buf(),
+            message: e.to_string(),
+        })?;
+        config.validate()?;
+        Ok(config)
+    }
+
+    /// Reads and validates the TOML file at `path`.
+    pub fn load(path: &Path) -> Result<Self, TrainError> {
+        let text = std::fs::read_to_string(path).map_err(|source| TrainError::Read {
+            path: path.to_path_buf(),
+            source,
+        })?;
+        Self::from_toml(&text, path)
+    }
+
+    /// The TOML text of the resolved configuration (every key), as saved in `config.toml`.
+    pub fn to_toml(&self) -> String {
+        let body = toml::to_string(self).unwrap_or_else(|e| format!("# unprintable: {e}\n"));
+        format!(
+            "# oac2 run configuration (every key; defaults are the paper's Appendix B).\n\
+             # sac.target_entropy, when absent, is -|A|.\n{body}"
+        )
+    }
+
+    /// Checks every value's range; the error names the TOML key and the value.
+    pub fn validate(&self) -> Result<(), TrainError> {
+        let bad = |field, value: String, expected| {
+            Err(TrainError::InvalidConfig {
+                field,
+                value,
+                expected,
+            })
+        };
+        let finite = |x: f64| x.is_finite();
+        if self.env.trim().is_empty() {
+            return bad("env", format!("{:?}", self.env), "a task name");
+        }
+        if self.num_envs == 0 {
+            return bad("num_envs", "0".into(), "at least 1");
+        }
+        if self.epoch_steps == 0 || !self.epoch_steps.is_multiple_of(self.num_envs as u64) {
+            return bad(
+                "epoch_steps",
+                self.epoch_steps.to_string(),
+                "a positive multiple of num_envs",
+            );
+        }
+        if self.warmup_steps() == 0 {
+            return bad(
+                "warmup",
+                "0".into(),
+                "at least 1 (the replay must hold a transition before the first update)",
+            );
+        }
+        if self.epochs() == 0 {
+            return bad(
+                "total_steps",
+                self.total_steps.to_string(),
+                "at least warmup + epoch_steps",
+            );
+        }
+        if self.eval_episodes == 0 {
+            return bad("eval_episodes", "0".into(), "at least 1");
+        }
+        if self.replay_capacity == 0 {
+            return bad("replay_capacity", "0".into(), "at least 1");
+        }
+        if self.checkpoint_every == 0 {
+            return bad("checkpoint_every", "0".into(), "at least 1 (epochs)");
+        }
+        let s = &self.sac;
+        if !(s.gamma >= 0.0 && s.gamma <= 1.0) {
+            return bad("sac.gamma", s.gamma.to_string(), "in [0, 1]");
+        }
+        if !(s.tau > 0.0 && s.tau <= 1.0) {
+            return bad("sac.tau", s.tau.to_string(), "in (0, 1]");
+        }
+        if s.batch_size == 0 {
+            return bad("sac.batch_size", "0".into(), "at least 1");
+        }
+        if let Some(w) = s.hidden.iter().find(|&&w| w == 0) {
+            return bad("sac.hidden", format!("{w}"), "layer widths of at least 1");
+        }
+        if !(s.lr > 0.0 && finite(s.lr)) {
+            return bad("sac.lr", s.lr.to_string(), "a finite number > 0");
+        }
+        if !finite(s.beta_lb) {
+            return bad("sac.beta_lb", s.beta_lb.to_string(), "a finite number");
+        }
+        if let Some(h) = s.target_entropy.filter(|h| !finite(*h)) {
+            return bad("sac.target_entropy", h.to_string(), "a finite number");
+        }
+        if !finite(s.init_log_alpha) {
+            return bad(
+                "sac.init_log_alpha",
+                s.init_log_alpha.to_string(),
+                "a finite number",
+            );
+        }
+        let e = &self.explore;
+        if !(e.delta > 0.0 && finite(e.delta)) {
+            return bad("explore.delta", e.delta.to_string(), "a finite number > 0");
+        }
+        if !finite(e.beta_ub) {
+            return bad("explore.beta_ub", e.beta_ub.to_string(), "a finite number");
+        }
+        if !finite(e.min_entropy) {
+            return bad(
+                "explore.min_entropy",
+                e.min_entropy.to_string(),
+                "a finite number",
+            );
+        }
+        Ok(())
+    }
+}
+
+/// `env_options` as a TOML table `name = value`. Values may be strings, integers, floats or
+/// booleans and are kept as their text; on output a value that reads back as the same number
+/// (or boolean) is written bare, anything else as a string, so the table round-trips.
+mod env_table {
+    use serde::de::{self, MapAccess, Visitor};
+    use serde::ser::SerializeMap;
+    use serde::{Deserializer, Serializer};
+    use std::fmt;
+
+    pub fn serialize<S: Serializer>(v: &[(String, String)], s: S) -> Result<S::Ok, S::Error> {
+        let mut m = s.serialize_map(Some(v.len()))?;
+        for (k, val) in v {
+            if let Ok(i) = val.parse::<i64>()
+                && i.to_string() == *val
+            {
+                m.serialize_entry(k, &i)?;
+            } else if let Ok(f) = val.parse::<f64>()
+                && f.is_finite()
+                && format!("{f:?}") == *val
+            {
+                m.serialize_entry(k, &f)?;
+            } else if val == "true" || val == "false" {
+                m.serialize_entry(k, &(val == "true"))?;
+            } else {
+                m.serialize_entry(k, val)?;
+            }
+        }
+        m.end()
+    }
+
+    pub fn deserialize<'de, D: Deserializer<'de>>(d: D) -> Result<Vec<(String, String)>, D::Error> {
+        d.deserialize_map(Table)
+    }
+
+    struct Table;
+
+    impl<'de> Visitor<'de> for Table {
+        type Value = Vec<(String, String)>;
+
+        fn expecting(&self, f: &mut fmt::Formatter) -> fmt::Result {
+            f.write_str("a table of option = string or number")
+        }
+
+        fn visit_map<A: MapAccess<'de>>(self, mut map: A) -> Result<Self::Value, A::Error> {
+            let mut out = Vec::new();
+            while let Some((k, v)) = map.next_entry::<String, Scalar>()? {
+                out.push((k, v.0));
+            }
+            Ok(out)
+        }
+    }
+
+    /// One option value as text.
+    struct Scalar(String);
+
+    impl<'de> de::Deserialize<'de> for Scalar {
+        fn deserialize<D: Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+            d.deserialize_any(ScalarVisitor)
+        }
+    }
+
+    struct ScalarVisitor;
+
+    impl<'de> Visitor<'de> for ScalarVisitor {
+        type Value = Scalar;
+
+        fn expecting(&self, f: &mut fmt::Formatter) -> fmt::Result {
+            f.write_str("a string, number or boolean")
+        }
+        fn visit_str<E: de::Error>(self, v: &str) -> Result<Scalar, E> {
+            Ok(Scalar(v.to_string()))
+        }
+        fn visit_i64<E: de::Error>(self, v: i64) -> Result<Scalar, E> {
+            Ok(Scalar(v.to_string()))
+        }
+        fn visit_u64<E: de::Error>(self, v: u64) -> Result<Scalar, E> {
+            Ok(Scalar(v.to_string()))
+        }
+        fn visit_f64<E: de::Error>(self, v: f64) -> Result<Scalar, E> {
+            Ok(Scalar(format!("{v:?}")))
+        }
+        fn visit_bool<E: de::Error>(self, v: bool) -> Result<Scalar, E> {
+            Ok(Scalar(v.to_string()))
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn defaults_are_the_papers_appendix_b() {
+        let c = TrainConfig::default();
+        assert_eq!(
+            (c.total_steps, c.warmup, c.epoch_steps, c.eval_episodes),
+            (1_000_000, 10_000, 1000, 10)
+        );
+        assert_eq!(c.replay_capacity, 1_000_000);
+        assert_eq!(
+            (c.sac.gamma, c.sac.tau, c.sac.batch_size),
+            (0.99, 0.005, 256)
+        );
+        assert_eq!((c.sac.hidden.clone(), c.sac.lr), (vec![256, 256], 3e-4));
+        assert_eq!(c.sac.target_entropy, None);
+        assert_eq!(
+            (c.explore.delta, c.explore.beta_ub, c.explore.min_entropy),
+            (23.53, 4.66, -6.0)
+        );
+    }
+
+    #[test]
+    fn the_resolved_toml_reads_back_as_the_same_config() {
+        let c = TrainConfig {
+            env: "Hopper-v5".into(),
+            algo: Algo::Oac2TrustRegion,
+            seed: 3,
+            env_options: vec![
+                ("ctrl_cost_weight".into(), "0.001".into()),
+                ("frame_skip".into(), "4".into()),
+                ("xml_file".into(), "my model.xml".into()),
+                ("reset_noise_scale".into(), "1e-3".into()),
+            ],
+            sac: SacConfig {
+                target_entropy: Some(-2.5),
+                hidden: vec![64, 32],
+                ..SacConfig::default()
+            },
+            ..TrainConfig::default()
+        };
+        let text = c.to_toml();
+        assert!(text.contains("algo = \"oac2-trust-region\""), "{text}");
+        assert!(text.contains("frame_skip = 4"), "{text}");
+        assert_eq!(TrainConfig::from_toml(&text, Path::new("x")).unwrap(), c);
+        let d = TrainConfig::default();
+        assert_eq!(
+            TrainConfig::from_toml(&d.to_toml(), Path::new("x")).unwrap(),
+            d
+        );
+    }
+
+    #[test]
+    fn unknown_keys_are_errors_naming_the_key() {
+        for (text, key) in [
+            ("bogus = 1\n", "bogus"),
+            ("[sac]\ngama = 0.9\n", "gama"),
+            ("[explore]\ndelta = 1.0\nepsilon = 2\n", "epsilon"),
+        ] {
+            let e = TrainConfig::from_toml(text, Path::new("c.toml")).unwrap_err();
+            let msg = e.to_string();
+            assert!(msg.contains(key) && msg.contains("c.toml"), "{msg}");
+        }
+    }
+
+    #[test]
+    fn out_of_range_values_are_errors_naming_key_and_value() {
+        for (text, key, value) in [
+            ("[sac]\ngamma = 1.5\n", "sac.gamma", "1.5"),
+            ("[sac]\ntau = 0.0\n", "sac.tau", "0"),
+            ("[sac]\nlr = -1.0\n", "sac.lr", "-1"),
+            ("[sac]\nhidden = [64, 0]\n", "sac.hidden", "0"),
+            ("[explore]\ndelta = -2.0\n", "explore.delta", "-2"),
+            ("checkpoint_every = 0\n", "checkpoint_every", "0"),
+            ("num_envs = 3\nepoch_steps = 100\n", "epoch_steps", "100"),
+        ] {
+            match TrainConfig::from_toml(text, Path::new("c.toml")) {
+                Err(TrainError::InvalidConfig {
+                    field, value: v, ..
+                }) => {
+                    assert_eq!((field, v.as_str()), (key, value), "{text}")
+                }
+                other => panic!("{text}: unexpected {other:?}"),
+            }
+        }
+    }
+}
