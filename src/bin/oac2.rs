@@ -171,6 +171,7 @@ fn resolve_config(args: &TrainArgs) -> Result<TrainConfig, train::TrainError> {
         checkpoint_every
     );
     c.validate()?;
+    c.check_env()?;
     Ok(c)
 }
 

@@ -132,6 +132,17 @@ impl TrainConfig {
         )
     }
 
+    /// Builds one instance of the task with the options, as the run will: unknown tasks and
+    /// option names or values are errors naming them ([`crate::env::make`]).
+    pub fn check_env(&self) -> Result<(), TrainError> {
+        let options = crate::env::EnvOptions {
+            purpose: crate::rng::Purpose::EnvReset,
+            overrides: self.env_options.clone(),
+        };
+        crate::env::make(&self.env, 1, &options)?;
+        Ok(())
+    }
+
     /// Checks every value's range; the error names the TOML key and the value.
     pub fn validate(&self) -> Result<(), TrainError> {
         let bad = |field, value: String, expected| {
