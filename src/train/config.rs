@@ -57,8 +57,8 @@ pub struct TrainConfig {
     /// Write a checkpoint every this many epochs (and at the end, and on SIGINT/SIGTERM).
     pub checkpoint_every: u64,
     /// Task options (Gymnasium keyword arguments such as `ctrl_cost_weight`, plus
-    /// `frame_skip`, `max_episode_steps`, `xml_file`), applied in order by [`crate::env::make`],
-    /// which checks names and values. In TOML a table of strings or numbers.
+    /// `frame_skip`, `max_episode_steps`, `xml_file`), checked by [`crate::env::make`]. In TOML
+    /// a table of strings or numbers (read back sorted by name; each option is independent).
     #[serde(with = "env_table")]
     pub env_options: Vec<(String, String)>,
     /// The SAC update (`[sac]`).
@@ -247,7 +247,9 @@ mod env_table {
 
     pub fn serialize<S: Serializer>(v: &[(String, String)], s: S) -> Result<S::Ok, S::Error> {
         let mut m = s.serialize_map(Some(v.len()))?;
-        for (k, val) in v {
+        let mut sorted: Vec<&(String, String)> = v.iter().collect();
+        sorted.sort_by(|a, b| a.0.cmp(&b.0));
+        for (k, val) in sorted {
             if let Ok(i) = val.parse::<i64>()
                 && i.to_string() == *val
             {
@@ -369,7 +371,13 @@ mod tests {
         let text = c.to_toml();
         assert!(text.contains("algo = \"oac2-trust-region\""), "{text}");
         assert!(text.contains("frame_skip = 4"), "{text}");
-        assert_eq!(TrainConfig::from_toml(&text, Path::new("x")).unwrap(), c);
+        // A TOML table has no order: options come back sorted by name.
+        let mut sorted = c.clone();
+        sorted.env_options.sort();
+        assert_eq!(
+            TrainConfig::from_toml(&text, Path::new("x")).unwrap(),
+            sorted
+        );
         let d = TrainConfig::default();
         assert_eq!(
             TrainConfig::from_toml(&d.to_toml(), Path::new("x")).unwrap(),

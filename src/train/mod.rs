@@ -169,8 +169,11 @@ pub fn run(
     }
 }
 
+/// Training and evaluation environments.
+type EnvPair = (Box<dyn VecEnv>, Box<dyn VecEnv>);
+
 /// The training and evaluation environments of `config`.
-fn make_envs(config: &TrainConfig) -> Result<(Box<dyn VecEnv>, Box<dyn VecEnv>), TrainError> {
+fn make_envs(config: &TrainConfig) -> Result<EnvPair, TrainError> {
     let env_options = |purpose| EnvOptions {
         purpose,
         overrides: config.env_options.clone(),
