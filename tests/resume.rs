@@ -149,10 +149,12 @@ fn sigkill_and_resume(config_text: &str, name: &str, first_ckpt_rows: usize, epo
         child.kill().unwrap();
         let status = child.wait().unwrap();
         assert_eq!(status.signal(), Some(9), "kill {k}: {status}");
-        // Resume in the background and kill it again once (the second round), then finish.
+        // Resume in the background (on one thread: the bits do not depend on the thread
+        // count) and kill it again once (the second round), then finish.
         child = Command::new(BIN)
             .arg("resume")
             .arg(&run)
+            .env("RAYON_NUM_THREADS", "1")
             .stdout(Stdio::null())
             .stderr(Stdio::piped())
             .spawn()

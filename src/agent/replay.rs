@@ -339,6 +339,70 @@ mod tests {
         .unwrap();
     }
 
+    fn owned(r: &Replay) -> ReplayParts<Vec<f32>, Vec<bool>> {
+        let p = r.parts();
+        ReplayParts {
+            obs_dim: p.obs_dim,
+            act_dim: p.act_dim,
+            capacity: p.capacity,
+            head: p.head,
+            len: p.len,
+            obs: p.obs.to_vec(),
+            action: p.action.to_vec(),
+            reward: p.reward.to_vec(),
+            next_obs: p.next_obs.to_vec(),
+            terminated: p.terminated.to_vec(),
+        }
+    }
+
+    #[test]
+    fn a_ring_rebuilt_from_its_parts_samples_and_overwrites_identically() {
+        for pushes in [2, 5, 9] {
+            let mut a = Replay::new(2, 1, 4).unwrap();
+            for k in 0..pushes {
+                push_k(&mut a, k);
+            }
+            let mut b = Replay::from_parts(owned(&a)).unwrap();
+            assert_eq!(a, b);
+            push_k(&mut a, 100);
+            push_k(&mut b, 100);
+            assert_eq!(a, b, "the next write lands in the same slot");
+            let (mut ba, mut bb) = (Batch::default(), Batch::default());
+            a.sample_into(6, &mut stream(1, Purpose::Testing, 0), &mut ba)
+                .unwrap();
+            b.sample_into(6, &mut stream(1, Purpose::Testing, 0), &mut bb)
+                .unwrap();
+            assert_eq!(ba, bb);
+        }
+    }
+
+    #[test]
+    fn inconsistent_parts_are_refused_naming_the_field() {
+        let mut a = Replay::new(2, 1, 4).unwrap();
+        for k in 0..3 {
+            push_k(&mut a, k);
+        }
+        let mut p = owned(&a);
+        p.next_obs.pop();
+        assert_eq!(
+            Replay::from_parts(p),
+            Err(ReplayError::Length {
+                field: "next_obs",
+                got: 5,
+                expected: 6
+            })
+        );
+        let mut p = owned(&a);
+        p.head = 1;
+        assert!(matches!(
+            Replay::from_parts(p),
+            Err(ReplayError::Length {
+                field: "head/len",
+                ..
+            })
+        ));
+    }
+
     #[test]
     fn ring_overwrites_the_oldest_transition() {
         let mut r = Replay::new(2, 1, 3).unwrap();

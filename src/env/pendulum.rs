@@ -257,6 +257,34 @@ impl VecEnv for Pendulum {
 
 #[cfg(test)]
 mod tests {
+
+    #[test]
+    fn a_restored_snapshot_continues_bit_for_bit_across_auto_resets() {
+        let mut a = Pendulum::new(3, Purpose::EnvReset).unwrap();
+        let mut obs = vec![0.0; 9];
+        a.reset(4, &mut obs).unwrap();
+        let mut out = StepOut::new(3, 3, 0);
+        let act = [0.5, -1.0, 2.0];
+        for _ in 0..150 {
+            a.step(&act, &mut out).unwrap();
+        }
+        let snap = a.snapshot();
+        let mut b = Pendulum::new(3, Purpose::EnvReset).unwrap();
+        b.restore(&snap).unwrap();
+        let mut out_b = StepOut::new(3, 3, 0);
+        // 100 more steps cross the 200-step truncation, so the reset streams are exercised.
+        for _ in 0..100 {
+            a.step(&act, &mut out).unwrap();
+            b.step(&act, &mut out_b).unwrap();
+            assert_eq!(out, out_b);
+        }
+        assert!(
+            Pendulum::new(2, Purpose::EnvReset)
+                .unwrap()
+                .restore(&snap)
+                .is_err()
+        );
+    }
     use super::*;
 
     #[test]
