@@ -4,17 +4,31 @@
 //!   library) matches; a success re-encodes to a file that decodes to the same encoding.
 //! - mode 1 (first byte odd): the rest is a payload, wrapped here in a valid header; the
 //!   container checks must then pass, so the only allowed failures are payload decode errors.
+//!   The same payload is also decoded as a run checkpoint (`train::checkpoint`); whatever
+//!   decodes must then rebuild (replay ring, agent, configuration) with an error or a value,
+//!   never a panic, and a rebuilt ring must sample.
 #![no_main]
 
 use libfuzzer_sys::fuzz_target;
+use oac2::agent::replay::{Batch, Replay};
+use oac2::agent::sac::Sac;
 use oac2::rng::StreamState;
+use oac2::train::TrainConfig;
+use oac2::train::checkpoint;
 use oac2::train::checkpoint_file::{FormatError, decode, encode};
 use sha2::{Digest, Sha256};
 
 const SCHEMA: u32 = 3;
 
 /// Covers varints, floats, strings, options, bools, fixed arrays and u128.
-type Payload = (u32, Vec<f32>, String, Vec<(u8, Option<i64>)>, bool, Vec<StreamState>);
+type Payload = (
+    u32,
+    Vec<f32>,
+    String,
+    Vec<(u8, Option<i64>)>,
+    bool,
+    Vec<StreamState>,
+);
 
 /// The 64-byte header of the documented format, built independently of the library.
 fn header_for(payload: &[u8], schema: u32) -> Vec<u8> {
@@ -60,11 +74,17 @@ fuzz_target!(|data: &[u8]| {
     if mode % 2 == 0 {
         let result = decode::<Payload>(rest, SCHEMA);
         if let Ok(value) = &result {
-            assert!(checksum_matches(rest), "decode accepted a file whose checksum fails");
+            assert!(
+                checksum_matches(rest),
+                "decode accepted a file whose checksum fails"
+            );
             check_reencoding(value);
         }
         if let Err(FormatError::ChecksumMismatch { .. }) = &result {
-            assert!(!checksum_matches(rest), "checksum reported bad but it matches");
+            assert!(
+                !checksum_matches(rest),
+                "checksum reported bad but it matches"
+            );
         }
     } else {
         let mut file = header_for(rest, SCHEMA);
@@ -73,6 +93,25 @@ fuzz_target!(|data: &[u8]| {
             Ok(value) => check_reencoding(&value),
             Err(FormatError::Payload { .. } | FormatError::PayloadTrailing { .. }) => {}
             Err(other) => panic!("valid container rejected: {other}"),
+        }
+        let mut run_file = header_for(rest, checkpoint::RUN_SCHEMA);
+        run_file.extend_from_slice(rest);
+        match checkpoint::decode(&run_file) {
+            Ok(ck) => {
+                let _ = TrainConfig::from_toml(&ck.config_toml, std::path::Path::new("fuzz"));
+                let _ = Sac::from_state(ck.sac);
+                if let Some(parts) = ck.replay.into_parts()
+                    && let Ok(replay) = Replay::from_parts(parts)
+                    && !replay.is_empty()
+                {
+                    let mut batch = Batch::default();
+                    let mut rng = oac2::rng::stream(0, oac2::rng::Purpose::Testing, 0);
+                    replay.sample_into(4, &mut rng, &mut batch).unwrap();
+                    assert_eq!(batch.len(), 4);
+                }
+            }
+            Err(FormatError::Payload { .. } | FormatError::PayloadTrailing { .. }) => {}
+            Err(other) => panic!("valid run container rejected: {other}"),
         }
     }
 });

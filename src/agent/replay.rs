@@ -296,13 +296,15 @@ impl Replay {
             });
         }
         let (o, a, n) = (p.obs_dim, p.act_dim, p.len);
+        let (no, na) = (n.checked_mul(o), n.checked_mul(a));
         for (field, got, expected) in [
-            ("obs", p.obs.len(), n * o),
-            ("action", p.action.len(), n * a),
-            ("reward", p.reward.len(), n),
-            ("next_obs", p.next_obs.len(), n * o),
-            ("terminated", p.terminated.len(), n),
+            ("obs", p.obs.len(), no),
+            ("action", p.action.len(), na),
+            ("reward", p.reward.len(), Some(n)),
+            ("next_obs", p.next_obs.len(), no),
+            ("terminated", p.terminated.len(), Some(n)),
         ] {
+            let expected = expected.unwrap_or(usize::MAX);
             if got != expected {
                 return Err(ReplayError::Length {
                     field,

@@ -55,10 +55,12 @@ impl<T: Real> Linear<T> {
         weight: Vec<T>,
         bias: Vec<T>,
     ) -> Result<Self, NnError> {
-        if weight.len() != in_dim * out_dim {
+        // Checked: dimensions may come from a decoded file (an overflow is a mismatch).
+        let expected = in_dim.saturating_mul(out_dim);
+        if weight.len() != expected {
             return Err(NnError::Shape {
                 what: "weight length (out_dim × in_dim)",
-                expected: in_dim * out_dim,
+                expected,
                 got: weight.len(),
             });
         }

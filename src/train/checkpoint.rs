@@ -295,6 +295,11 @@ pub fn write(
     })
 }
 
+/// Decodes a run checkpoint held in `bytes` (the whole file).
+pub fn decode(bytes: &[u8]) -> Result<RunCheckpoint<ReplayLoad>, checkpoint_file::FormatError> {
+    checkpoint_file::decode(bytes, RUN_SCHEMA)
+}
+
 /// Reads and decodes the checkpoint at `path` (changes nothing on disk).
 pub fn read(path: &Path) -> Result<RunCheckpoint<ReplayLoad>, CheckpointError> {
     checkpoint_file::read(path, RUN_SCHEMA)
