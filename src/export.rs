@@ -82,11 +82,6 @@ pub enum ExportError {
     Exists { path: PathBuf },
     #[error("run folder {} does not exist (or is not a folder)", path.display())]
     RunNotFound { path: PathBuf },
-    #[error(
-        "run folder {} holds no saved policy (runs save one with their checkpoints)",
-        path.display()
-    )]
-    NoSavedPolicy { path: PathBuf },
     #[error("{}: output path has no file name", path.display())]
     NoFileName { path: PathBuf },
     #[error("cannot {op} {}", path.display())]
@@ -120,19 +115,16 @@ pub fn export_run(run: &Path, out: &Path, force: bool) -> Result<ExportInfo, Exp
     export_policy(&sac, &meta, out, force)
 }
 
-/// The trained agent of run folder `run` and what is known about it. Run folders written by
-/// this build's `oac2 train` (`metrics.csv`, `timing.csv`, `summary.json`) hold no network
-/// weights, so this reports [`ExportError::NoSavedPolicy`]; runs that save their policy are
-/// read with `train::load_policy` and labelled with [`meta_from_config`].
+/// The trained agent of run folder `run` (its newest checkpoint, read with
+/// [`crate::train::load_policy`]) labelled with [`meta_from_config`].
 fn load_for_export(run: &Path) -> Result<(Sac, PolicyMeta), ExportError> {
     if !run.is_dir() {
         return Err(ExportError::RunNotFound {
             path: run.to_path_buf(),
         });
     }
-    Err(ExportError::NoSavedPolicy {
-        path: run.to_path_buf(),
-    })
+    let (config, sac) = crate::train::load_policy(run)?;
+    Ok((sac, meta_from_config(&config)?))
 }
 
 /// The metadata of a run with configuration `config`: env, algo, seed, and the action bounds

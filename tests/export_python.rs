@@ -216,7 +216,7 @@ fn run_export_names_a_missing_or_policy_less_run() {
     ));
     assert!(matches!(
         export_run(dir.path(), &out, false).unwrap_err(),
-        ExportError::NoSavedPolicy { .. }
+        ExportError::Train(oac2::train::TrainError::NoCheckpoint { .. })
     ));
     assert!(!out.exists());
 }
@@ -342,7 +342,7 @@ fn cli_export_reports_a_run_without_a_saved_policy() {
         "safetensors".as_ref(),
     ]);
     assert_eq!(code, Some(1));
-    assert!(stderr.contains("no saved policy"), "{stderr}");
+    assert!(stderr.contains("no checkpoint in"), "{stderr}");
     assert!(!run.join(DEFAULT_FILE_NAME).exists());
     // An unknown format is a usage error (exit 2).
     let (code, _) = oac2(&[

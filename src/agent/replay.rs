@@ -244,6 +244,86 @@ impl Replay {
     }
 }
 
+/// The whole ring of a [`Replay`] as plain arrays (for checkpoints): the dimensions, the
+/// write position `head`, the count `len` and the stored rows in slot order. Generic over the
+/// array type: borrowed slices to save without copying, vectors to restore.
+#[derive(Clone, Debug, PartialEq)]
+pub struct ReplayParts<F, B> {
+    pub obs_dim: usize,
+    pub act_dim: usize,
+    pub capacity: usize,
+    pub head: usize,
+    pub len: usize,
+    pub obs: F,
+    pub action: F,
+    pub reward: F,
+    pub next_obs: F,
+    pub terminated: B,
+}
+
+impl Replay {
+    /// The ring, borrowed.
+    pub fn parts(&self) -> ReplayParts<&[f32], &[bool]> {
+        ReplayParts {
+            obs_dim: self.obs_dim,
+            act_dim: self.act_dim,
+            capacity: self.capacity,
+            head: self.head,
+            len: self.len,
+            obs: &self.obs,
+            action: &self.action,
+            reward: &self.reward,
+            next_obs: &self.next_obs,
+            terminated: &self.terminated,
+        }
+    }
+
+    /// The buffer holding `parts`; checks the dimensions, `len ≤ capacity`, the write
+    /// position (`head = len` while growing, `head < capacity` when full) and every array
+    /// length (`len` rows).
+    pub fn from_parts(p: ReplayParts<Vec<f32>, Vec<bool>>) -> Result<Self, ReplayError> {
+        let mut r = Replay::new(p.obs_dim, p.act_dim, p.capacity)?;
+        let head_ok = if p.len < p.capacity {
+            p.head == p.len
+        } else {
+            p.head < p.capacity
+        };
+        if p.len > p.capacity || !head_ok {
+            return Err(ReplayError::Length {
+                field: "head/len",
+                got: p.head,
+                expected: p.len % p.capacity,
+            });
+        }
+        let (o, a, n) = (p.obs_dim, p.act_dim, p.len);
+        let (no, na) = (n.checked_mul(o), n.checked_mul(a));
+        for (field, got, expected) in [
+            ("obs", p.obs.len(), no),
+            ("action", p.action.len(), na),
+            ("reward", p.reward.len(), Some(n)),
+            ("next_obs", p.next_obs.len(), no),
+            ("terminated", p.terminated.len(), Some(n)),
+        ] {
+            let expected = expected.unwrap_or(usize::MAX);
+            if got != expected {
+                return Err(ReplayError::Length {
+                    field,
+                    got,
+                    expected,
+                });
+            }
+        }
+        r.head = p.head;
+        r.len = p.len;
+        r.obs = p.obs;
+        r.action = p.action;
+        r.reward = p.reward;
+        r.next_obs = p.next_obs;
+        r.terminated = p.terminated;
+        Ok(r)
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -259,6 +339,70 @@ mod tests {
             k.is_multiple_of(3),
         )
         .unwrap();
+    }
+
+    fn owned(r: &Replay) -> ReplayParts<Vec<f32>, Vec<bool>> {
+        let p = r.parts();
+        ReplayParts {
+            obs_dim: p.obs_dim,
+            act_dim: p.act_dim,
+            capacity: p.capacity,
+            head: p.head,
+            len: p.len,
+            obs: p.obs.to_vec(),
+            action: p.action.to_vec(),
+            reward: p.reward.to_vec(),
+            next_obs: p.next_obs.to_vec(),
+            terminated: p.terminated.to_vec(),
+        }
+    }
+
+    #[test]
+    fn a_ring_rebuilt_from_its_parts_samples_and_overwrites_identically() {
+        for pushes in [2, 5, 9] {
+            let mut a = Replay::new(2, 1, 4).unwrap();
+            for k in 0..pushes {
+                push_k(&mut a, k);
+            }
+            let mut b = Replay::from_parts(owned(&a)).unwrap();
+            assert_eq!(a, b);
+            push_k(&mut a, 100);
+            push_k(&mut b, 100);
+            assert_eq!(a, b, "the next write lands in the same slot");
+            let (mut ba, mut bb) = (Batch::default(), Batch::default());
+            a.sample_into(6, &mut stream(1, Purpose::Testing, 0), &mut ba)
+                .unwrap();
+            b.sample_into(6, &mut stream(1, Purpose::Testing, 0), &mut bb)
+                .unwrap();
+            assert_eq!(ba, bb);
+        }
+    }
+
+    #[test]
+    fn inconsistent_parts_are_refused_naming_the_field() {
+        let mut a = Replay::new(2, 1, 4).unwrap();
+        for k in 0..3 {
+            push_k(&mut a, k);
+        }
+        let mut p = owned(&a);
+        p.next_obs.pop();
+        assert_eq!(
+            Replay::from_parts(p),
+            Err(ReplayError::Length {
+                field: "next_obs",
+                got: 5,
+                expected: 6
+            })
+        );
+        let mut p = owned(&a);
+        p.head = 1;
+        assert!(matches!(
+            Replay::from_parts(p),
+            Err(ReplayError::Length {
+                field: "head/len",
+                ..
+            })
+        ));
     }
 
     #[test]
