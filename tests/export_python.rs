@@ -240,8 +240,13 @@ fn metadata_from_a_config_has_the_env_action_bounds() {
 
 /// Runs the NumPy loader; `None` (with the reason) when python3 or its modules are missing.
 fn python_actions(policy: &Path, obs: &[f64]) -> Result<Vec<Vec<f64>>, String> {
+    python_actions_dim(policy, obs, OBS)
+}
+
+/// [`python_actions`] for observations of length `obs_dim`.
+fn python_actions_dim(policy: &Path, obs: &[f64], obs_dim: usize) -> Result<Vec<Vec<f64>>, String> {
     let dir = policy.parent().unwrap();
-    let rows: Vec<&[f64]> = obs.chunks(OBS).collect();
+    let rows: Vec<&[f64]> = obs.chunks(obs_dim).collect();
     let obs_path = dir.join("obs.json");
     fs::write(&obs_path, serde_json::to_string(&rows).unwrap()).unwrap();
     let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/python/load_policy.py");
@@ -352,4 +357,79 @@ fn cli_export_reports_a_run_without_a_saved_policy() {
         "onnx".as_ref(),
     ]);
     assert_eq!(code, Some(2));
+}
+
+/// The whole path a user takes: `oac2 train` (a short Pendulum run), `oac2 export RUN`, then
+/// the file alone in Python gives the deterministic action of the run's saved policy.
+#[test]
+fn exported_training_run_reproduces_its_deterministic_action_in_python() {
+    let dir = tempfile::tempdir().unwrap();
+    let run = dir.path().join("Pendulum-v1_oac2_s3");
+    let oac2 = |args: &[&str]| {
+        let out = Command::new(env!("CARGO_BIN_EXE_oac2"))
+            .args(args)
+            .output()
+            .unwrap();
+        assert!(
+            out.status.success(),
+            "oac2 {args:?}: {}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+    };
+    let run_s = run.to_str().unwrap();
+    oac2(&[
+        "train",
+        "--env",
+        "Pendulum-v1",
+        "--algo",
+        "oac2",
+        "--seed",
+        "3",
+        "--total-steps",
+        "700",
+        "--warmup",
+        "300",
+        "--epoch-steps",
+        "200",
+        "--eval-episodes",
+        "1",
+        "--checkpoint-every",
+        "1",
+        "--out",
+        run_s,
+    ]);
+    oac2(&["export", run_s]);
+    let file = run.join(DEFAULT_FILE_NAME);
+    let (config, sac) = oac2::train::load_policy(&run).unwrap();
+    assert_eq!((sac.obs_dim(), sac.act_dim()), (3, 1));
+    let n = 12;
+    let mut r = stream(5, Purpose::Testing, 0);
+    let obs: Vec<f64> = (0..n * 3).map(|_| uniform(&mut r, -8.0, 8.0)).collect();
+    let mut ours = vec![0.0; n];
+    Explorer::new(config.algo, config.explore)
+        .act_deterministic(&sac, &obs, &mut ours)
+        .unwrap();
+    for x in &mut ours {
+        *x = scale_action(*x, -2.0, 2.0);
+    }
+    let theirs = match python_actions_dim(&file, &obs, 3) {
+        Ok(a) => a,
+        Err(why) => {
+            assert!(
+                std::env::var_os("CI").is_none(),
+                "CI must run the Python check: {why}"
+            );
+            eprintln!("skipping the Python check: {why}");
+            return;
+        }
+    };
+    let worst = theirs
+        .iter()
+        .zip(&ours)
+        .map(|(row, &a)| {
+            assert_eq!(row.len(), 1);
+            (row[0] - a).abs()
+        })
+        .fold(0.0f64, f64::max);
+    assert!(worst <= 1e-6, "worst |python − rust| {worst:e}");
 }
