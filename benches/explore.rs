@@ -1,6 +1,7 @@
 //! OAC and OAC2 per state at d ∈ {3, 6, 8, 17}, single state and a batch of 256 on one
-//! thread, with a ratio against one faer symmetric eigendecomposition of the same size measured
-//! in the same run. Goal: OAC2 ≤ 2 µs per state at d = 6 on one core.
+//! thread, with ratios against baselines measured in the same run: one faer symmetric
+//! eigendecomposition of the same size, and the previous OAC2 path (cyclic Jacobi
+//! eigendecomposition, d ≤ 6). Goal: OAC2 ≤ 2 µs per state at d = 6 on one core.
 //!
 //! `cargo bench --bench explore -- --warm-up-time 1 --measurement-time 3`
 
@@ -9,8 +10,10 @@ use faer::dyn_stack::{MemBuffer, MemStack};
 use faer::linalg::evd::{ComputeEigenvectors, self_adjoint_evd, self_adjoint_evd_scratch};
 use faer::{Col, Mat, Par};
 use oac2::explore::jacobi::{JACOBI_MAX_DIM, jacobi_eigen};
+use oac2::explore::symeig::{SMALL_MAX_DIM, sym_eigen};
 use oac2::explore::{
-    Batch, BatchSolution, Method, Oac2Mode, Problem, Workspace, solve_batch_into, solve_into,
+    Batch, BatchSolution, EigenSolver, Method, Oac2Mode, Problem, Workspace, solve_batch_into,
+    solve_into,
 };
 use oac2::rng::{self, Purpose};
 use std::hint::black_box;
@@ -174,6 +177,7 @@ fn ratios() {
     println!(
         "explore: CPU ns per state (single / batch of {BATCH} on a 1-thread pool), ratio to one faer EVD"
     );
+    let mut goal = Vec::new();
     for d in DIMS {
         let inp = inputs(d, BATCH);
         let mut evd = Evd::new(&inp);
@@ -183,11 +187,31 @@ fn ratios() {
             ja.copy_from_slice(&inp.indefinite[..d * d]);
             black_box(jacobi_eigen(d, black_box(&mut ja), &mut jv));
         });
-        println!(
-            "  d = {d:2}: faer self_adjoint_evd {base:8.0} ns, our Jacobi {jac:8.0} ns ({:4.2}× EVD; used for d ≤ {JACOBI_MAX_DIM})",
+        let mut eta = vec![0.0; d];
+        let small = (d <= SMALL_MAX_DIM).then(|| {
+            ns_per_call(|| {
+                black_box(sym_eigen(
+                    d,
+                    black_box(&inp.indefinite[..d * d]),
+                    &mut eta,
+                    &mut jv,
+                ));
+            })
+        });
+        print!(
+            "  d = {d:2}: faer self_adjoint_evd {base:6.0} ns, cyclic Jacobi {jac:6.0} ns ({:4.2}× EVD)",
             jac / base
         );
+        match small {
+            Some(t) => println!(
+                ", symeig (tridiagonal QL) {t:6.0} ns ({:4.2}× EVD)",
+                t / base
+            ),
+            None => println!(),
+        }
         let mut ws = Workspace::new(d);
+        let mut ws_old = Workspace::new(d);
+        ws_old.set_eigensolver(EigenSolver::Jacobi);
         let (mut m, mut f) = (vec![0.0; d], vec![0.0; d * d]);
         for (name, method, hess) in cases(&inp) {
             let mut k = 0;
@@ -210,12 +234,35 @@ fn ratios() {
             let per_state = pool
                 .install(|| ns_per_call(|| solve_batch_into(&batch, method, &mut out).unwrap()))
                 / BATCH as f64;
-            println!(
-                "    {name:22} {single:8.0} ns ({:5.2}× EVD)   batch {per_state:8.0} ns/state ({:5.2}× EVD)",
+            print!(
+                "    {name:22} {single:6.0} ns ({:5.2}× EVD)   batch {per_state:6.0} ns/state ({:5.2}× EVD)",
                 single / base,
                 per_state / base
             );
+            if matches!(method, Method::Oac2(_)) && d <= JACOBI_MAX_DIM {
+                let mut k = 0;
+                let old = ns_per_call(|| {
+                    k = (k + 1) % BATCH;
+                    black_box(
+                        solve_into(&problem(&inp, hess, k), method, &mut ws_old, &mut m, &mut f)
+                            .unwrap(),
+                    );
+                });
+                println!("   Jacobi path {old:6.0} ns (new/old {:4.2})", single / old);
+                if d == 6 && name != "oac2_paper_nonconcave" {
+                    goal.push((name, single, old));
+                }
+            } else {
+                println!();
+            }
         }
+    }
+    for (name, new, old) in goal {
+        println!(
+            "explore goal: d = 6 {name} {new:.0} ns per state (goal ≤ 2000 ns: {}), {:.2}× the Jacobi path measured in this run ({old:.0} ns)",
+            if new <= 2000.0 { "met" } else { "not met" },
+            new / old
+        );
     }
 }
 
@@ -236,6 +283,12 @@ fn benches(c: &mut Criterion) {
                 jacobi_eigen(d, black_box(&mut ja), &mut jv)
             })
         });
+        if d <= SMALL_MAX_DIM {
+            let mut eta = vec![0.0; d];
+            g.bench_function("symeig", |b| {
+                b.iter(|| sym_eigen(d, black_box(&inp.indefinite[..d * d]), &mut eta, &mut jv))
+            });
+        }
         let mut ws = Workspace::new(d);
         let (mut m, mut f) = (vec![0.0; d], vec![0.0; d * d]);
         for (name, method, hess) in cases(&inp) {

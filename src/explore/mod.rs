@@ -50,6 +50,7 @@ pub mod jacobi;
 pub mod jsonl;
 pub mod oac;
 pub mod oac2;
+pub mod symeig;
 
 pub use batch::{Batch, BatchSolution, solve_batch, solve_batch_into};
 pub use error::{ASYMMETRY_TOL, ExploreError, Field};
@@ -171,6 +172,21 @@ pub struct Workspace {
     /// Whitened factor `V diag(sqrt s)`, row-major.
     pub(crate) lhat: Vec<f64>,
     pub(crate) mem: MemBuffer,
+    pub(crate) eigensolver: EigenSolver,
+}
+
+/// Which symmetric eigensolver OAC2 uses (for benchmarks and cross-checks; the answers agree to
+/// rounding). Set with [`Workspace::set_eigensolver`].
+#[doc(hidden)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Hash)]
+pub enum EigenSolver {
+    /// [`symeig`] (tridiagonal QL on stack arrays) for `d ≤ 8`, faer above: the default.
+    #[default]
+    Auto,
+    /// The cyclic Jacobi of [`jacobi`] for `d ≤ 6` (the solver before), faer above.
+    Jacobi,
+    /// faer's `self_adjoint_evd` for every `d`.
+    Faer,
 }
 
 impl std::fmt::Debug for Workspace {
@@ -204,9 +220,16 @@ impl Workspace {
             s: Vec::new(),
             lhat: Vec::new(),
             mem: MemBuffer::new(faer::dyn_stack::StackReq::EMPTY),
+            eigensolver: EigenSolver::Auto,
         };
         ws.ensure(dim);
         ws
+    }
+
+    /// Chooses the eigensolver (default [`EigenSolver::Auto`]).
+    #[doc(hidden)]
+    pub fn set_eigensolver(&mut self, eigensolver: EigenSolver) {
+        self.eigensolver = eigensolver;
     }
 
     pub(crate) fn ensure(&mut self, d: usize) {

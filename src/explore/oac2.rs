@@ -8,7 +8,8 @@
 //! 1. Whiten with `S = diag(σ)`: `μ = μ_T + S ν`, `Σ = S Σ̂ S`, `ĥ = S h`, `Ĥ = S H S`. Then
 //!    `E[q̄] − q0 = ĥᵀν + ½ νᵀĤν + ½ tr(Σ̂ Ĥ)`, `KL = ½ (tr Σ̂ + νᵀν − d − ln det Σ̂)` and
 //!    `entropy = entropy(π_T) + ½ ln det Σ̂`; write `ε̂ = ε − entropy(π_T)`.
-//! 2. `Ĥ = V diag(η) Vᵀ` (faer, symmetric), `c = Vᵀ ĥ`; concave ⇔ `max η < 0`.
+//! 2. `Ĥ = V diag(η) Vᵀ` (symmetric; [`super::symeig`] for `d ≤ 8`, faer above), `c = Vᵀ ĥ`;
+//!    concave ⇔ `max η < 0`.
 //! 3. Lagrangian `L = E[q̄] − λ (KL − δ) + ω (½ ln det Σ̂ − ε̂)`, `λ, ω ≥ 0`. Stationarity:
 //!    `ĥ + Ĥν − λν = 0` and `½Ĥ − ½λ (I − Σ̂⁻¹) + ½ω Σ̂⁻¹ = 0`, so with `a_i = λ − η_i > 0`:
 //!    `ν = V diag(1/a) c`, `Σ̂ = (λ + ω) (λI − Ĥ)⁻¹ = V diag(s) Vᵀ`, `s_i = (λ + ω)/a_i`;
@@ -37,7 +38,8 @@
 
 use super::gaussian::x_minus_ln_1p;
 use super::jacobi::{JACOBI_MAX_DIM, jacobi_eigen};
-use super::{ExploreError, MethodUsed, Whitened, Workspace, oac};
+use super::symeig::{SMALL_MAX_DIM, sym_eigen};
+use super::{EigenSolver, ExploreError, MethodUsed, Whitened, Workspace, oac};
 use faer::Par;
 use faer::dyn_stack::{MemStack, StackReq};
 use faer::linalg::evd::{ComputeEigenvectors, self_adjoint_evd, self_adjoint_evd_scratch};
@@ -199,26 +201,28 @@ pub(crate) fn solve_whitened(
         return Ok(oac::closed_form(ws, d, delta, false));
     }
 
-    // Step 2: eigen-decomposition (trivial when Ĥ is diagonal, e.g. ReLU critics; Jacobi for
-    // small d; faer above).
+    // Step 2: eigen-decomposition (trivial when Ĥ is diagonal, e.g. ReLU critics; fixed-size
+    // tridiagonal QL for d ≤ 8; faer above, or if QL does not converge).
     if diagonal {
         for i in 0..d {
             ws.eta[i] = ws.hmat[i * d + i];
             ws.c[i] = ws.hh[i];
         }
     } else {
-        let mut done = false;
-        if d <= JACOBI_MAX_DIM {
-            for i in 0..d {
-                for j in 0..d {
-                    ws.jac[i * d + j] = ws.hmat[i * d + j];
+        let done = match ws.eigensolver {
+            EigenSolver::Auto if d <= SMALL_MAX_DIM => {
+                sym_eigen(d, &ws.hmat, &mut ws.eta, &mut ws.v)
+            }
+            EigenSolver::Jacobi if d <= JACOBI_MAX_DIM => {
+                ws.jac.copy_from_slice(&ws.hmat);
+                let ok = jacobi_eigen(d, &mut ws.jac, &mut ws.v);
+                for i in 0..d {
+                    ws.eta[i] = ws.jac[i * d + i];
                 }
+                ok
             }
-            done = jacobi_eigen(d, &mut ws.jac, &mut ws.v);
-            for i in 0..d {
-                ws.eta[i] = ws.jac[i * d + i];
-            }
-        }
+            _ => false,
+        };
         if !done {
             let stack = MemStack::new(&mut ws.mem);
             self_adjoint_evd(
