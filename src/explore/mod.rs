@@ -254,6 +254,42 @@ impl Workspace {
     }
 }
 
+/// No infinity or NaN in `xs` (an integer reduction over the exponent bits, which the compiler
+/// vectorises, unlike a short-circuiting test).
+#[inline]
+fn all_finite(xs: &[f64]) -> bool {
+    const EXP: u64 = 0x7ff0_0000_0000_0000;
+    xs.iter()
+        .fold(0u64, |bad, x| bad | u64::from(x.to_bits() & EXP == EXP))
+        == 0
+}
+
+/// For `x ≥ 0`: `(2^k, f1, f2)` with `x · f1 · f2 ∈ [1, 2)` and `f1 f2 = 2^−k` (two exact
+/// factors, since `2^−k` alone may not be a normal number); `(1, 1, 1)` for `x = 0`.
+fn pow2_normaliser(x: f64) -> (f64, f64, f64) {
+    if x == 0.0 || !x.is_finite() {
+        return (1.0, 1.0, 1.0);
+    }
+    let pre = if x < f64::MIN_POSITIVE { 600 } else { 0 };
+    let y = x * symeig::pow2(pre);
+    let k = symeig::exponent(y) - pre;
+    // 2^k for k ∈ [−1074, 1023]: normal from its bits, or a subnormal power of two.
+    let unscale = if k >= -1022 {
+        symeig::pow2(k)
+    } else {
+        f64::from_bits(1u64 << (k + 1074))
+    };
+    // 2^−k = f1 · f2, each a normal power of two.
+    let (f1, f2) = if -k > 1023 {
+        (symeig::pow2(600), symeig::pow2(-k - 600))
+    } else if -k < -1022 {
+        (0.5, symeig::pow2(-k + 1))
+    } else {
+        (1.0, symeig::pow2(-k))
+    };
+    (unscale, f1, f2)
+}
+
 /// `Σ ln x_i` for positive `x` with one logarithm per ~1e150 of dynamic range (the product is
 /// renormalised before it can overflow or underflow).
 fn sum_ln(xs: &[f64]) -> f64 {
@@ -382,47 +418,53 @@ pub fn solve_into(
     ws.ensure(d);
     let std = problem.std;
 
-    // Whiten (DESIGN step 1): ĥ = S h, Ĥ = S H S; then scale both by `sc` so max |entry| = 1
-    // (the maximiser is invariant to a positive scale of q̄; λ, ω, objective scale back).
-    let mut sc = 0.0f64;
+    // Whiten (DESIGN step 1): ĥ = S h, Ĥ = S H S; then scale both by a power of two `2^−k`
+    // (exact) so max |entry| ∈ [1, 2) (the maximiser is invariant to a positive scale of q̄;
+    // λ, ω, objective scale back).
+    let mut sc_h = 0.0f64;
     for i in 0..d {
         let v = std[i] * problem.grad[i];
-        if !v.is_finite() {
-            return Err(ExploreError::Overflow {
-                quantity: "std·grad",
-            });
-        }
         ws.hh[i] = v;
-        sc = sc.max(v.abs());
+        sc_h = sc_h.max(v.abs());
     }
-    let mut diagonal = true;
+    if !sc_h.is_finite() {
+        return Err(ExploreError::Overflow {
+            quantity: "std·grad",
+        });
+    }
+    let mut sc_m = 0.0f64;
+    let mut off_diag = 0.0f64;
     match problem.hess {
         Some(h) => {
-            for j in 0..d {
-                for i in 0..d {
+            for i in 0..d {
+                for j in i..d {
                     let sym = 0.5 * h[i * d + j] + 0.5 * h[j * d + i];
                     let v = std[i] * sym * std[j];
-                    if !v.is_finite() {
-                        return Err(ExploreError::Overflow {
-                            quantity: "std·hess·std",
-                        });
-                    }
                     ws.hmat[i * d + j] = v;
-                    sc = sc.max(v.abs());
-                    diagonal &= i == j || v == 0.0;
+                    ws.hmat[j * d + i] = v;
+                    sc_m = sc_m.max(v.abs());
+                    if j != i {
+                        off_diag = off_diag.max(v.abs());
+                    }
                 }
+            }
+            if !sc_m.is_finite() {
+                return Err(ExploreError::Overflow {
+                    quantity: "std·hess·std",
+                });
             }
         }
         None => ws.hmat[..d * d].fill(0.0),
     }
+    let diagonal = off_diag == 0.0;
+    let sc = sc_h.max(sc_m);
+    let (unscale, f1, f2) = pow2_normaliser(sc);
     if sc > 0.0 {
         for v in ws.hh.iter_mut() {
-            *v /= sc;
+            *v = *v * f1 * f2;
         }
-        for j in 0..d {
-            for i in 0..d {
-                ws.hmat[i * d + j] /= sc;
-            }
+        for v in ws.hmat.iter_mut() {
+            *v = *v * f1 * f2;
         }
     }
     let target_entropy = d as f64 * HALF_LN_2PI_E + sum_ln(std);
@@ -450,7 +492,7 @@ pub fn solve_into(
             factor_out[i * d + j] = std[i] * ws.lhat[i * d + j];
         }
     }
-    let scale = if sc > 0.0 { sc } else { 1.0 };
+    let scale = unscale;
     let stats = Stats {
         method_used: w.method_used,
         concave: w.concave,
@@ -460,19 +502,15 @@ pub fn solve_into(
         entropy: target_entropy + w.half_ln_det,
         objective: w.objective * scale,
     };
-    let finite = mean_out
-        .iter()
-        .chain(factor_out.iter())
-        .all(|x| x.is_finite())
-        && [
+    let finite = all_finite(mean_out)
+        && all_finite(factor_out)
+        && all_finite(&[
             stats.lambda,
             stats.omega,
             stats.kl,
             stats.entropy,
             stats.objective,
-        ]
-        .iter()
-        .all(|x| x.is_finite());
+        ]);
     if !finite {
         return Err(ExploreError::Overflow {
             quantity: "the exploration policy",

@@ -36,7 +36,6 @@
 //! when `c` has no component along the top eigenvector: there is no "hard case" as in classic
 //! trust-region subproblems.
 
-use super::gaussian::x_minus_ln_1p;
 use super::jacobi::{JACOBI_MAX_DIM, jacobi_eigen};
 use super::symeig::{SMALL_MAX_DIM, sym_eigen};
 use super::{EigenSolver, ExploreError, MethodUsed, Whitened, Workspace, oac};
@@ -60,11 +59,13 @@ pub(crate) fn evd_scratch(d: usize) -> StackReq {
     self_adjoint_evd_scratch::<f64>(d, ComputeEigenvectors::Yes, Par::Seq, Default::default())
 }
 
-/// Relative accuracy of the KL root: `|ln KL − ln δ| ≤ LN_KL_TOL`.
+/// Relative accuracy of the KL root: `|KL/δ − 1| ≤ LN_KL_TOL` (≈ `|ln KL − ln δ|`).
 const LN_KL_TOL: f64 = 1e-11;
-/// Range of `ln τ` searched.
-const Y_MIN: f64 = -700.0;
-const Y_MAX: f64 = 700.0;
+/// Range of `τ` searched, `[e^−700, e^700]`, and the expansion factor `e^8` used before a
+/// bracket is found.
+const TAU_MIN: f64 = 9.859_676_543_759_77e-305;
+const TAU_MAX: f64 = 1.014_232_054_735_004_5e304;
+const E8: f64 = 2_980.957_987_041_728;
 const MAX_ITER: usize = 300;
 
 /// KL and its `τ`-derivative at `λ = λ_min + τ`, with `ω = ω(λ)`.
@@ -77,19 +78,93 @@ struct Eval {
     m: f64,
 }
 
-/// `s − 1 − ln s` from `s` and `s − 1` (whichever is accurate).
+/// Below this `|s − 1|` a variance ratio's KL term is summed by series, above it through one
+/// logarithm of a running product (the cancellation there costs at most `2ε/0.1` relative).
+const NEAR_ONE: f64 = 0.1;
+
+/// `x − ln(1 + x)` for `|x| ≤ NEAR_ONE`, without a logarithm: with `u = x/(2 + x)`,
+/// `ln(1 + x) = 2 atanh u = 2(u + u³/3 + u⁵/5 + …)` and `x − 2u = u x`, so
+/// `x − ln(1 + x) = u x − 2u³ (1/3 + u²/5 + u⁴/7 + …)` (no cancellation; `u² ≤ 0.0028`, seven
+/// terms reach 1e-17 relative).
 #[inline]
-fn var_term(s: f64, sm1: f64) -> f64 {
-    if sm1.abs() < 0.5 {
-        x_minus_ln_1p(sm1)
-    } else {
-        s - 1.0 - s.ln()
+fn x_minus_ln_1p_near(x: f64) -> f64 {
+    let u = x / (2.0 + x);
+    let u2 = u * u;
+    let series = 1.0 / 3.0
+        + u2 * (1.0 / 5.0
+            + u2 * (1.0 / 7.0
+                + u2 * (1.0 / 9.0 + u2 * (1.0 / 11.0 + u2 * (1.0 / 13.0 + u2 * (1.0 / 15.0))))));
+    u * x - 2.0 * u * u2 * series
+}
+
+/// `ln Π x_i` for positive `x_i`, one logarithm per ~1e150 of dynamic range.
+#[derive(Clone, Copy)]
+struct LnProd {
+    prod: f64,
+    ln: f64,
+}
+
+impl LnProd {
+    const NEW: LnProd = LnProd { prod: 1.0, ln: 0.0 };
+
+    #[inline]
+    fn push(&mut self, x: f64) {
+        if (1e-100..=1e100).contains(&x) {
+            self.prod *= x;
+            if !(1e-150..=1e150).contains(&self.prod) {
+                self.ln += self.prod.ln();
+                self.prod = 1.0;
+            }
+        } else {
+            self.ln += x.ln();
+        }
+    }
+
+    #[inline]
+    fn ln(&self) -> f64 {
+        self.ln + self.prod.ln()
     }
 }
 
-#[inline]
-fn ln_s(s: f64, sm1: f64) -> f64 {
-    if sm1.abs() < 0.5 { sm1.ln_1p() } else { s.ln() }
+/// `Σ (s_i − 1 − ln s_i)` and `Σ ln s_i` built term by term from `s` and `s − 1` (whichever is
+/// accurate): by series near 1, through one logarithm of a product far from 1.
+#[derive(Clone, Copy)]
+struct VarSums {
+    near_var: f64,
+    near_ln: f64,
+    far_sm1: f64,
+    far: LnProd,
+}
+
+impl VarSums {
+    const NEW: VarSums = VarSums {
+        near_var: 0.0,
+        near_ln: 0.0,
+        far_sm1: 0.0,
+        far: LnProd::NEW,
+    };
+
+    #[inline]
+    fn push(&mut self, s: f64, sm1: f64) {
+        if sm1.abs() < NEAR_ONE {
+            let t = x_minus_ln_1p_near(sm1);
+            self.near_var += t;
+            self.near_ln += sm1 - t;
+        } else {
+            self.far_sm1 += sm1;
+            self.far.push(s);
+        }
+    }
+
+    /// `(Σ (s − 1 − ln s), Σ ln s)`.
+    #[inline]
+    fn finish(&self) -> (f64, f64) {
+        let ln_far = self.far.ln();
+        (
+            self.near_var + (self.far_sm1 - ln_far),
+            self.near_ln + ln_far,
+        )
+    }
 }
 
 struct Dual<'a> {
@@ -114,14 +189,14 @@ impl Dual<'_> {
         if self.ex * (tau + self.mean_g) <= lam {
             return (0.0, lam, 1.0 / lam);
         }
-        let mut sum_ln = 0.0;
+        let mut ln_prod = LnProd::NEW;
         let mut sum_inv = 0.0;
         for &g in self.g {
             let a = tau + g;
-            sum_ln += a.ln();
+            ln_prod.push(a);
             sum_inv += 1.0 / a;
         }
-        let m_ent = (self.x + sum_ln / d).exp();
+        let m_ent = (self.x + ln_prod.ln() / d).exp();
         if m_ent > lam {
             (m_ent - lam, m_ent, sum_inv / d)
         } else {
@@ -134,30 +209,17 @@ impl Dual<'_> {
         let (omega, m, dm_over_m) = self.omega(tau);
         let mut kl = 0.0;
         let mut dkl = 0.0;
-        // Σ (s − 1 − ln s): near 1 term by term (accurately); far from 1 as Σ(s − 1) − ln Π s,
-        // one logarithm for all (the product renormalised before it can overflow).
-        let mut far_sum = 0.0;
-        let mut prod = 1.0;
+        let mut var = VarSums::NEW;
         for i in 0..self.g.len() {
             let a = tau + self.g[i];
             let inv_a = 1.0 / a;
             let nu = self.c[i] * inv_a;
-            let s = m * inv_a;
             let sm1 = (self.eta[i] + omega) * inv_a;
             kl += nu * nu;
-            if sm1.abs() < 0.5 {
-                kl += x_minus_ln_1p(sm1);
-            } else {
-                far_sum += s - 1.0;
-                prod *= s;
-                if !(1e-150..=1e150).contains(&prod) {
-                    far_sum -= prod.ln();
-                    prod = 1.0;
-                }
-            }
+            var.push(m * inv_a, sm1);
             dkl += -2.0 * nu * nu * inv_a + sm1 * (dm_over_m - inv_a);
         }
-        kl += far_sum - prod.ln();
+        kl += var.finish().0;
         Eval {
             kl: 0.5 * kl,
             dkl: 0.5 * dkl,
@@ -278,18 +340,17 @@ pub(crate) fn solve_whitened(
             ex: x.exp(),
             mean_g,
         };
-        let tau = if concave && dual.eval(0.0).kl <= delta {
-            0.0
-        } else {
-            find_tau(&dual, d, delta).ok_or_else(infeasible)?
+        let at_zero = if concave { Some(dual.eval(0.0)) } else { None };
+        let (tau, e) = match at_zero {
+            Some(e) if e.kl <= delta => (0.0, e),
+            _ => find_tau(&dual, d, delta).ok_or_else(infeasible)?,
         };
-        let e = dual.eval(tau);
         (tau, lam_min, e.omega, e.m)
     };
 
     // Step 3 at the root: ν = c/a, s = (λ + ω)/a, in eigen coordinates.
     let mut kl = 0.0;
-    let mut sum_ln_s = 0.0;
+    let mut var = VarSums::NEW;
     let mut objective = 0.0;
     for i in 0..d {
         let (nu, s, sm1) = if tau.is_nan() {
@@ -300,10 +361,12 @@ pub(crate) fn solve_whitened(
         };
         ws.nu_eig[i] = nu;
         ws.s[i] = s;
-        kl += nu * nu + var_term(s, sm1);
-        sum_ln_s += ln_s(s, sm1);
+        kl += nu * nu;
+        var.push(s, sm1);
         objective += ws.c[i] * nu + 0.5 * eta[i] * (nu * nu + s);
     }
+    let (var_sum, sum_ln_s) = var.finish();
+    kl += var_sum;
     // Back to whitened coordinates: ν = V ν_eig, L̂ = V diag(√s).
     if diagonal {
         for i in 0..d {
@@ -313,11 +376,14 @@ pub(crate) fn solve_whitened(
             }
         }
     } else {
+        for j in 0..d {
+            ws.s[j] = ws.s[j].sqrt();
+        }
         for i in 0..d {
             let mut v = 0.0;
             for j in 0..d {
                 v += ws.v[i * d + j] * ws.nu_eig[j];
-                ws.lhat[i * d + j] = ws.v[i * d + j] * ws.s[j].sqrt();
+                ws.lhat[i * d + j] = ws.v[i * d + j] * ws.s[j];
             }
             ws.nu[i] = v;
         }
@@ -334,74 +400,135 @@ pub(crate) fn solve_whitened(
     })
 }
 
-/// Step 5: the `τ > 0` with `KL(λ_min + τ) = δ`, by safeguarded Newton on `ln KL` against
-/// `ln τ` inside a bracket. `None` if even `τ → ∞` leaves `KL > δ(1 + 1e-9)`.
-fn find_tau(dual: &Dual<'_>, d: usize, delta: f64) -> Option<f64> {
-    let ln_delta = delta.ln();
+/// Step 5: the `τ > 0` with `KL(λ_min + τ) = δ` and the dual evaluated there, by safeguarded
+/// Newton on `φ(τ) = KL^{−1/2}` (nearly linear at both ends, `KL ~ τ⁻²`, and free of
+/// logarithms) inside a bracket, bisecting geometrically when Newton leaves it or stalls.
+/// `None` if even `τ → ∞` leaves `KL > δ(1 + 1e-9)`.
+fn find_tau(dual: &Dual<'_>, d: usize, delta: f64) -> Option<(f64, Eval)> {
     // Initial guess from the large-λ expansion KL ≈ (½‖c‖² + ¼‖η‖²)/τ².
     let mut num = 0.0;
     for i in 0..d {
         num += 0.5 * dual.c[i] * dual.c[i] + 0.25 * dual.eta[i] * dual.eta[i];
     }
     let guess = (num / delta).sqrt();
-    let mut y = if guess > 0.0 && guess.is_finite() {
-        guess.ln().clamp(Y_MIN, Y_MAX)
+    let mut tau = if guess > 0.0 && guess.is_finite() {
+        guess.clamp(TAU_MIN, TAU_MAX)
     } else {
-        0.0
+        1.0
     };
-    // lo: F > 0 (KL too large, τ too small); hi: F ≤ 0.
-    let mut lo = f64::NEG_INFINITY;
+    // lo: KL > δ (τ too small); hi: KL ≤ δ. 0 and ∞ mean "not found yet".
+    let mut lo = 0.0f64;
     let mut hi = f64::INFINITY;
-    let mut f_prev = f64::INFINITY;
+    // Before the first step nothing counts as stalled.
+    let mut r_prev = f64::INFINITY;
     for _ in 0..MAX_ITER {
-        let tau = y.exp();
         let e = dual.eval(tau);
-        let f = e.kl.ln() - ln_delta;
-        if f.abs() <= LN_KL_TOL {
-            return Some(tau);
+        let r = e.kl / delta;
+        if (r - 1.0).abs() <= LN_KL_TOL {
+            return Some((tau, e));
         }
-        if f > 0.0 || f.is_nan() {
-            lo = y;
+        if r > 1.0 || r.is_nan() {
+            lo = tau;
         } else {
-            hi = y;
+            hi = tau;
         }
-        if hi - lo <= 4.0 * f64::EPSILON * (1.0 + y.abs()) {
-            return Some(hi.exp());
+        let bracketed = lo > 0.0 && hi < f64::INFINITY;
+        if bracketed && hi - lo <= 8.0 * f64::EPSILON * hi {
+            return Some((hi, dual.eval(hi)));
         }
-        let slope = tau * e.dkl / e.kl;
-        let newton = y - f / slope;
-        let stalled = f.abs() > 0.5 * f_prev;
-        f_prev = f.abs();
-        let mut y_new = if f.is_finite() && slope < 0.0 && slope.is_finite() {
+        // Newton on φ − δ^{−1/2}: φ' = −½ KL^{−3/2} KL', so the step is 2 KL (1 − √r) / KL'.
+        let sr = r.sqrt();
+        let newton = tau + 2.0 * e.kl * (1.0 - sr) / e.dkl;
+        // Stalled if |√r − 1/√r| = 2 |sinh(½ ln r)| (a residual symmetric in ln r) did not
+        // halve: (r − 1)²/r > ¼ (r_prev − 1)²/r_prev, compared without dividing.
+        let stalled = (r - 1.0) * (r - 1.0) * r_prev > 0.25 * (r_prev - 1.0) * (r_prev - 1.0) * r;
+        r_prev = r;
+        let newton_ok = newton.is_finite() && e.dkl < 0.0 && newton > lo && newton < hi;
+        let tau_new = if newton_ok && !(stalled && bracketed) {
             newton
+        } else if bracketed {
+            lo.sqrt() * hi.sqrt()
+        } else if lo > 0.0 {
+            lo * E8
         } else {
-            f64::NAN
+            hi / E8
         };
-        let bracketed = lo.is_finite() && hi.is_finite();
-        if !(y_new > lo && y_new < hi) || (stalled && bracketed) {
-            y_new = if bracketed {
-                0.5 * (lo + hi)
-            } else if lo.is_finite() {
-                lo + 8.0
-            } else {
-                hi - 8.0
-            };
-        }
-        let y_new = y_new.clamp(Y_MIN, Y_MAX);
-        if y_new == y {
+        let tau_new = tau_new.clamp(TAU_MIN, TAU_MAX);
+        if tau_new == tau {
             // Pinned at the end of the range.
-            return if y >= Y_MAX {
-                (e.kl <= delta * (1.0 + 1e-9)).then_some(tau)
+            return if tau >= TAU_MAX {
+                (e.kl <= delta * (1.0 + 1e-9)).then_some((tau, e))
             } else {
-                Some(tau)
+                Some((tau, e))
             };
         }
-        y = y_new;
+        tau = tau_new;
     }
-    if hi.is_finite() {
-        Some(hi.exp())
+    if hi < f64::INFINITY {
+        Some((hi, dual.eval(hi)))
     } else {
-        let tau = lo.exp();
-        (dual.eval(tau).kl <= delta * (1.0 + 1e-9)).then_some(tau)
+        let e = dual.eval(lo);
+        (e.kl <= delta * (1.0 + 1e-9)).then_some((lo, e))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::explore::gaussian::x_minus_ln_1p;
+
+    #[test]
+    fn atanh_series_agrees_with_log1p_forms() {
+        // Against the power series (|x| < 0.01) and x − ln_1p(x) (which loses ~2ε/|x|) above.
+        let mut x = -NEAR_ONE;
+        while x <= NEAR_ONE {
+            let a = x_minus_ln_1p_near(x);
+            let b = x_minus_ln_1p(x);
+            let tol = if x.abs() < 1e-2 { 4.0 } else { 4.0 / x.abs() } * f64::EPSILON;
+            assert!((a - b).abs() <= tol * b.abs(), "x = {x}: {a} vs {b}");
+            x += 0.000_731;
+        }
+        assert_eq!(x_minus_ln_1p_near(0.0), 0.0);
+    }
+
+    #[test]
+    fn var_sums_match_termwise_logs() {
+        // Mixed near-1, far and extreme ratios (the product renormalises instead of overflowing).
+        let s = [
+            1.05,
+            0.97,
+            3.0,
+            1e-120,
+            1e160,
+            0.5,
+            1.0 + 1e-9,
+            7e99,
+            8e99,
+            9e99,
+        ];
+        let mut v = VarSums::NEW;
+        for &x in &s {
+            v.push(x, x - 1.0);
+        }
+        let (var, ln) = v.finish();
+        let ln_ref: f64 = s.iter().map(|x| x.ln()).sum();
+        let var_ref: f64 = s
+            .iter()
+            .map(|&x| {
+                if (x - 1.0).abs() < 0.5 {
+                    x_minus_ln_1p(x - 1.0)
+                } else {
+                    x - 1.0 - x.ln()
+                }
+            })
+            .sum();
+        assert!(
+            (ln - ln_ref).abs() <= 1e-13 * ln_ref.abs(),
+            "{ln} vs {ln_ref}"
+        );
+        assert!(
+            (var - var_ref).abs() <= 1e-13 * var_ref.abs(),
+            "{var} vs {var_ref}"
+        );
     }
 }

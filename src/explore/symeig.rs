@@ -49,13 +49,13 @@ pub fn sym_eigen(d: usize, a: &[f64], eta: &mut [f64], v: &mut [f64]) -> bool {
 
 /// `2^k` for `−1022 ≤ k ≤ 1023` (a normal number, built from its bits).
 #[inline]
-fn pow2(k: i32) -> f64 {
+pub(crate) fn pow2(k: i32) -> f64 {
     f64::from_bits(((k + 1023) as u64) << 52)
 }
 
 /// Binary exponent of a positive normal `x` (`x ∈ [2^e, 2^{e+1})`).
 #[inline]
-fn exponent(x: f64) -> i32 {
+pub(crate) fn exponent(x: f64) -> i32 {
     ((x.to_bits() >> 52) & 0x7ff) as i32 - 1023
 }
 
@@ -246,6 +246,30 @@ fn ql<const N: usize>(d: &mut [f64; N], e: &mut [f64; N], q: &mut [[f64; N]; N])
             if m == l {
                 break;
             }
+            if m == l + 1 {
+                // A 2×2 block: diagonalise it directly with one Jacobi rotation,
+                // t = tan φ = sgn θ / (|θ| + sqrt(θ² + 1)), θ = (d_{l+1} − d_l) / (2 e_l).
+                let theta = (d[l + 1] - d[l]) / (2.0 * e[l]);
+                let t = if theta.abs() > 1e150 {
+                    0.5 / theta
+                } else {
+                    let t = 1.0 / (theta.abs() + (theta * theta + 1.0).sqrt());
+                    if theta < 0.0 { -t } else { t }
+                };
+                let c = 1.0 / (t * t + 1.0).sqrt();
+                let s = t * c;
+                d[l] -= t * e[l];
+                d[l + 1] += t * e[l];
+                e[l] = 0.0;
+                let (lo, hi) = q.split_at_mut(l + 1);
+                let (ql, ql1) = (&mut lo[l], &mut hi[0]);
+                for k in 0..N {
+                    let (x, y) = (ql[k], ql1[k]);
+                    ql[k] = c * x - s * y;
+                    ql1[k] = s * x + c * y;
+                }
+                break;
+            }
             iter += 1;
             if iter > MAX_ITER_PER_EIGENVALUE {
                 return false;
@@ -275,9 +299,9 @@ fn ql<const N: usize>(d: &mut [f64; N], e: &mut [f64; N], q: &mut [[f64; N]; N])
                     early = true;
                     break;
                 }
-                let inv = 1.0 / r;
-                s = f * inv;
-                c = g * inv;
+                // Two independent divisions: shorter dependency chain than 1/r then two products.
+                s = f / r;
+                c = g / r;
                 let gg = d[i + 1] - p;
                 let rr = (d[i] - gg) * s + 2.0 * c * b;
                 p = s * rr;
