@@ -259,6 +259,55 @@ fn symeig_refuses_other_sizes_and_non_finite_entries() {
 }
 
 #[test]
+fn symeig_stays_orthogonal_with_tiny_couplings() {
+    // Found by fuzzing (issue 2): entries 1e-161 and 1e-206 next to 1 once made the QL
+    // rotations and the reflector from subnormal squares, so V lost orthogonality (6e-4).
+    let a = [
+        -3.9868778639694055e-206,
+        -3.908035911001634e-206,
+        1.0,
+        -3.908035911001634e-206,
+        -3.986887418967785e-206,
+        5.356015472604338e-161,
+        1.0,
+        5.356015472604338e-161,
+        0.0,
+    ];
+    let mut cases = vec![a.to_vec()];
+    // And the same pattern at d = 4..8: a unit coupling with tiny ones around it.
+    for d in 4..=SMALL_MAX_DIM {
+        let mut b = vec![0.0; d * d];
+        for i in 0..d {
+            for j in 0..d {
+                b[i * d + j] = if i + j == d - 1 && i != j {
+                    1.0
+                } else {
+                    1e-160 * (1.0 + (i * j) as f64)
+                };
+            }
+        }
+        cases.push(b);
+    }
+    for a in cases {
+        let d = (a.len() as f64).sqrt() as usize;
+        let (eta, v) = decompose(d, &a);
+        for i in 0..d {
+            for j in 0..d {
+                let g: f64 = (0..d).map(|l| v[l * d + i] * v[l * d + j]).sum();
+                let want = if i == j { 1.0 } else { 0.0 };
+                assert!((g - want).abs() <= tol(d), "d {d} (VᵀV)[{i}][{j}] = {g}");
+                let av: f64 = (0..d).map(|l| a[i * d + l] * v[l * d + j]).sum();
+                let r = av - v[i * d + j] * eta[j];
+                assert!(
+                    r.abs() <= tol(d) * d as f64,
+                    "d {d} residual [{i}][{j}] {r:e}"
+                );
+            }
+        }
+    }
+}
+
+#[test]
 fn symeig_zero_matrix_gives_identity() {
     for d in 1..=SMALL_MAX_DIM {
         let (eta, v) = decompose(d, &vec![0.0; d * d]);

@@ -59,10 +59,12 @@ pub(crate) fn exponent(x: f64) -> i32 {
     ((x.to_bits() >> 52) & 0x7ff) as i32 - 1023
 }
 
-/// `sqrt(x² + y²)` for `|x|, |y|` far from overflow (true here after the power-of-two scaling).
+/// `sqrt(x² + y²)` for `|x|, |y|` far from overflow (true here after the power-of-two scaling);
+/// where the squares would lose precision as subnormals, the careful (slower) `hypot`.
 #[inline]
 fn hypot_scaled(x: f64, y: f64) -> f64 {
-    (x * x + y * y).sqrt()
+    let s = x * x + y * y;
+    if s >= 1e-200 { s.sqrt() } else { x.hypot(y) }
 }
 
 fn fixed<const N: usize>(a_flat: &[f64], eta: &mut [f64], v_flat: &mut [f64]) -> bool {
@@ -169,8 +171,10 @@ fn tridiagonalise<const N: usize>(
         for i in k + 2..N {
             tail += a[i][k] * a[i][k];
         }
-        if tail == 0.0 {
-            // Already reduced in this column.
+        if x0 * x0 + tail < 1e-200 {
+            // Already reduced in this column, up to entries below 1e-100 (≪ ε max |A|, since
+            // max |A| ≥ 1 here): dropping them is a backward error far below rounding, whereas
+            // a reflector built from subnormal squares would not be orthogonal.
             d[k] = a[k][k];
             e[k] = x0;
             continue;
