@@ -1,13 +1,14 @@
 //! Cyclic Jacobi eigendecomposition for small symmetric matrices.
 //!
-//! For the small `d` of action spaces this is several times faster than a general
-//! tridiagonalising eigensolver (see `benches/explore.rs`, which measures both) and computes
-//! eigenvalues to high relative accuracy. Each rotation `J` (angle `φ` in the `(p, q)` plane) is
-//! chosen so that `(JᵀAJ)_pq = 0`: with `θ = cot 2φ = (a_qq − a_pp) / (2 a_pq)`,
-//! `t = tan φ = sgn θ / (|θ| + sqrt(θ² + 1))` (the smaller root of `t² + 2θt − 1 = 0`),
-//! `c = 1/sqrt(1 + t²)`, `s = t c`, and then `a_pp ← a_pp − t a_pq`, `a_qq ← a_qq + t a_pq`.
+//! The solver's previous small-d eigensolver, kept as the baseline that `benches/explore.rs`
+//! times OAC2 against ([`super::EigenSolver::Jacobi`]); the default is now [`super::symeig`]
+//! (about twice as fast at d = 6). It computes eigenvalues to high relative accuracy. Each
+//! rotation `J` (angle `φ` in the `(p, q)` plane) is chosen so that `(JᵀAJ)_pq = 0`: with
+//! `θ = cot 2φ = (a_qq − a_pp) / (2 a_pq)`, `t = tan φ = sgn θ / (|θ| + sqrt(θ² + 1))` (the
+//! smaller root of `t² + 2θt − 1 = 0`), `c = 1/sqrt(1 + t²)`, `s = t c`, and then
+//! `a_pp ← a_pp − t a_pq`, `a_qq ← a_qq + t a_pq`.
 
-/// Largest dimension solved by Jacobi; above it faer's eigensolver is used.
+/// Largest dimension [`super::EigenSolver::Jacobi`] solves by Jacobi; above it faer is used.
 pub const JACOBI_MAX_DIM: usize = 6;
 
 const MAX_SWEEPS: usize = 40;
