@@ -7,7 +7,8 @@
 //! measured in the same run: the ratio is the tape's overhead.
 //!
 //! At `B = 1` the evaluator takes its lean row path (matrix–vector kernels); it is also printed
-//! as a ratio to the tape's blocked path (`QubEvaluator::tape_only`) measured in the same run.
+//! as a ratio to the tape's blocked path (`QubEvaluator::tape_only`) and to one read of both
+//! critics' weights (the memory floor), measured in the same run.
 //!
 //! Run: `cargo bench --bench tape -- --warm-up-time 1 --measurement-time 3`
 //! (`OAC2_TAPE_BENCH=b1` runs only the `B = 1` cases.)
@@ -228,6 +229,40 @@ fn compare_on(
     t.0
 }
 
+/// Reads every parameter once (the row path's floor if it were bound by moving the weights
+/// into the core): a sum with 64 independent f32 lanes, AVX-512 where the CPU has it.
+fn read_weights(params: &[&[f32]]) -> f32 {
+    #[cfg(target_arch = "x86_64")]
+    {
+        #[target_feature(enable = "avx512f")]
+        fn wide(params: &[&[f32]]) -> f32 {
+            sum64(params)
+        }
+        if std::arch::is_x86_feature_detected!("avx512f") {
+            // SAFETY: the CPU has AVX-512F.
+            return unsafe { wide(params) };
+        }
+    }
+    sum64(params)
+}
+
+#[inline(always)]
+fn sum64(params: &[&[f32]]) -> f32 {
+    let mut acc = [0.0f32; 64];
+    for p in params {
+        let mut it = p.chunks_exact(64);
+        for c in &mut it {
+            for (a, &v) in acc.iter_mut().zip(c) {
+                *a += v;
+            }
+        }
+        for (a, &v) in acc.iter_mut().zip(it.remainder()) {
+            *a += v;
+        }
+    }
+    acc.iter().sum()
+}
+
 /// `OAC2_TAPE_BENCH=b1`: only the one-state cases.
 fn only_b1() -> bool {
     std::env::var("OAC2_TAPE_BENCH").is_ok_and(|v| v == "b1")
@@ -296,6 +331,18 @@ fn qub_benches(c: &mut Criterion) {
                         n,
                         &mut call,
                         &mut call_tape,
+                    );
+                    // Bandwidth floor in the same run: reading both critics' weights once.
+                    let params: Vec<&[f32]> = q1.params().into_iter().chain(q2.params()).collect();
+                    let kb = params.iter().map(|p| p.len()).sum::<usize>() * 4 / 1024;
+                    compare_as(
+                        &format!("{id} row path vs reading the {kb} KB of weights"),
+                        ("row path", "weight read"),
+                        n,
+                        &mut call,
+                        || {
+                            black_box(read_weights(black_box(&params)));
+                        },
                     );
                 }
             }

@@ -211,7 +211,8 @@ fn f32_vec(seed: u64, n: usize) -> Vec<f32> {
 #[test]
 fn matvec_kernels_give_the_same_bits_on_every_instruction_set_and_match_f64() {
     // The AVX-512 / AVX2 / baseline builds of each kernel must agree bit for bit (fixed lane
-    // structure, no fused multiply–add); against an f64 reference to 1e-5 of Σ|terms|.
+    // structure, no fused multiply–add); against an f64 reference to 1e-5 of Σ|terms|. Widths
+    // 64, 128, 256 take the register-resident fused kernel on AVX-512.
     let isa = matvec::detect();
     for (k, &(n, out)) in [
         (1, 1),
@@ -221,6 +222,8 @@ fn matvec_kernels_give_the_same_bits_on_every_instruction_set_and_match_f64() {
         (113, 9),
         (256, 256),
         (33, 12),
+        (128, 20),
+        (64, 9),
     ]
     .iter()
     .enumerate()
@@ -250,7 +253,7 @@ fn matvec_kernels_give_the_same_bits_on_every_instruction_set_and_match_f64() {
         }
         let mut active = Vec::new();
         let mut xb = vec![0.0f32; n];
-        matvec::axpy_cols(&w, &ybar, 0, &mut xb, &mut active);
+        matvec::axpy_cols(Isa::Baseline, &w, &ybar, 0, &mut xb, &mut active);
         for i in 0..n {
             let want: f64 = (0..out).map(|j| w[j * n + i] as f64 * ybar[j] as f64).sum();
             let scale: f64 = (0..out)
@@ -263,8 +266,23 @@ fn matvec_kernels_give_the_same_bits_on_every_instruction_set_and_match_f64() {
         }
         let lo = n / 2;
         let mut part = vec![0.0f32; n - lo];
-        matvec::axpy_cols(&w, &ybar, lo, &mut part, &mut active);
+        matvec::axpy_cols(Isa::Baseline, &w, &ybar, lo, &mut part, &mut active);
         assert_eq!(&part[..], &xb[lo..], "axpy_cols row range");
+        // The detected instruction set gives the same bits, for all rows and for short row
+        // ranges (≤ 16 rows: the action rows of a first layer).
+        let mut fast = vec![0.0f32; n];
+        matvec::axpy_cols(isa, &w, &ybar, 0, &mut fast, &mut active);
+        assert_eq!(fast, xb, "axpy_cols {n}×{out}: {isa:?} vs baseline");
+        for (lo, len) in [(0, n.min(16)), (n / 3, (n - n / 3).min(7)), (n - 1, 1)] {
+            let mut fast = vec![0.0f32; len];
+            matvec::axpy_cols(isa, &w, &ybar, lo, &mut fast, &mut active);
+            assert_eq!(
+                &fast[..],
+                &xb[lo..lo + len],
+                "axpy_cols rows {lo}..{}: {isa:?}",
+                lo + len
+            );
+        }
         // The fused forward + reverse is the same bits as the two kernels separately.
         for relu in [false, true] {
             let mut z = vec![0.0f32; out];
@@ -276,7 +294,7 @@ fn matvec_kernels_give_the_same_bits_on_every_instruction_set_and_match_f64() {
                     .map(|j| if relu && z[j] <= 0.0 { 0.0 } else { ybar[j] })
                     .collect();
                 let mut want = vec![0.0f32; n];
-                matvec::axpy_cols(&w, &zb, 0, &mut want, &mut active);
+                matvec::axpy_cols(Isa::Baseline, &w, &zb, 0, &mut want, &mut active);
                 assert_eq!(xbar, want, "dot_axpy_cols ({path}) adjoint, relu {relu}");
             }
         }

@@ -212,8 +212,34 @@ pub fn dot_axpy_cols<T: Real>(
     let zbar = |zj: T, vj: T| if relu && zj <= T::ZERO { T::ZERO } else { vj };
     #[cfg(target_arch = "x86_64")]
     if isa == Isa::Avx512
-        && let (Some(wf), Some(xf), Some(bf)) = (T::as_f32s(w), T::as_f32s(x), T::as_f32s(bias))
+        && let (Some(wf), Some(xf), Some(bf), Some(vf)) = (
+            T::as_f32s(w),
+            T::as_f32s(x),
+            T::as_f32s(bias),
+            T::as_f32s(v),
+        )
     {
+        let mut put = |j: usize, val: f32| z[j] = T::from_f64(val as f64);
+        // SAFETY (each arm): `detect` found AVX-512F on this CPU.
+        fn copy<T: Real, const NC: usize>(acc: [[f32; LANES]; NC], xbar: &mut [T]) {
+            for (xb, a) in xbar.chunks_exact_mut(LANES).zip(&acc) {
+                for (o, &val) in xb.iter_mut().zip(a) {
+                    *o = T::from_f64(val as f64);
+                }
+            }
+        }
+        let done = match n {
+            256 => unsafe { dot_axpy_regs_f32_avx512::<16>(wf, xf, bf, relu, vf, &mut put) }
+                .map(|a| copy(a, xbar)),
+            128 => unsafe { dot_axpy_regs_f32_avx512::<8>(wf, xf, bf, relu, vf, &mut put) }
+                .map(|a| copy(a, xbar)),
+            64 => unsafe { dot_axpy_regs_f32_avx512::<4>(wf, xf, bf, relu, vf, &mut put) }
+                .map(|a| copy(a, xbar)),
+            _ => None,
+        };
+        if done.is_some() {
+            return;
+        }
         // Blocks of 8 columns: their dot products, then their scaled adds (columns in L1).
         let mut j = 0;
         while j < out {
@@ -251,20 +277,143 @@ pub fn dot_axpy_cols<T: Real>(
     }
 }
 
+/// [`dot_axpy_cols`] for f32 with AVX-512 when `n = 16·NC` (`NC ≤ 16`): the whole input
+/// adjoint `x̄` (NC registers) stays in registers while the columns stream past once, in
+/// blocks of 8: their dot products ([`dot_cols_f32_avx512`]'s lane structure and reduction
+/// tree, four columns interleaved), then the scaled adds of the block's columns with
+/// `z̄_j ≠ 0`, in increasing `j`, each a multiply then an add (the order of [`axpy_cols`]).
+/// The active columns of a block are listed without branching on their values. Writes
+/// `z_j` through `put` and returns `x̄` as NC chunks of 16 (always `Some`).
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+fn dot_axpy_regs_f32_avx512<const NC: usize>(
+    w: &[f32],
+    x: &[f32],
+    bias: &[f32],
+    relu: bool,
+    v: &[f32],
+    mut put: impl FnMut(usize, f32),
+) -> Option<[[f32; LANES]; NC]> {
+    use std::arch::x86_64::*;
+    let n = NC * LANES;
+    let out = bias.len();
+    assert_eq!(x.len(), n, "dot_axpy_cols: input length");
+    assert_eq!(w.len(), n * out, "dot_axpy_cols: weight length");
+    assert_eq!(v.len(), out, "dot_axpy_cols: adjoint length");
+    let (wp, xp) = (w.as_ptr(), x.as_ptr());
+    // Every load below is at entry `c·n + 16·q` of `w` with `c < out`, `q < NC` (16 entries,
+    // inside the `n·out` entries of `w`), or at `16·q` of `x` (inside its `n` entries).
+    // SAFETY (for the `unsafe` blocks below): the offsets are in bounds as just argued.
+    let ld_w = |o: usize| unsafe { _mm512_loadu_ps(wp.add(o)) };
+    let ld_x = |q: usize| unsafe { _mm512_loadu_ps(xp.add(q * LANES)) };
+    let reduce = |a: __m512| -> f32 {
+        let hi = _mm512_shuffle_f32x4::<0b11_10_11_10>(a, a);
+        let b = _mm256_add_ps(_mm512_castps512_ps256(a), _mm512_castps512_ps256(hi));
+        let c = _mm_add_ps(_mm256_castps256_ps128(b), _mm256_extractf128_ps::<1>(b));
+        let e = _mm_add_ps(c, _mm_movehl_ps(c, c));
+        _mm_cvtss_f32(_mm_add_ss(e, _mm_shuffle_ps::<1>(e, e)))
+    };
+    let dot1 = |c: usize| -> f32 {
+        let mut a = _mm512_setzero_ps();
+        for q in 0..NC {
+            a = _mm512_add_ps(a, _mm512_mul_ps(ld_w(c * n + q * LANES), ld_x(q)));
+        }
+        reduce(a) + bias[c]
+    };
+    let mut xb = [_mm512_setzero_ps(); NC];
+    const BLK: usize = 8;
+    let mut zs = [0.0f32; BLK];
+    let mut act = [(0usize, 0.0f32); BLK];
+    let mut j = 0;
+    while j < out {
+        let g = (out - j).min(BLK);
+        if g == BLK {
+            for h in 0..2 {
+                let c0 = j + 4 * h;
+                let mut a = [_mm512_setzero_ps(); 4];
+                for q in 0..NC {
+                    let xv = ld_x(q);
+                    for (k, acc) in a.iter_mut().enumerate() {
+                        let p = _mm512_mul_ps(ld_w((c0 + k) * n + q * LANES), xv);
+                        *acc = _mm512_add_ps(*acc, p);
+                    }
+                }
+                for k in 0..4 {
+                    zs[4 * h + k] = reduce(a[k]) + bias[c0 + k];
+                }
+            }
+        } else {
+            for k in 0..g {
+                zs[k] = dot1(j + k);
+            }
+        }
+        let mut na = 0;
+        for k in 0..g {
+            let zj = zs[k];
+            put(j + k, zj);
+            let zb = if relu && zj <= 0.0 { 0.0 } else { v[j + k] };
+            act[na] = (j + k, zb);
+            na += usize::from(zb != 0.0);
+        }
+        for &(c, zb) in &act[..na] {
+            let s = _mm512_set1_ps(zb);
+            for (q, a) in xb.iter_mut().enumerate() {
+                *a = _mm512_add_ps(*a, _mm512_mul_ps(ld_w(c * n + q * LANES), s));
+            }
+        }
+        j += g;
+    }
+    let mut res = [[0.0f32; LANES]; NC];
+    for (r, a) in res.iter_mut().zip(&xb) {
+        // SAFETY: `r` holds 16 f32.
+        unsafe { _mm512_storeu_ps(r.as_mut_ptr(), *a) };
+    }
+    Some(res)
+}
+
 /// `x̄_i = Σ_j W[lo + i, j] ȳ_j` for `i < x̄.len()` (`W` column-major `in × out` with
 /// `in = w.len() / ȳ.len()`), summed over `j` in increasing order starting from `+0`, skipping
 /// every `j` with `ȳ_j = 0`.
 ///
-/// `active` is scratch for the indices of the non-zero `ȳ_j`.
+/// `active` is scratch for the indices of the non-zero `ȳ_j` (listed without branching on
+/// the values: about half the units of a ReLU layer are off, in no predictable pattern).
+/// `isa` must come from [`detect`]; f32 on AVX-512 with at most 16 rows (the action rows of
+/// the first layer) runs [`axpy_cols_short_f32_avx512`], the same sums.
 #[inline(always)]
-pub fn axpy_cols<T: Real>(w: &[T], ybar: &[T], lo: usize, xbar: &mut [T], active: &mut Vec<usize>) {
+pub fn axpy_cols<T: Real>(
+    isa: Isa,
+    w: &[T],
+    ybar: &[T],
+    lo: usize,
+    xbar: &mut [T],
+    active: &mut Vec<usize>,
+) {
     let out = ybar.len();
     let n = w.len().checked_div(out).unwrap_or(0);
     assert_eq!(w.len(), n * out, "axpy_cols: weight length");
     assert!(lo + xbar.len() <= n, "axpy_cols: rows out of range");
     active.clear();
-    active.extend((0..out).filter(|&j| ybar[j] != T::ZERO));
+    active.resize(out, 0);
+    let mut na = 0;
+    for (j, &y) in ybar.iter().enumerate() {
+        active[na] = j;
+        na += usize::from(y != T::ZERO);
+    }
+    active.truncate(na);
     let m = xbar.len();
+    #[cfg(target_arch = "x86_64")]
+    if isa == Isa::Avx512
+        && m <= LANES
+        && let (Some(wf), Some(yf)) = (T::as_f32s(w), T::as_f32s(ybar))
+    {
+        // SAFETY: `detect` found AVX-512F on this CPU.
+        let acc = unsafe { axpy_cols_short_f32_avx512(wf, yf, n, lo, m, active) };
+        for (o, &a) in xbar.iter_mut().zip(&acc) {
+            *o = T::from_f64(a as f64);
+        }
+        return;
+    }
+    let _ = isa;
     let mut i0 = 0;
     // Blocks of 8 × 16 rows held in registers while the active columns stream past.
     while i0 + 8 * LANES <= m {
@@ -305,6 +454,35 @@ pub fn axpy_cols<T: Real>(w: &[T], ybar: &[T], lo: usize, xbar: &mut [T], active
             }
         }
     }
+}
+
+/// [`axpy_cols`] for f32 with AVX-512 and `m ≤ 16` rows: one masked register of `m` lanes,
+/// the active columns added in increasing `j`, each a multiply then an add, from `+0`.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+fn axpy_cols_short_f32_avx512(
+    w: &[f32],
+    ybar: &[f32],
+    n: usize,
+    lo: usize,
+    m: usize,
+    active: &[usize],
+) -> [f32; LANES] {
+    use std::arch::x86_64::*;
+    assert!(m <= LANES && lo + m <= n && w.len() == n * ybar.len());
+    let mask: __mmask16 = ((1u32 << m) - 1) as __mmask16;
+    let wp = w.as_ptr();
+    let mut a = _mm512_setzero_ps();
+    for &j in active {
+        // SAFETY: the `m` masked lanes at `j·n + lo` are rows `lo..lo + m ≤ n` of column
+        // `j < ybar.len()`, inside `w` (masked-off lanes are not accessed).
+        let c = unsafe { _mm512_maskz_loadu_ps(mask, wp.add(j * n + lo)) };
+        a = _mm512_add_ps(a, _mm512_mul_ps(c, _mm512_set1_ps(ybar[j])));
+    }
+    let mut r = [0.0f32; LANES];
+    // SAFETY: `r` holds 16 f32.
+    unsafe { _mm512_storeu_ps(r.as_mut_ptr(), a) };
+    r
 }
 
 /// The instruction sets the kernels are compiled for.

@@ -27,10 +27,11 @@
 //! identity take a lean path instead: one job per (row, critic) runs the layers as
 //! matrix–vector products straight over the weights ([`super::matvec`]; no tape, no
 //! allocation once warmed up), skipping the columns of units a ReLU switched off in the
-//! backward products. It computes the same derivatives (ReLU critics: `H_a = 0`, so
-//! `H = diag(g ⊙ tanh''(u))`), but its f32 sums run in a different order than faer's matmuls:
-//! the two paths agree to rounding, not to the bit (tested against each other). Each path on
-//! its own is bit-identical for any thread count.
+//! backward products; called from outside the rayon pool it runs its jobs on the calling
+//! thread (no hand-off to the pool for a few microseconds of work). It computes the same
+//! derivatives (ReLU critics: `H_a = 0`, so `H = diag(g ⊙ tanh''(u))`), but its f32 sums run
+//! in a different order than faer's matmuls: the two paths agree to rounding, not to the bit
+//! (tested against each other). Each path on its own is bit-identical for any thread count.
 
 use super::matvec::{self, Isa};
 use super::{Activation, Mlp, NnError, check_finite, mat_entries};
@@ -214,16 +215,11 @@ impl<T: Real> QubEvaluator<T> {
                 critic_block(critics[ci], o, uu, hessian, job);
             }
         };
-        if row_path {
-            // Job 0 on the calling thread, the others on the pool (no hand-off of the caller's
-            // own share: for one state, one critic here and one on a pool thread).
-            let (first, rest) = self.jobs[..njobs].split_at_mut(1);
-            rayon::in_place_scope(|s| {
-                for (ji, job) in rest.iter_mut().enumerate() {
-                    s.spawn(move |_| run((ji + 1, job)));
-                }
-                run((0, &mut first[0]));
-            });
+        if row_path && rayon::current_thread_index().is_none() {
+            // A few microseconds of work, called from outside the pool (the training loop):
+            // handing a critic to a pool thread costs a wake-up and a wait on a latch, more
+            // than the critic itself, so both run here, one after the other.
+            self.jobs[..njobs].iter_mut().enumerate().for_each(run);
         } else {
             self.jobs[..njobs].par_iter_mut().enumerate().for_each(run);
         }
@@ -454,10 +450,9 @@ fn critic_row<T: Real, U: Real>(
     };
     for l in (0..rev_start).rev() {
         if acts[l] == Activation::Relu {
+            // A select, not a branch (the pattern of switched-off units is unpredictable).
             for (g, &z) in cur.iter_mut().zip(&sc.z[l]) {
-                if z <= T::ZERO {
-                    *g = T::ZERO;
-                }
+                *g = if z <= T::ZERO { T::ZERO } else { *g };
             }
         }
         let layer = &layers[l];
@@ -467,7 +462,7 @@ fn critic_row<T: Real, U: Real>(
             (0, layer.in_dim())
         };
         next.resize(len, T::ZERO);
-        matvec::axpy_cols(layer.weight(), cur, lo, next, &mut sc.active);
+        matvec::axpy_cols(isa, layer.weight(), cur, lo, next, &mut sc.active);
         std::mem::swap(cur, next);
     }
     // `cur` = ā = ∂Q/∂a; chain rule through tanh in f64.
