@@ -118,7 +118,7 @@ fn run_all() -> Vec<u64> {
             .chain(&out.hessian)
             .map(|v| v.to_bits()),
     );
-    // One state: the lean row path (one critic on the calling thread, one on the pool).
+    // One state: the lean row path (both critics on the calling thread outside the pool).
     assert!(QubEvaluator::uses_row_path(&q1, &q2, 1));
     let mut one = QubOutput::default();
     ev.evaluate(
