@@ -266,6 +266,26 @@ impl Sac {
         self.config.target_entropy.unwrap_or(-(self.act_dim as f64))
     }
 
+    /// Every array of `batch` has the length its row count and our dimensions imply.
+    fn check_batch(&self, batch: &Batch) -> Result<(), AgentError> {
+        let (b, o, d) = (batch.len(), self.obs_dim, self.act_dim);
+        for (field, got, expected) in [
+            ("obs", batch.obs.len(), b * o),
+            ("action", batch.action.len(), b * d),
+            ("next_obs", batch.next_obs.len(), b * o),
+            ("terminated", batch.terminated.len(), b),
+        ] {
+            if got != expected {
+                return Err(AgentError::BatchShape {
+                    field,
+                    got,
+                    expected,
+                });
+            }
+        }
+        Ok(())
+    }
+
     /// One SAC update on a minibatch; `noise_rng` is the run's `UpdateNoise` stream.
     pub fn update(
         &mut self,
@@ -282,21 +302,8 @@ impl Sac {
         batch: &Batch,
         noise_rng: &mut ChaCha8Rng,
     ) -> Result<UpdateStats, AgentError> {
+        self.check_batch(batch)?;
         let (b, o, d) = (batch.len(), self.obs_dim, self.act_dim);
-        for (field, got, expected) in [
-            ("obs", batch.obs.len(), b * o),
-            ("action", batch.action.len(), b * d),
-            ("next_obs", batch.next_obs.len(), b * o),
-            ("terminated", batch.terminated.len(), b),
-        ] {
-            if got != expected {
-                return Err(AgentError::BatchShape {
-                    field,
-                    got,
-                    expected,
-                });
-            }
-        }
         let alpha = self.alpha();
         let target_entropy = self.target_entropy();
         let Scratch {
@@ -393,21 +400,8 @@ impl Sac {
         batch: &Batch,
         noise_rng: &mut ChaCha8Rng,
     ) -> Result<UpdateStats, AgentError> {
+        self.check_batch(batch)?;
         let (b, o, d) = (batch.len(), self.obs_dim, self.act_dim);
-        for (field, got, expected) in [
-            ("obs", batch.obs.len(), b * o),
-            ("action", batch.action.len(), b * d),
-            ("next_obs", batch.next_obs.len(), b * o),
-            ("terminated", batch.terminated.len(), b),
-        ] {
-            if got != expected {
-                return Err(AgentError::BatchShape {
-                    field,
-                    got,
-                    expected,
-                });
-            }
-        }
         let alpha = self.alpha();
         let target_entropy = self.target_entropy();
         let Scratch {
