@@ -22,6 +22,7 @@ pub(crate) mod ops;
 mod tape;
 
 pub use ops::Unary;
+pub(crate) use tape::sum_fixed;
 pub use tape::{Seed, Tape, TapeError, Var, Workspace};
 
 use serde::Serialize;

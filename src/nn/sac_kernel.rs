@@ -619,7 +619,7 @@ fn mlp_backward<T: Real>(
             }
             // Bias: column sums in row order.
             for (c, g) in gb.iter_mut().enumerate() {
-                *g = col_sum(&at[0][c * rows..(c + 1) * rows]);
+                *g = crate::autodiff::sum_fixed(&at[0][c * rows..(c + 1) * rows]);
             }
         };
         if l == 0 {
@@ -641,23 +641,6 @@ fn mlp_backward<T: Real>(
             input_grad();
         }
     }
-}
-
-/// A column sum in a fixed order (eight interleaved partial sums, as the tape's `sum`).
-fn col_sum<T: Real>(x: &[T]) -> T {
-    let mut acc = [T::ZERO; 8];
-    let chunks = x.chunks_exact(8);
-    let tail = chunks.remainder();
-    for c in chunks {
-        for i in 0..8 {
-            acc[i] += c[i];
-        }
-    }
-    let mut s = ((acc[0] + acc[4]) + (acc[2] + acc[6])) + ((acc[1] + acc[5]) + (acc[3] + acc[7]));
-    for &v in tail {
-        s += v;
-    }
-    s
 }
 
 /// The reparameterised tanh-Gaussian head: from the policy output `[mean ‖ raw]` (`B × 2d`)
