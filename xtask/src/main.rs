@@ -31,8 +31,7 @@ fn main() -> ExitCode {
         .skip_while(|a| *a == "--")
         .collect();
     let result = match task {
-        "run" => provision()
-            .and_then(|lib| cargo(&["run", "--release", "--bin", "oac2", "--"], &rest, &lib)),
+        "run" => provision().and_then(|lib| run_oac2(&rest, &lib)),
         "test" => {
             provision().and_then(|lib| cargo(&["test", "--release", "--workspace"], &rest, &lib))
         }
@@ -75,6 +74,33 @@ fn cargo(fixed: &[&str], extra: &[&str], mujoco_lib: &Path) -> Result<bool, Stri
         .status()
         .map_err(|e| format!("could not start `{cargo}`: {e}"))?;
     Ok(status.success())
+}
+
+/// Builds and runs `oac2` with `cargo run --release`. On Unix this process becomes that cargo
+/// (`exec`), and cargo in turn becomes `oac2`: the shell then waits on `oac2` itself, so
+/// Ctrl-C and SIGTERM reach only it (it checkpoints and exits 130/143, and the prompt returns
+/// after its last message) and its exit code is the command's.
+fn run_oac2(extra: &[&str], mujoco_lib: &Path) -> Result<bool, String> {
+    #[cfg(unix)]
+    {
+        use std::os::unix::process::CommandExt;
+        let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".into());
+        let err = Command::new(&cargo)
+            .args(["run", "--release", "--bin", "oac2", "--"])
+            .args(extra)
+            .current_dir(workspace_root())
+            .env(LINK_DIR_VAR, mujoco_lib)
+            .exec();
+        Err(format!("could not start `{cargo}`: {err}"))
+    }
+    #[cfg(not(unix))]
+    {
+        cargo(
+            &["run", "--release", "--bin", "oac2", "--"],
+            extra,
+            mujoco_lib,
+        )
+    }
 }
 
 /// The workspace root: the parent of this crate's manifest directory.
