@@ -8,6 +8,7 @@
 //! apply (no finished training episode, exploration statistics of SAC) is an empty field.
 
 use super::TrainError;
+use crate::agent::explore::{Algo, ExploreTotals};
 use std::fs::{self, File};
 use std::io::Write;
 use std::path::{Path, PathBuf};
@@ -67,8 +68,32 @@ pub struct EpochRow {
     pub alpha_loss: f64,
     /// α at the end of the epoch.
     pub alpha: f64,
-    /// `(concave fraction, mean λ, mean ω, mean KL)` over the epoch's explored states.
-    pub explore: Option<(f64, f64, f64, f64)>,
+    /// Means over the epoch's explored states; `None` for SAC.
+    pub explore: Option<ExploreRow>,
+}
+
+/// The exploration columns of one epoch. OAC models the critic linearly, so it has neither a
+/// concavity verdict nor an entropy multiplier: those cells stay empty for it (not 0).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct ExploreRow {
+    pub concave_fraction: Option<f64>,
+    pub lambda: f64,
+    pub omega: Option<f64>,
+    pub kl: f64,
+}
+
+impl ExploreRow {
+    /// The row for `algo` from the epoch's sums; `None` without solved states (SAC).
+    pub fn from_totals(totals: &ExploreTotals, algo: Algo) -> Option<ExploreRow> {
+        let (concave, lambda, omega, kl) = totals.means()?;
+        let second_order = !matches!(algo, Algo::Oac);
+        Some(ExploreRow {
+            concave_fraction: second_order.then_some(concave),
+            lambda,
+            omega: second_order.then_some(omega),
+            kl,
+        })
+    }
 }
 
 /// One epoch's wall-clock figures.
@@ -166,10 +191,10 @@ impl EpochRow {
             self.actor_loss,
             self.alpha_loss,
             self.alpha,
-            opt(e.map(|e| e.0)),
-            opt(e.map(|e| e.1)),
-            opt(e.map(|e| e.2)),
-            opt(e.map(|e| e.3)),
+            opt(e.and_then(|e| e.concave_fraction)),
+            opt(e.map(|e| e.lambda)),
+            opt(e.and_then(|e| e.omega)),
+            opt(e.map(|e| e.kl)),
         )
     }
 }
@@ -373,6 +398,48 @@ impl EventLog {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn oac_rows_leave_concavity_and_omega_empty_while_oac2_rows_fill_them() {
+        let totals = ExploreTotals {
+            states: 4,
+            concave: 1,
+            lambda_sum: 2.0,
+            omega_sum: 6.0,
+            kl_sum: 8.0,
+        };
+        let oac = ExploreRow::from_totals(&totals, Algo::Oac).unwrap();
+        assert_eq!((oac.concave_fraction, oac.omega), (None, None));
+        assert_eq!((oac.lambda, oac.kl), (0.5, 2.0));
+        for algo in [Algo::Oac2, Algo::Oac2TrustRegion] {
+            let r = ExploreRow::from_totals(&totals, algo).unwrap();
+            assert_eq!((r.concave_fraction, r.omega), (Some(0.25), Some(1.5)));
+        }
+        assert_eq!(
+            ExploreRow::from_totals(&ExploreTotals::default(), Algo::Sac),
+            None
+        );
+        let mut row = EpochRow {
+            epoch: 1,
+            env_steps: 10,
+            eval_return_mean: 0.0,
+            eval_return_std: 0.0,
+            train_returns: vec![],
+            updates: 0,
+            critic_loss: 0.0,
+            actor_loss: 0.0,
+            alpha_loss: 0.0,
+            alpha: 1.0,
+            explore: Some(oac),
+        };
+        assert!(row.to_csv().ends_with(",,0.5,,2\n"), "{}", row.to_csv());
+        row.explore = ExploreRow::from_totals(&totals, Algo::Oac2);
+        assert!(
+            row.to_csv().ends_with(",0.25,0.5,1.5,2\n"),
+            "{}",
+            row.to_csv()
+        );
+    }
 
     #[test]
     fn csv_row_has_one_field_per_column_and_empty_fields_for_missing_values() {

@@ -42,7 +42,7 @@ use crate::env::{self, EnvError, EnvOptions, StepOut, VecEnv};
 use crate::rng::{self, Purpose, StreamState};
 use checkpoint::{EpochAccum, Position, ReplaySave, RolloutState, RunCheckpoint, Streams};
 use checkpoint_file::CheckpointError;
-use metrics::{EpochRow, EventLog, MetricsWriter, Summary, TimingRow};
+use metrics::{EpochRow, EventLog, ExploreRow, MetricsWriter, Summary, TimingRow};
 use rand_chacha::ChaCha8Rng;
 use serde_json::json;
 use std::ops::ControlFlow;
@@ -676,7 +676,7 @@ impl Trainer {
             actor_loss: self.acc.loss_sums[1] / k,
             alpha_loss: self.acc.loss_sums[2] / k,
             alpha: self.sac.alpha(),
-            explore: self.acc.totals().means(),
+            explore: ExploreRow::from_totals(&self.acc.totals(), self.config.algo),
         };
         folder.writer.write_epoch(&row)?;
         let wall = self.acc.wall + te.elapsed().as_secs_f64();
