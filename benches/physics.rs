@@ -1,33 +1,55 @@
 //! Physics throughput of `BatchEnv` against raw MuJoCo.
 //!
 //! Unit: one physics step = one `mj_step` call (an env step is `frame_skip` of them), as in
-//! the issue's peer table. Measured: `BatchEnv::step` on N ∈ {1, 16, 64, 256} instances with
-//! fresh uniform random actions every env step (episodes end and auto-reset as in training's
+//! the issue's peer table. Measured: `BatchEnv::step` with fresh uniform random actions every
+//! env step (drawn outside the timed calls; episodes end and auto-reset as in training's
 //! warm-up phase), on rayon's global pool.
 //!
-//! Two baselines, both a single-thread loop of raw `mj_step` on one instance of the same
-//! model, measured in the same run:
-//! - `raw_episodes` (the unit of the ratio): fresh uniform random controls every `frame_skip`
-//!   steps, and whenever Gymnasium's health check would end the episode (or at 1000 control
-//!   steps) `mj_resetData` + the v5 reset noise + `mj_forward`, so the mix of free flight,
-//!   contacts and resets is the one `BatchEnv` sees (the table shows both mean episode
-//!   lengths). The cost of an `mj_step` depends on that mix (contacts), so this is the fair
-//!   unit.
-//! - `raw_continuous`: one instance never terminated (put back to `qpos0` every 1000 control
-//!   steps, 16 cycled controls): it spends most steps fallen and in contact, so its steps are
-//!   dearer; kept for comparison with earlier figures.
-//!
+//! Baselines, each a loop of raw `mj_step` on one instance of the same model per thread:
+//! - `raw_episodes` (the unit of the ratio, one thread): fresh uniform random controls every
+//!   `frame_skip` steps, and whenever Gymnasium's health check would end the episode (or at
+//!   1000 control steps) `mj_resetData` + the v5 reset noise + `mj_forward`, so the mix of
+//!   free flight, contacts and resets is the one `BatchEnv` sees (the table shows both mean
+//!   episode lengths). The cost of an `mj_step` depends on that mix (contacts), so this is the
+//!   fair unit.
 //! - `raw_episodes_2_threads`: two threads each running the `raw_episodes` loop on its own
 //!   instance, nothing shared: what the two cores give without any synchronisation, i.e. the
-//!   ceiling of the ratio on this machine (the issue calls it 2.0×). The table's "of ceiling"
-//!   column is `BatchEnv` over it.
+//!   ceiling of the ratio on this machine (the issue calls it 2.0×). "Of ceiling" is
+//!   `BatchEnv` over it.
+//! - `raw_continuous` (criterion table only): one instance never terminated (put back to
+//!   `qpos0` every 1000 control steps, 16 cycled controls): it spends most steps fallen and in
+//!   contact, so its steps are dearer; kept for comparison with earlier figures.
 //!
-//! The last column, physics steps per CPU-second of the process relative to `raw_episodes`'s,
-//! is the parallel efficiency (1.0 = no overhead); unlike the wall-clock ratio, it stays
-//! meaningful when other processes compete for the cores.
+//! **The verdict (interleaved rounds).** The goal lines (`physics goal: …`) come from rounds
+//! in which the baselines and `BatchEnv` alternate, so a burst of load from other processes
+//! hits both sides of a ratio. Per task: every case (`raw_episodes`, `raw_episodes_2_threads`,
+//! `BatchEnv` at N = 64 and N = 256) is first warmed up for the same time (0.5 s), which also
+//! sizes its measurements to about 0.3 s each, and `BatchEnv` at least until every instance
+//! has run 400 env steps (its instances start their first episodes together; the mix of
+//! episode ages, and so of contact states, settles after a few episode lengths, which the
+//! one-instance loops reach within their 0.5 s); then `R` rounds (default 7) each run
 //!
-//! `cargo bench --bench physics` (defaults: 1 s warm-up, 3 s measurement per case; criterion's
-//! `--warm-up-time` / `--measurement-time` override them).
+//! ```text
+//! base, BatchEnv N=64, base, BatchEnv N=256        (base = raw_episodes, then raw_2_threads)
+//! ```
+//!
+//! and one closing `base`, so every `BatchEnv` measurement sits between two baseline
+//! measurements. A round's ratio is that `BatchEnv` rate over the mean of the two
+//! `raw_episodes` rates on either side ("of ceiling": over the two `raw_2_threads` rates).
+//! Printed: the median over the rounds and the min–max of every rate and ratio, the mean
+//! episode lengths, the parallel efficiency (physics steps per CPU-second of the process over
+//! `raw_episodes`'s, summed over the rounds; 1.0 = no overhead, meaningful even when other
+//! processes compete for the cores) and the load average before and after.
+//! `OAC2_PHYSICS_ROUNDS` (≥ 1) and `OAC2_PHYSICS_ROUND_MS` change `R` and the measurement
+//! length.
+//!
+//! **The per-N table (criterion).** Every case, N ∈ {1, 16, 64, 256} and `raw_continuous`,
+//! one after another, criterion's samples (defaults: 1 s warm-up, 2 s measurement per case;
+//! `--warm-up-time` / `--measurement-time` override them), ratios of medians. Informative on a
+//! quiet machine; the rounds above decide the goals.
+//!
+//! `cargo bench --bench physics` runs both (≈ 2 minutes on the 2-core machine);
+//! `OAC2_PHYSICS_BENCH=rounds` only the rounds, `OAC2_PHYSICS_BENCH=table` only the table.
 
 use criterion::{BenchmarkId, Criterion, Throughput};
 use mujoco_rs::prelude::{MjData, MjModel};
@@ -349,11 +371,384 @@ fn mean_episode(records: &[Record], task: &str, case: &str) -> f64 {
     steps as f64 / ends as f64
 }
 
+/// CPU time of the whole process (all threads), in seconds.
+fn process_cpu() -> f64 {
+    let mut t = libc::timespec {
+        tv_sec: 0,
+        tv_nsec: 0,
+    };
+    // SAFETY: `t` is a valid, writable timespec for the duration of the call.
+    let rc = unsafe { libc::clock_gettime(libc::CLOCK_PROCESS_CPUTIME_ID, &mut t) };
+    if rc != 0 {
+        return f64::NAN;
+    }
+    t.tv_sec as f64 + t.tv_nsec as f64 * 1e-9
+}
+
+/// The 1, 5 and 15 minute load averages (`/proc/loadavg`), as printed by `uptime`.
+fn load_average() -> String {
+    std::fs::read_to_string("/proc/loadavg")
+        .map(|s| s.split_whitespace().take(3).collect::<Vec<_>>().join(" "))
+        .unwrap_or_else(|_| "unavailable".into())
+}
+
+/// One timed measurement of a case.
+#[derive(Clone, Copy, Default)]
+struct Sample {
+    /// Physics steps (`mj_step` calls, all instances and threads).
+    steps: u64,
+    /// Wall-clock seconds of the timed calls.
+    wall: f64,
+    /// CPU seconds of the process over the timed calls.
+    cpu: f64,
+    env_steps: u64,
+    ends: u64,
+}
+
+impl Sample {
+    fn rate(&self) -> f64 {
+        self.steps as f64 / self.wall
+    }
+}
+
+/// `BatchEnv` with its buffers and the action stream feeding it.
+struct BatchCase {
+    env: BatchEnv,
+    out: StepOut,
+    actions: Vec<f64>,
+    rng: ChaCha8Rng,
+    n: usize,
+    fs: u64,
+}
+
+/// One case of the interleaved rounds, with its state carried from one measurement to the
+/// next (episodes continue).
+enum Case<'m> {
+    Raw(RawEpisodes<'m>),
+    Raw2([RawEpisodes<'m>; 2]),
+    Batch(Box<BatchCase>),
+}
+
+impl Case<'_> {
+    /// Runs about `steps` physics steps (per thread for `Raw2`; whole env steps for
+    /// `BatchEnv`) and times them.
+    fn measure(&mut self, steps: u64, task: &RawTask) -> Sample {
+        match self {
+            Case::Raw(r) => {
+                let (c0, t) = (process_cpu(), Instant::now());
+                let (env_steps, ends) = r.run(steps, task);
+                let wall = t.elapsed().as_secs_f64();
+                Sample {
+                    steps,
+                    wall,
+                    cpu: process_cpu() - c0,
+                    env_steps,
+                    ends,
+                }
+            }
+            Case::Raw2(pair) => {
+                let (c0, t) = (process_cpu(), Instant::now());
+                let counts: Vec<(u64, u64)> = std::thread::scope(|s| {
+                    let handles: Vec<_> = pair
+                        .iter_mut()
+                        .map(|r| s.spawn(move || r.run(steps, task)))
+                        .collect();
+                    handles.into_iter().map(|h| h.join().unwrap()).collect()
+                });
+                let wall = t.elapsed().as_secs_f64();
+                let (env_steps, ends) =
+                    counts.iter().fold((0, 0), |(a, b), &(s, n)| (a + s, b + n));
+                Sample {
+                    steps: 2 * steps,
+                    wall,
+                    cpu: process_cpu() - c0,
+                    env_steps,
+                    ends,
+                }
+            }
+            Case::Batch(b) => {
+                let per_step = b.n as u64 * b.fs;
+                let iters = steps.div_ceil(per_step).max(1);
+                let mut s = Sample {
+                    steps: iters * per_step,
+                    env_steps: iters * b.n as u64,
+                    ..Sample::default()
+                };
+                for _ in 0..iters {
+                    for a in b.actions.iter_mut() {
+                        *a = uniform(&mut b.rng, -1.0, 1.0);
+                    }
+                    let (c0, t) = (process_cpu(), Instant::now());
+                    b.env.step(&b.actions, &mut b.out).unwrap();
+                    s.wall += t.elapsed().as_secs_f64();
+                    s.cpu += process_cpu() - c0;
+                    s.ends += b
+                        .out
+                        .terminated
+                        .iter()
+                        .zip(&b.out.truncated)
+                        .filter(|&(&a, &b)| a || b)
+                        .count() as u64;
+                }
+                black_box(&b.out.obs);
+                s
+            }
+        }
+    }
+
+    /// Runs the case for at least `secs` and returns the physics steps per measurement that
+    /// last about `round` seconds at the rate it reached.
+    fn warm_up(&mut self, secs: f64, round: f64, task: &RawTask) -> u64 {
+        // BatchEnv's instances start their first episodes together; the mix of episode ages
+        // (and so of contact states) settles only after a few episode lengths.
+        let min_env_steps = match self {
+            Case::Batch(b) => WARM_ENV_STEPS * b.n as u64,
+            _ => 0,
+        };
+        let (mut steps, mut total, mut rate, mut env_steps) = (1000u64, 0.0, 0.0, 0);
+        while total < secs || env_steps < min_env_steps {
+            let s = self.measure(steps, task);
+            total += s.wall;
+            env_steps += s.env_steps;
+            rate = s.rate()
+                / if matches!(self, Case::Raw2(_)) {
+                    2.0
+                } else {
+                    1.0
+                };
+            steps *= 2;
+        }
+        ((rate * round) as u64).max(1)
+    }
+}
+
+/// Env steps per instance `BatchEnv` runs before the rounds, at least (Ant's mean episode
+/// under random actions is ≈ 165 env steps, Hopper's ≈ 22).
+const WARM_ENV_STEPS: u64 = 400;
+
+/// Median and min–max of a list.
+fn summary(xs: &[f64]) -> (f64, f64, f64) {
+    let mut v = xs.to_vec();
+    v.sort_by(f64::total_cmp);
+    let m = v.len();
+    let median = if m % 2 == 1 {
+        v[m / 2]
+    } else {
+        0.5 * (v[m / 2 - 1] + v[m / 2])
+    };
+    (median, v[0], v[m - 1])
+}
+
+fn env_number(name: &str, default: u64) -> u64 {
+    std::env::var(name)
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .filter(|&v| v > 0)
+        .unwrap_or(default)
+}
+
+/// Sizes of `BatchEnv` in the rounds (the goal is stated for N ≥ 64).
+const ROUND_SIZES: [usize; 2] = [64, 256];
+
+/// Goals of issue #5 at N = 64 on the two cores: physics steps/s.
+fn rate_goal(id: &str) -> f64 {
+    match id {
+        "Hopper-v5" => 122_000.0,
+        _ => 56_000.0,
+    }
+}
+
+/// Goal of issue #5: `BatchEnv` over `raw_episodes` at N ≥ 64.
+const RATIO_GOAL: f64 = 1.9;
+
+/// The interleaved rounds of one task (see the module docs); returns the lines to print.
+fn rounds(id: &str) -> Vec<String> {
+    let (r_count, round) = (
+        env_number("OAC2_PHYSICS_ROUNDS", 7) as usize,
+        env_number("OAC2_PHYSICS_ROUND_MS", 300) as f64 * 1e-3,
+    );
+    let warm = 0.5;
+    let load_before = load_average();
+    let config = MujocoConfig::new(id).unwrap();
+    let model = config.load_model().unwrap();
+    let ep = episodes(&config.task);
+    let qpos0 = model.qpos0().to_vec();
+    let task = RawTask {
+        ep: &ep,
+        qpos0: &qpos0,
+        fs: config.frame_skip,
+        max_steps: config.max_episode_steps,
+    };
+    // Stream indices 10.. keep these instances apart from the criterion cases'.
+    let mut raw = Case::Raw(RawEpisodes::new(&model, &task, 10));
+    let mut raw2 = Case::Raw2([
+        RawEpisodes::new(&model, &task, 11),
+        RawEpisodes::new(&model, &task, 12),
+    ]);
+    let mut batches: Vec<Case> = ROUND_SIZES
+        .iter()
+        .map(|&n| {
+            let mut env = BatchEnv::new(config.clone(), n).unwrap();
+            let (od, ad, fs) = (env.obs_dim(), env.act_dim(), env.frame_skip() as u64);
+            let mut obs = vec![0.0; n * od];
+            env.reset(1, &mut obs).unwrap();
+            let out = StepOut::new(n, od, env.term_names().len());
+            Case::Batch(Box::new(BatchCase {
+                env,
+                out,
+                actions: vec![0.0; n * ad],
+                rng: stream(1, Purpose::Testing, n as u64),
+                n,
+                fs,
+            }))
+        })
+        .collect();
+    let raw_steps = raw.warm_up(warm, round, &task);
+    let raw2_steps = raw2.warm_up(warm, round, &task);
+    let batch_steps: Vec<u64> = batches
+        .iter_mut()
+        .map(|b| b.warm_up(warm, round, &task))
+        .collect();
+
+    // base, B(64), base, B(256), base, B(64), …, base.
+    let mut base: Vec<(Sample, Sample)> = Vec::new();
+    let mut measure_base = |base: &mut Vec<(Sample, Sample)>| {
+        let a = raw.measure(raw_steps, &task);
+        let b = raw2.measure(raw2_steps, &task);
+        base.push((a, b));
+    };
+    // Per batch size: (sample, index of the base measurement before it).
+    let mut batch: Vec<Vec<(Sample, usize)>> = vec![Vec::new(); ROUND_SIZES.len()];
+    for _ in 0..r_count {
+        for (k, b) in batches.iter_mut().enumerate() {
+            measure_base(&mut base);
+            let s = b.measure(batch_steps[k], &task);
+            batch[k].push((s, base.len() - 1));
+        }
+    }
+    measure_base(&mut base);
+    let load_after = load_average();
+
+    let total = |xs: &mut dyn Iterator<Item = Sample>| {
+        xs.fold(Sample::default(), |a, s| Sample {
+            steps: a.steps + s.steps,
+            wall: a.wall + s.wall,
+            cpu: a.cpu + s.cpu,
+            env_steps: a.env_steps + s.env_steps,
+            ends: a.ends + s.ends,
+        })
+    };
+    let raw_total = total(&mut base.iter().map(|b| b.0));
+    let raw2_total = total(&mut base.iter().map(|b| b.1));
+    let work = |s: &Sample| (s.steps as f64 / s.cpu) / (raw_total.steps as f64 / raw_total.cpu);
+    let episode = |s: &Sample| s.env_steps as f64 / s.ends as f64;
+    let fmt =
+        |(m, lo, hi): (f64, f64, f64), p: usize| format!("{m:.p$} | {lo:.p$}–{hi:.p$}", p = p);
+
+    let mut lines = vec![
+        format!(
+            "\n{id}: {r_count} interleaved rounds, ~{round:.2} s per measurement, rayon threads \
+             = {}, load average {load_before} before, {load_after} after",
+            rayon::current_num_threads()
+        ),
+        "| case | physics steps/s (median) | min–max | ratio vs raw_episodes (median) | \
+         min–max | of ceiling (median) | min–max | mean episode | work per CPU-second vs \
+         raw_episodes |"
+            .into(),
+        "|---|---|---|---|---|---|---|---|---|".into(),
+    ];
+    let raw_rates: Vec<f64> = base.iter().map(|b| b.0.rate()).collect();
+    let raw2_rates: Vec<f64> = base.iter().map(|b| b.1.rate()).collect();
+    let ceiling: Vec<f64> = base.iter().map(|b| b.1.rate() / b.0.rate()).collect();
+    lines.push(format!(
+        "| raw_episodes | {} | 1 | | | | {:.0} | 1.00 |",
+        fmt(summary(&raw_rates), 0),
+        episode(&raw_total)
+    ));
+    lines.push(format!(
+        "| raw_episodes_2_threads | {} | {} | 1 | | {:.0} | {:.2} |",
+        fmt(summary(&raw2_rates), 0),
+        fmt(summary(&ceiling), 2),
+        episode(&raw2_total),
+        work(&raw2_total)
+    ));
+    let mut goals = Vec::new();
+    for (k, &n) in ROUND_SIZES.iter().enumerate() {
+        let rates: Vec<f64> = batch[k].iter().map(|(s, _)| s.rate()).collect();
+        // Against the mean of the baseline measurements on either side.
+        let ratio: Vec<f64> = batch[k]
+            .iter()
+            .map(|&(s, j)| 2.0 * s.rate() / (base[j].0.rate() + base[j + 1].0.rate()))
+            .collect();
+        let of_ceiling: Vec<f64> = batch[k]
+            .iter()
+            .map(|&(s, j)| 2.0 * s.rate() / (base[j].1.rate() + base[j + 1].1.rate()))
+            .collect();
+        let t = total(&mut batch[k].iter().map(|(s, _)| *s));
+        lines.push(format!(
+            "| BatchEnv N={n} | {} | {} | {} | {:.0} | {:.2} |",
+            fmt(summary(&rates), 0),
+            fmt(summary(&ratio), 2),
+            fmt(summary(&of_ceiling), 2),
+            episode(&t),
+            work(&t)
+        ));
+        let verdict = |ok: bool| if ok { "met" } else { "not met" };
+        let (rm, rlo, rhi) = summary(&ratio);
+        if n == 64 {
+            let (m, lo, hi) = summary(&rates);
+            let g = rate_goal(id);
+            goals.push(format!(
+                "physics goal: {id} BatchEnv N={n}: {m:.0} physics steps/s (median of \
+                 {r_count} rounds, min–max {lo:.0}–{hi:.0}), goal ≥ {g:.0}: {}",
+                verdict(m >= g)
+            ));
+        }
+        goals.push(format!(
+            "physics goal: {id} BatchEnv N={n} / raw_episodes: {rm:.2}× (median of {r_count} \
+             rounds, min–max {rlo:.2}–{rhi:.2}; ceiling raw_episodes_2_threads / raw_episodes \
+             {:.2}×), goal ≥ {RATIO_GOAL}×: {}",
+            summary(&ceiling).0,
+            verdict(rm >= RATIO_GOAL)
+        ));
+    }
+    lines.extend(goals);
+    lines
+}
+
 fn main() {
+    let which = std::env::var("OAC2_PHYSICS_BENCH").unwrap_or_default();
+    let (do_rounds, do_table) = match which.as_str() {
+        "rounds" => (true, false),
+        "table" => (false, true),
+        _ => (true, true),
+    };
+    // The rounds first (the verdict), printed last so it ends the output.
+    let verdict: Vec<String> = if do_rounds {
+        ["Hopper-v5", "Ant-v5"]
+            .iter()
+            .flat_map(|id| rounds(id))
+            .collect()
+    } else {
+        Vec::new()
+    };
+    if do_table {
+        table();
+    }
+    if do_rounds {
+        println!("\nthe verdict: interleaved rounds (see the header of benches/physics.rs)");
+        for line in verdict {
+            println!("{line}");
+        }
+    }
+}
+
+/// The per-N table from criterion's samples.
+fn table() {
     let mut c = Criterion::default()
         .sample_size(10)
         .warm_up_time(Duration::from_secs(1))
-        .measurement_time(Duration::from_secs(3))
+        .measurement_time(Duration::from_secs(2))
         .configure_from_args();
     for id in ["Hopper-v5", "Ant-v5"] {
         bench_task(&mut c, id);
@@ -362,7 +757,8 @@ fn main() {
 
     let records = RECORDS.lock().unwrap();
     println!(
-        "\nphysics steps/s (mj_step calls; median over criterion's samples), rayon threads = {}",
+        "\nper-N table: physics steps/s (mj_step calls; median over criterion's samples, cases \
+         one after another), rayon threads = {}",
         rayon::current_num_threads()
     );
     println!(
