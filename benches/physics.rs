@@ -424,8 +424,8 @@ struct BatchCase {
 /// One case of the interleaved rounds, with its state carried from one measurement to the
 /// next (episodes continue).
 enum Case<'m> {
-    Raw(RawEpisodes<'m>),
-    Raw2([RawEpisodes<'m>; 2]),
+    Raw(Box<RawEpisodes<'m>>),
+    Raw2(Box<[RawEpisodes<'m>; 2]>),
     Batch(Box<BatchCase>),
 }
 
@@ -580,11 +580,11 @@ fn rounds(id: &str) -> Vec<String> {
         max_steps: config.max_episode_steps,
     };
     // Stream indices 10.. keep these instances apart from the criterion cases'.
-    let mut raw = Case::Raw(RawEpisodes::new(&model, &task, 10));
-    let mut raw2 = Case::Raw2([
+    let mut raw = Case::Raw(Box::new(RawEpisodes::new(&model, &task, 10)));
+    let mut raw2 = Case::Raw2(Box::new([
         RawEpisodes::new(&model, &task, 11),
         RawEpisodes::new(&model, &task, 12),
-    ]);
+    ]));
     let mut batches: Vec<Case> = ROUND_SIZES
         .iter()
         .map(|&n| {
