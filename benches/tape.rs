@@ -246,6 +246,40 @@ fn read_weights(params: &[&[f32]]) -> f32 {
     sum64(params)
 }
 
+/// Sums `p` with 16 independent AVX-512 accumulators (256 lanes), so neither an add chain nor
+/// the loop limits it: the rate the cache hierarchy delivers a buffer to one core.
+fn read_l2(p: &[f32]) -> f32 {
+    #[cfg(target_arch = "x86_64")]
+    {
+        #[target_feature(enable = "avx512f")]
+        fn wide(p: &[f32]) -> f32 {
+            use std::arch::x86_64::*;
+            const K: usize = 16;
+            let mut a = [_mm512_setzero_ps(); K];
+            let mut it = p.chunks_exact(16 * K);
+            for c in &mut it {
+                for (k, acc) in a.iter_mut().enumerate() {
+                    // SAFETY: `c` holds 16·K entries, so 16 at `16·k` are in bounds.
+                    let v = unsafe { _mm512_loadu_ps(c.as_ptr().add(16 * k)) };
+                    *acc = _mm512_add_ps(*acc, v);
+                }
+            }
+            let mut s = a
+                .iter()
+                .fold(_mm512_setzero_ps(), |s, &v| _mm512_add_ps(s, v));
+            for &v in it.remainder() {
+                s = _mm512_add_ps(s, _mm512_set1_ps(v));
+            }
+            _mm512_reduce_add_ps(s)
+        }
+        if std::arch::is_x86_feature_detected!("avx512f") {
+            // SAFETY: the CPU has AVX-512F.
+            return unsafe { wide(p) };
+        }
+    }
+    sum64(&[p])
+}
+
 #[inline(always)]
 fn sum64(params: &[&[f32]]) -> f32 {
     let mut acc = [0.0f32; 64];
@@ -307,6 +341,31 @@ fn qub_benches(c: &mut Criterion) {
                 let n = if b == 1 { 20_000 } else { 400 };
                 compare(&id, n, &mut call, || run_blocks(&mut plans));
                 if QubEvaluator::uses_row_path(&q1, &q2, b) {
+                    // Baseline in the same run: the row path with both critics on the caller.
+                    let mut ev_one = QubEvaluator::one_thread();
+                    let mut out_one = QubOutput::default();
+                    let mut call_one = || {
+                        ev_one
+                            .evaluate(
+                                &q1,
+                                &q2,
+                                obs.as_ref(),
+                                u.as_ref(),
+                                4.66,
+                                hessian,
+                                &mut out_one,
+                            )
+                            .unwrap();
+                        black_box(&out_one);
+                    };
+                    c.bench_function(&format!("{id}/one_thread"), |bch| bch.iter(&mut call_one));
+                    compare_on(
+                        &format!("{id} row path: two cores vs one thread"),
+                        ("two cores", "one thread"),
+                        n,
+                        &mut call,
+                        &mut call_one,
+                    );
                     // Baseline in the same run: the tape's blocked path for the same rows.
                     let mut ev_tape = QubEvaluator::tape_only();
                     let mut out_tape = QubOutput::default();
@@ -344,6 +403,25 @@ fn qub_benches(c: &mut Criterion) {
                             black_box(read_weights(black_box(&params)));
                         },
                     );
+                    // The L2 ceiling: the same bytes as one contiguous buffer, summed with 16
+                    // independent 16-lane accumulators (no add chain limits it), for both
+                    // critics and for one.
+                    let flat: Vec<f32> = params.iter().flat_map(|p| p.iter().copied()).collect();
+                    let one: Vec<f32> = q1.params().into_iter().flatten().copied().collect();
+                    for (what, buf) in [("both critics", &flat), ("one critic", &one)] {
+                        compare_on(
+                            &format!(
+                                "{id} row path vs L2 read ceiling ({what}, {} KB)",
+                                buf.len() * 4 / 1024
+                            ),
+                            ("row path", "L2 read"),
+                            n,
+                            &mut call,
+                            || {
+                                black_box(read_l2(black_box(buf)));
+                            },
+                        );
+                    }
                 }
             }
         }

@@ -300,3 +300,76 @@ fn matvec_kernels_give_the_same_bits_on_every_instruction_set_and_match_f64() {
         }
     }
 }
+
+/// The bits of every output of a B = 1 evaluation (f32 critics).
+fn out_bits(o: &QubOutput) -> Vec<u64> {
+    o.value
+        .iter()
+        .chain(&o.grad)
+        .chain(&o.hessian)
+        .map(|v| v.to_bits())
+        .collect()
+}
+
+#[test]
+fn partner_thread_gives_the_bits_of_the_one_thread_row_path() {
+    // Critic 2 on the partner thread (from outside the pool), from four threads at once
+    // (only one holds the partner, the others run both critics inline), from inside 1-, 2-
+    // and 8-thread rayon pools, and with one evaluator reused: every output identical to the
+    // bit to the one-thread path's.
+    let cases = cases();
+    let mut probs = Vec::new();
+    for (ci, (obs_dim, d, sizes, acts)) in cases.iter().enumerate() {
+        let q1: Mlp<f32> = mlp(sizes, acts, 500 + ci as u64);
+        let q2: Mlp<f32> = mlp(sizes, acts, 600 + ci as u64);
+        for trial in 0..3u64 {
+            let s = 3000 * ci as u64 + trial;
+            let obs = random_mat(s, 1, *obs_dim, -2.0, 2.0);
+            let u = random_mat(s + 900, 1, *d, -2.0, 2.0);
+            let want = out_bits(&eval(
+                &mut QubEvaluator::one_thread(),
+                &q1,
+                &q2,
+                obs.as_ref(),
+                u.as_ref(),
+                4.66,
+            ));
+            probs.push((q1.clone(), q2.clone(), obs, u, want));
+        }
+    }
+    let check_all = |ev: &mut QubEvaluator<f32>, who: &str| {
+        for (k, (q1, q2, obs, u, want)) in probs.iter().enumerate() {
+            let got = out_bits(&eval(ev, q1, q2, obs.as_ref(), u.as_ref(), 4.66));
+            assert_eq!(&got, want, "{who}: problem {k}");
+        }
+    };
+    let mut ev = QubEvaluator::new();
+    let before = oac2::nn::partner::partner_runs();
+    // Until the partner has taken some critics (on a loaded machine the caller may reclaim
+    // them all for a while), at least 20 rounds.
+    for round in 0.. {
+        check_all(&mut ev, "caller + partner");
+        if round >= 20 && oac2::nn::partner::partner_runs() > before {
+            break;
+        }
+        assert!(round < 100_000, "the partner thread never took a critic");
+    }
+    std::thread::scope(|s| {
+        for t in 0..4 {
+            let check_all = &check_all;
+            s.spawn(move || {
+                let mut ev = QubEvaluator::new();
+                for _ in 0..20 {
+                    check_all(&mut ev, &format!("thread {t} of 4"));
+                }
+            });
+        }
+    });
+    for n in [1, 2, 8] {
+        rayon::ThreadPoolBuilder::new()
+            .num_threads(n)
+            .build()
+            .unwrap()
+            .install(|| check_all(&mut QubEvaluator::new(), &format!("{n}-thread pool")));
+    }
+}

@@ -10,6 +10,7 @@ pub mod init;
 pub mod linear;
 pub mod matvec;
 pub mod mlp;
+pub mod partner;
 pub mod qub;
 pub mod sac_kernel;
 pub mod sac_loss;

@@ -27,13 +27,17 @@
 //! identity take a lean path instead: one job per (row, critic) runs the layers as
 //! matrix–vector products straight over the weights ([`super::matvec`]; no tape, no
 //! allocation once warmed up), skipping the columns of units a ReLU switched off in the
-//! backward products; called from outside the rayon pool it runs its jobs on the calling
-//! thread (no hand-off to the pool for a few microseconds of work). It computes the same
+//! backward products. Called from outside the rayon pool it runs the first critic on the
+//! calling thread and the second on a persistent partner thread ([`super::partner`]: a spin
+//! hand-off of well under a microsecond, where a hand-off to the pool costs tens), or both
+//! on the caller if the partner is taken; inside the pool its two jobs go to rayon. Where a
+//! critic runs changes no bits. It computes the same
 //! derivatives (ReLU critics: `H_a = 0`, so `H = diag(g ⊙ tanh''(u))`), but its f32 sums run
 //! in a different order than faer's matmuls: the two paths agree to rounding, not to the bit
 //! (tested against each other). Each path on its own is bit-identical for any thread count.
 
 use super::matvec::{self, Isa};
+use super::partner;
 use super::{Activation, Mlp, NnError, check_finite, mat_entries};
 use crate::autodiff::{Real, Seed, Tape, Workspace};
 use faer::MatRef;
@@ -106,6 +110,7 @@ pub struct QubEvaluator<T: Real> {
     jobs: Vec<Job<T>>,
     isa: Option<Isa>,
     tape_only: bool,
+    one_thread: bool,
 }
 
 impl<T: Real> QubEvaluator<T> {
@@ -114,6 +119,17 @@ impl<T: Real> QubEvaluator<T> {
             jobs: Vec::new(),
             isa: None,
             tape_only: false,
+            one_thread: false,
+        }
+    }
+
+    /// An evaluator whose row path, called from outside the rayon pool, runs both critics on
+    /// the calling thread (the reference the two-core hand-off is tested and benchmarked
+    /// against; same bits).
+    pub fn one_thread() -> Self {
+        QubEvaluator {
+            one_thread: true,
+            ..Self::new()
         }
     }
 
@@ -218,8 +234,15 @@ impl<T: Real> QubEvaluator<T> {
         if row_path && rayon::current_thread_index().is_none() {
             // A few microseconds of work, called from outside the pool (the training loop):
             // handing a critic to a pool thread costs a wake-up and a wait on a latch, more
-            // than the critic itself, so both run here, one after the other.
-            self.jobs[..njobs].iter_mut().enumerate().for_each(run);
+            // than the critic itself, so critic 2 goes to the partner thread (a spin
+            // hand-off) while critic 1 runs here, each on its own core and L2.
+            let jobs = &mut self.jobs[..njobs];
+            if !self.one_thread && njobs == 2 {
+                let (j1, j2) = jobs.split_at_mut(1);
+                partner::join(|| run((1, &mut j2[0])), || run((0, &mut j1[0])));
+            } else {
+                jobs.iter_mut().enumerate().for_each(run);
+            }
         } else {
             self.jobs[..njobs].par_iter_mut().enumerate().for_each(run);
         }
