@@ -277,13 +277,15 @@ pub fn dot_axpy_cols<T: Real>(
     }
 }
 
-/// [`dot_axpy_cols`] for f32 with AVX-512 when `n = 16·NC` (`NC ≤ 16`): the whole input
-/// adjoint `x̄` (NC registers) stays in registers while the columns stream past once, in
-/// blocks of 8: their dot products ([`dot_cols_f32_avx512`]'s lane structure and reduction
-/// tree, four columns interleaved), then the scaled adds of the block's columns with
-/// `z̄_j ≠ 0`, in increasing `j`, each a multiply then an add (the order of [`axpy_cols`]).
-/// The active columns of a block are listed without branching on their values. Writes
-/// `z_j` through `put` and returns `x̄` as NC chunks of 16 (always `Some`).
+/// [`dot_axpy_cols`] for f32 with AVX-512 when `n = 16·NC` (`NC ≤ 16`): the input `x` and the
+/// whole input adjoint `x̄` (NC registers each) stay in registers while the columns stream
+/// past once, in blocks of 16: their dot products one column after another
+/// ([`dot_cols_f32_avx512`]'s lane structure and reduction tree; the out-of-order core overlaps
+/// the columns' add chains, so interleaving them gains nothing — measured), then the scaled
+/// adds of the block's columns with `z̄_j ≠ 0`, in increasing `j`, each a multiply then an add
+/// (the order of [`axpy_cols`]), while the block's 16 KB are still in L1. The active columns
+/// of a block are listed without branching on their values. Writes `z_j` through `put` and
+/// returns `x̄` as NC chunks of 16 (always `Some`).
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx512f")]
 fn dot_axpy_regs_f32_avx512<const NC: usize>(
@@ -313,39 +315,26 @@ fn dot_axpy_regs_f32_avx512<const NC: usize>(
         let e = _mm_add_ps(c, _mm_movehl_ps(c, c));
         _mm_cvtss_f32(_mm_add_ss(e, _mm_shuffle_ps::<1>(e, e)))
     };
+    let mut xs = [_mm512_setzero_ps(); NC];
+    for (q, r) in xs.iter_mut().enumerate() {
+        *r = ld_x(q);
+    }
     let dot1 = |c: usize| -> f32 {
         let mut a = _mm512_setzero_ps();
-        for q in 0..NC {
-            a = _mm512_add_ps(a, _mm512_mul_ps(ld_w(c * n + q * LANES), ld_x(q)));
+        for (q, &xv) in xs.iter().enumerate() {
+            a = _mm512_add_ps(a, _mm512_mul_ps(ld_w(c * n + q * LANES), xv));
         }
         reduce(a) + bias[c]
     };
     let mut xb = [_mm512_setzero_ps(); NC];
-    const BLK: usize = 8;
+    const BLK: usize = 16;
     let mut zs = [0.0f32; BLK];
     let mut act = [(0usize, 0.0f32); BLK];
     let mut j = 0;
     while j < out {
         let g = (out - j).min(BLK);
-        if g == BLK {
-            for h in 0..2 {
-                let c0 = j + 4 * h;
-                let mut a = [_mm512_setzero_ps(); 4];
-                for q in 0..NC {
-                    let xv = ld_x(q);
-                    for (k, acc) in a.iter_mut().enumerate() {
-                        let p = _mm512_mul_ps(ld_w((c0 + k) * n + q * LANES), xv);
-                        *acc = _mm512_add_ps(*acc, p);
-                    }
-                }
-                for k in 0..4 {
-                    zs[4 * h + k] = reduce(a[k]) + bias[c0 + k];
-                }
-            }
-        } else {
-            for k in 0..g {
-                zs[k] = dot1(j + k);
-            }
+        for k in 0..g {
+            zs[k] = dot1(j + k);
         }
         let mut na = 0;
         for k in 0..g {
