@@ -4,10 +4,11 @@
 //!
 //! A rayon join from outside the pool costs a wake-up and a latch (tens of µs) — more than the
 //! work. Here one thread, created on first use, waits for work by spinning on an atomic for
-//! [`SPIN`] and then parks; [`join`] posts the task, wakes the partner only if it parks, runs its
-//! own half, then either finds the task still unclaimed and runs it itself ("reclaim", so a
-//! descheduled or parked partner never delays the caller by more than the task itself) or
-//! spins until the partner has finished it.
+//! [`SPIN`] and then parks. [`join`] posts the task to an awake partner, runs its own half, then
+//! either finds the task still unclaimed and runs it itself ("reclaim", so a descheduled
+//! partner never delays the caller by more than the task itself) or spins until the partner
+//! has finished it. A parked partner is left out of the call (waking it takes longer than the
+//! task) and woken only when calls come in a tight loop ([`WAKE_WINDOW`]).
 //!
 //! Only one caller at a time uses the partner (a try-lock); others, and calls made while the
 //! partner is busy, run both halves inline. The partner never waits on anything but its own
@@ -41,6 +42,12 @@ use std::time::{Duration, Instant};
 /// wake-up costs tens of µs; a caller posting within this window pays none of it).
 pub const SPIN: Duration = Duration::from_micros(50);
 
+/// A parked partner is not handed the current call (its wake-up takes longer than the task);
+/// it is woken for the calls to come only if the previous call began less than this long ago
+/// (a tight loop of calls), so a caller that calls rarely (a training step between calls)
+/// never pays for wake-ups.
+pub const WAKE_WINDOW: Duration = Duration::from_micros(500);
+
 /// How long the caller spins for a running task before it also yields its time slice (the
 /// partner may have been descheduled on a busy machine).
 const CALLER_SPIN: Duration = Duration::from_micros(20);
@@ -70,6 +77,9 @@ struct Partner {
     slot: UnsafeCell<Slot>,
     /// Tasks the partner thread has run (for tests: proof that the hand-off happens).
     runs: AtomicU64,
+    /// When the latest call began, in ns since `epoch`.
+    last_call: AtomicU64,
+    epoch: Instant,
     /// The partner's handle, set before the partner is published.
     thread: OnceLock<Thread>,
 }
@@ -95,7 +105,7 @@ impl Partner {
                 }
                 spin_loop();
                 spins = spins.wrapping_add(1);
-                if spins % 64 == 0 && since.elapsed() > SPIN {
+                if spins.is_multiple_of(64) && since.elapsed() > SPIN {
                     self.sleeping.store(true, Ordering::SeqCst);
                     if self.state.load(Ordering::SeqCst) != POSTED {
                         std::thread::park();
@@ -135,6 +145,8 @@ fn partner() -> Option<&'static Partner> {
                 panic: None,
             }),
             runs: AtomicU64::new(0),
+            last_call: AtomicU64::new(0),
+            epoch: Instant::now(),
             thread: OnceLock::new(),
         }));
         let handle = std::thread::Builder::new()
@@ -156,7 +168,7 @@ pub fn partner_runs() -> u64 {
 }
 
 /// Runs `a` and `b` and returns `b`'s result once both are done: `a` on the partner thread if
-/// it is free (else on the caller, after `b`), `b` on the caller. A panic in either is
+/// it is free and awake (else on the caller, after `b`), `b` on the caller. A panic in either is
 /// propagated after both finished.
 pub fn join<A: FnOnce() + Send, R>(a: A, b: impl FnOnce() -> R) -> R {
     let Some(p) = partner().filter(|p| {
@@ -168,6 +180,20 @@ pub fn join<A: FnOnce() + Send, R>(a: A, b: impl FnOnce() -> R) -> R {
         a();
         return r;
     };
+    let now = p.epoch.elapsed().as_nanos() as u64;
+    let prev = p.last_call.swap(now, Ordering::Relaxed);
+    if p.sleeping.load(Ordering::SeqCst) {
+        // Parked: run both halves here; wake it if the calls come in a tight loop.
+        if now.saturating_sub(prev) < WAKE_WINDOW.as_nanos() as u64
+            && let Some(t) = p.thread.get()
+        {
+            t.unpark();
+        }
+        p.busy.store(false, Ordering::Release);
+        let r = b();
+        a();
+        return r;
+    }
     let mut a = Some(a);
     let mut f = move || {
         if let Some(a) = a.take() {
@@ -270,6 +296,26 @@ mod tests {
         let mut x = 0;
         assert_eq!(join(|| x = 5, || 2), 2);
         assert_eq!(x, 5);
+    }
+
+    #[test]
+    fn a_parked_partner_is_skipped_then_woken_by_a_tight_loop_of_calls() {
+        let mut x = 0;
+        assert_eq!(join(|| x = 1, || 1), 1);
+        // Let it park (it spins for SPIN, then parks).
+        std::thread::sleep(SPIN * 40);
+        assert_eq!(join(|| x = 2, || 2), 2);
+        assert_eq!(x, 2);
+        let before = partner_runs();
+        for i in 0..1_000_000u64 {
+            let mut y = 0;
+            assert_eq!(join(|| y = i, || i + 1), i + 1);
+            assert_eq!(y, i);
+            if partner_runs() > before {
+                return;
+            }
+        }
+        panic!("the partner never woke up");
     }
 
     #[test]
