@@ -318,11 +318,13 @@ fn qub_benches(c: &mut Criterion) {
             for hessian in [false, true] {
                 let what = if hessian { "h_and_H" } else { "h" };
                 let id = format!("qub/{what}/{env}/B{b}");
-                let mut call = || {
-                    ev.evaluate(&q1, &q2, obs.as_ref(), u.as_ref(), 4.66, hessian, &mut out)
+                // One `h` (and `H`) evaluation of this case with a given evaluator.
+                let eval = |ev: &mut QubEvaluator<f32>, out: &mut QubOutput| {
+                    ev.evaluate(&q1, &q2, obs.as_ref(), u.as_ref(), 4.66, hessian, out)
                         .unwrap();
-                    black_box(&out);
+                    black_box(&*out);
                 };
+                let mut call = || eval(&mut ev, &mut out);
                 c.bench_function(&id, |bch| bch.iter(&mut call));
                 // Bare matmuls of a gradient through both critics (ReLU: the Hessian adds no
                 // matmul).
@@ -344,20 +346,7 @@ fn qub_benches(c: &mut Criterion) {
                     // Baseline in the same run: the row path with both critics on the caller.
                     let mut ev_one = QubEvaluator::one_thread();
                     let mut out_one = QubOutput::default();
-                    let mut call_one = || {
-                        ev_one
-                            .evaluate(
-                                &q1,
-                                &q2,
-                                obs.as_ref(),
-                                u.as_ref(),
-                                4.66,
-                                hessian,
-                                &mut out_one,
-                            )
-                            .unwrap();
-                        black_box(&out_one);
-                    };
+                    let mut call_one = || eval(&mut ev_one, &mut out_one);
                     c.bench_function(&format!("{id}/one_thread"), |bch| bch.iter(&mut call_one));
                     compare_on(
                         &format!("{id} row path: two cores vs one thread"),
@@ -369,20 +358,7 @@ fn qub_benches(c: &mut Criterion) {
                     // Baseline in the same run: the tape's blocked path for the same rows.
                     let mut ev_tape = QubEvaluator::tape_only();
                     let mut out_tape = QubOutput::default();
-                    let mut call_tape = || {
-                        ev_tape
-                            .evaluate(
-                                &q1,
-                                &q2,
-                                obs.as_ref(),
-                                u.as_ref(),
-                                4.66,
-                                hessian,
-                                &mut out_tape,
-                            )
-                            .unwrap();
-                        black_box(&out_tape);
-                    };
+                    let mut call_tape = || eval(&mut ev_tape, &mut out_tape);
                     c.bench_function(&format!("{id}/tape_path"), |bch| bch.iter(&mut call_tape));
                     compare_as(
                         &format!("{id} row path vs tape path"),
