@@ -330,6 +330,24 @@ fn check_finite(field: Field, xs: &[f64]) -> Result<(), ExploreError> {
     }
 }
 
+/// Whether `validate` would accept the problem apart from the Hessian's symmetry (which the
+/// whitening pass checks): branch-free reductions over the inputs, so the common valid case
+/// costs no per-element branches. Lengths must already match.
+#[inline]
+fn valid_fast(p: &Problem<'_>, method: Method) -> bool {
+    // σ finite and ≥ the smallest normal (so neither non-positive nor subnormal nor NaN).
+    let std_ok = p.std.iter().fold(true, |ok, &s| {
+        ok & (f64::MIN_POSITIVE..=f64::MAX).contains(&s)
+    });
+    std_ok
+        && all_finite(p.mean)
+        && all_finite(p.grad)
+        && p.delta.is_finite()
+        && p.delta > 0.0
+        && (p.min_entropy.is_finite() || !matches!(method, Method::Oac2(_)))
+        && p.hess.is_none_or(all_finite)
+}
+
 /// Checks a problem; returns `d`.
 fn validate(p: &Problem<'_>, method: Method) -> Result<usize, ExploreError> {
     let d = p.mean.len();
@@ -412,7 +430,15 @@ pub fn solve_into(
     mean_out: &mut [f64],
     factor_out: &mut [f64],
 ) -> Result<Stats, ExploreError> {
-    let d = validate(problem, method)?;
+    let d = problem.mean.len();
+    let lengths_ok = d > 0
+        && problem.std.len() == d
+        && problem.grad.len() == d
+        && problem.hess.is_none_or(|h| h.len() == d * d);
+    if !(lengths_ok && valid_fast(problem, method)) {
+        // The slow path names the first bad field (it returns `Ok` only if the fast one would).
+        validate(problem, method)?;
+    }
     check_len(Field::MeanOut, mean_out.len(), d)?;
     check_len(Field::FactorOut, factor_out.len(), d * d)?;
     ws.ensure(d);
@@ -427,34 +453,50 @@ pub fn solve_into(
         ws.hh[i] = v;
         sc_h = sc_h.max(v.abs());
     }
+    let mut sc_m = 0.0f64;
+    let mut off_diag = 0.0f64;
+    match problem.hess {
+        Some(h) => {
+            // One pass: the symmetric part, whitened, plus max |H_ij − H_ji| and max |H| for
+            // the symmetry check of `validate`.
+            let (mut asym, mut max_abs) = (0.0f64, 0.0f64);
+            let hmat = &mut ws.hmat[..d * d];
+            let h = &h[..d * d];
+            for i in 0..d {
+                let si = std[i];
+                let hii = h[i * d + i];
+                max_abs = max_abs.max(hii.abs());
+                let v = si * (0.5 * hii + 0.5 * hii) * si;
+                hmat[i * d + i] = v;
+                sc_m = sc_m.max(v.abs());
+                for j in i + 1..d {
+                    let (upper, lower) = (h[i * d + j], h[j * d + i]);
+                    asym = asym.max((upper - lower).abs());
+                    max_abs = max_abs.max(upper.abs()).max(lower.abs());
+                    let v = si * (0.5 * upper + 0.5 * lower) * std[j];
+                    hmat[i * d + j] = v;
+                    hmat[j * d + i] = v;
+                    off_diag = off_diag.max(v.abs());
+                }
+            }
+            sc_m = sc_m.max(off_diag);
+            if asym > ASYMMETRY_TOL * max_abs {
+                // Names the first asymmetric pair.
+                validate(problem, method)?;
+            }
+        }
+        None => ws.hmat[..d * d].fill(0.0),
+    }
     if !sc_h.is_finite() {
         return Err(ExploreError::Overflow {
             quantity: "std·grad",
         });
     }
-    let mut sc_m = 0.0f64;
-    let mut off_diag = 0.0f64;
-    match problem.hess {
-        Some(h) => {
-            for i in 0..d {
-                for j in i..d {
-                    let sym = 0.5 * h[i * d + j] + 0.5 * h[j * d + i];
-                    let v = std[i] * sym * std[j];
-                    ws.hmat[i * d + j] = v;
-                    ws.hmat[j * d + i] = v;
-                    sc_m = sc_m.max(v.abs());
-                    if j != i {
-                        off_diag = off_diag.max(v.abs());
-                    }
-                }
-            }
-            if !sc_m.is_finite() {
-                return Err(ExploreError::Overflow {
-                    quantity: "std·hess·std",
-                });
-            }
-        }
-        None => ws.hmat[..d * d].fill(0.0),
+    // Without a Hessian sc_m = 0.
+    if !sc_m.is_finite() {
+        return Err(ExploreError::Overflow {
+            quantity: "std·hess·std",
+        });
     }
     let diagonal = off_diag == 0.0;
     let sc = sc_h.max(sc_m);

@@ -278,15 +278,23 @@ fn ql<const N: usize>(d: &mut [f64; N], e: &mut [f64; N], q: &mut [[f64; N]; N])
             if iter > MAX_ITER_PER_EIGENVALUE {
                 return false;
             }
-            // Shift: the eigenvalue of the top 2×2 block nearest d_l, written as
-            // g = d_m − shift + e_l / (θ + sgn θ · sqrt(θ² + 1)), θ = (d_{l+1} − d_l) / (2 e_l).
-            let theta = (d[l + 1] - d[l]) / (2.0 * e[l]);
-            let r = if theta.abs() > 1e150 {
-                theta.abs()
+            // Shift: the eigenvalue of the top 2×2 block nearest d_l, d_l − e_l²/(δ + sgn δ · q),
+            // δ = ½(d_{l+1} − d_l), q = sqrt(δ² + e_l²) (one division on the chain); written as
+            // g = d_m − shift. Where the squares would underflow, the same with θ = δ/e_l:
+            // e_l / (θ + sgn θ · sqrt(θ² + 1)).
+            let half_gap = 0.5 * (d[l + 1] - d[l]);
+            let q2 = half_gap * half_gap + e[l] * e[l];
+            let mut g = if q2 >= 1e-200 {
+                d[m] - d[l] + e[l] * e[l] / (half_gap + q2.sqrt().copysign(half_gap))
             } else {
-                (theta * theta + 1.0).sqrt()
+                let theta = (d[l + 1] - d[l]) / (2.0 * e[l]);
+                let r = if theta.abs() > 1e150 {
+                    theta.abs()
+                } else {
+                    (theta * theta + 1.0).sqrt()
+                };
+                d[m] - d[l] + e[l] / (theta + r.copysign(theta))
             };
-            let mut g = d[m] - d[l] + e[l] / (theta + r.copysign(theta));
             let (mut s, mut c, mut p) = (1.0f64, 1.0f64, 0.0f64);
             let mut early = false;
             let mut i = m;
