@@ -340,7 +340,18 @@ pub(crate) fn solve_whitened(
             ex: x.exp(),
             mean_g,
         };
-        let at_zero = if concave { Some(dual.eval(0.0)) } else { None };
+        // Concave: λ = 0 unless KL(0) > δ. The mean part of KL(0), ½ Σ (c_i/η_i)², is a lower
+        // bound found without a logarithm; when it already exceeds δ, skip evaluating KL(0).
+        let at_zero = if concave {
+            let mut mean_part = 0.0;
+            for i in 0..d {
+                let q = dual.c[i] / dual.g[i];
+                mean_part += q * q;
+            }
+            (0.5 * mean_part <= delta).then(|| dual.eval(0.0))
+        } else {
+            None
+        };
         let (tau, e) = match at_zero {
             Some(e) if e.kl <= delta => (0.0, e),
             _ => find_tau(&dual, d, delta).ok_or_else(infeasible)?,
@@ -405,12 +416,15 @@ pub(crate) fn solve_whitened(
 /// logarithms) inside a bracket, bisecting geometrically when Newton leaves it or stalls.
 /// `None` if even `τ → ∞` leaves `KL > δ(1 + 1e-9)`.
 fn find_tau(dual: &Dual<'_>, d: usize, delta: f64) -> Option<(f64, Eval)> {
-    // Initial guess from the large-λ expansion KL ≈ (½‖c‖² + ¼‖η‖²)/τ².
+    // Initial guess from the large-λ expansion KL ≈ (½‖c‖² + ¼‖η‖²)/τ², moved by the mean
+    // distance ḡ to the poles (KL ≈ num/(τ + ḡ)², which counts ~1 evaluation fewer on
+    // SAC-like states), but never below a quarter of the first guess.
     let mut num = 0.0;
     for i in 0..d {
         num += 0.5 * dual.c[i] * dual.c[i] + 0.25 * dual.eta[i] * dual.eta[i];
     }
-    let guess = (num / delta).sqrt();
+    let far_guess = (num / delta).sqrt();
+    let guess = (far_guess - dual.mean_g).max(0.25 * far_guess);
     let mut tau = if guess > 0.0 && guess.is_finite() {
         guess.clamp(TAU_MIN, TAU_MAX)
     } else {
