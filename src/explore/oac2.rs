@@ -37,7 +37,7 @@
 //! trust-region subproblems.
 
 use super::jacobi::{JACOBI_MAX_DIM, jacobi_eigen};
-use super::symeig::{SMALL_MAX_DIM, sym_eigen};
+use super::symeig::{SMALL_MAX_DIM, sym_eigen_unsorted};
 use super::{EigenSolver, ExploreError, MethodUsed, Whitened, Workspace, oac};
 use faer::Par;
 use faer::dyn_stack::{MemStack, StackReq};
@@ -273,7 +273,7 @@ pub(crate) fn solve_whitened(
     } else {
         let done = match ws.eigensolver {
             EigenSolver::Auto if d <= SMALL_MAX_DIM => {
-                sym_eigen(d, &ws.hmat, &mut ws.eta, &mut ws.v)
+                sym_eigen_unsorted(d, &ws.hmat, &mut ws.eta, &mut ws.v)
             }
             EigenSolver::Jacobi if d <= JACOBI_MAX_DIM => {
                 ws.jac.copy_from_slice(&ws.hmat);
@@ -435,6 +435,7 @@ fn find_tau(dual: &Dual<'_>, d: usize, delta: f64) -> Option<(f64, Eval)> {
     let mut hi = f64::INFINITY;
     // Before the first step nothing counts as stalled.
     let mut r_prev = f64::INFINITY;
+    let inv_sqrt_delta = 1.0 / delta.sqrt();
     for _ in 0..MAX_ITER {
         let e = dual.eval(tau);
         let r = e.kl / delta;
@@ -450,8 +451,9 @@ fn find_tau(dual: &Dual<'_>, d: usize, delta: f64) -> Option<(f64, Eval)> {
         if bracketed && hi - lo <= 8.0 * f64::EPSILON * hi {
             return Some((hi, dual.eval(hi)));
         }
-        // Newton on φ − δ^{−1/2}: φ' = −½ KL^{−3/2} KL', so the step is 2 KL (1 − √r) / KL'.
-        let sr = r.sqrt();
+        // Newton on φ − δ^{−1/2}: φ' = −½ KL^{−3/2} KL', so the step is 2 KL (1 − √r) / KL'
+        // (√r as √KL · δ^{−1/2}, which does not wait for the division r = KL/δ).
+        let sr = e.kl.sqrt() * inv_sqrt_delta;
         let newton = tau + 2.0 * e.kl * (1.0 - sr) / e.dkl;
         // Stalled if |√r − 1/√r| = 2 |sinh(½ ln r)| (a residual symmetric in ln r) did not
         // halve: (r − 1)²/r > ¼ (r_prev − 1)²/r_prev, compared without dividing.

@@ -27,6 +27,16 @@ const MAX_ITER_PER_EIGENVALUE: usize = 30;
 /// (row-major) the orthonormal eigenvectors as its columns, `A = V diag(η) Vᵀ`. Returns `false`
 /// (outputs unspecified) for another `d`, a non-finite entry, or if QL did not converge.
 pub fn sym_eigen(d: usize, a: &[f64], eta: &mut [f64], v: &mut [f64]) -> bool {
+    sym_eigen_in::<true>(d, a, eta, v)
+}
+
+/// [`sym_eigen`] with the eigenpairs in the order QL delivers them (the solver needs no order;
+/// sorting costs ~2 % of an OAC2 solve at d = 6).
+pub(crate) fn sym_eigen_unsorted(d: usize, a: &[f64], eta: &mut [f64], v: &mut [f64]) -> bool {
+    sym_eigen_in::<false>(d, a, eta, v)
+}
+
+fn sym_eigen_in<const SORT: bool>(d: usize, a: &[f64], eta: &mut [f64], v: &mut [f64]) -> bool {
     if a.len() < d * d || eta.len() < d || v.len() < d * d {
         return false;
     }
@@ -36,13 +46,13 @@ pub fn sym_eigen(d: usize, a: &[f64], eta: &mut [f64], v: &mut [f64]) -> bool {
             v[0] = 1.0;
             a[0].is_finite()
         }
-        2 => fixed::<2>(a, eta, v),
-        3 => fixed::<3>(a, eta, v),
-        4 => fixed::<4>(a, eta, v),
-        5 => fixed::<5>(a, eta, v),
-        6 => fixed::<6>(a, eta, v),
-        7 => fixed::<7>(a, eta, v),
-        8 => fixed::<8>(a, eta, v),
+        2 => fixed::<2, SORT>(a, eta, v),
+        3 => fixed::<3, SORT>(a, eta, v),
+        4 => fixed::<4, SORT>(a, eta, v),
+        5 => fixed::<5, SORT>(a, eta, v),
+        6 => fixed::<6, SORT>(a, eta, v),
+        7 => fixed::<7, SORT>(a, eta, v),
+        8 => fixed::<8, SORT>(a, eta, v),
         _ => false,
     }
 }
@@ -67,7 +77,11 @@ fn hypot_scaled(x: f64, y: f64) -> f64 {
     if s >= 1e-200 { s.sqrt() } else { x.hypot(y) }
 }
 
-fn fixed<const N: usize>(a_flat: &[f64], eta: &mut [f64], v_flat: &mut [f64]) -> bool {
+fn fixed<const N: usize, const SORT: bool>(
+    a_flat: &[f64],
+    eta: &mut [f64],
+    v_flat: &mut [f64],
+) -> bool {
     // Lower triangle into a full symmetric array.
     let mut a = [[0.0f64; N]; N];
     let mut max = 0.0f64;
@@ -116,7 +130,7 @@ fn fixed<const N: usize>(a_flat: &[f64], eta: &mut [f64], v_flat: &mut [f64]) ->
     }
 
     // Sort ascending (selection sort moving whole eigenvectors).
-    for i in 0..N {
+    for i in 0..if SORT { N } else { 0 } {
         let mut k = i;
         for j in i + 1..N {
             if d[j] < d[k] {
