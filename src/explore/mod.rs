@@ -264,6 +264,12 @@ fn all_finite(xs: &[f64]) -> bool {
         == 0
 }
 
+/// The bits of `|x|`: for non-NaN `x` their order as integers is the order of `|x|`.
+#[inline]
+fn abs_bits(x: f64) -> u64 {
+    x.to_bits() & !(1u64 << 63)
+}
+
 /// For `x ≥ 0`: `(2^k, f1, f2)` with `x · f1 · f2 ∈ [1, 2)` and `f1 f2 = 2^−k` (two exact
 /// factors, since `2^−k` alone may not be a normal number); `(1, 1, 1)` for `x = 0`.
 fn pow2_normaliser(x: f64) -> (f64, f64, f64) {
@@ -447,46 +453,49 @@ pub fn solve_into(
     // Whiten (DESIGN step 1): ĥ = S h, Ĥ = S H S; then scale both by a power of two `2^−k`
     // (exact) so max |entry| ∈ [1, 2) (the maximiser is invariant to a positive scale of q̄;
     // λ, ω, objective scale back).
-    let mut sc_h = 0.0f64;
+    // Maxima of absolute values as integer maxima of their bits (monotone for |x|, and one
+    // cycle per step instead of f64::max's NaN-aware sequence; nothing here is NaN).
+    let mut sc_h = 0u64;
     for i in 0..d {
         let v = std[i] * problem.grad[i];
         ws.hh[i] = v;
-        sc_h = sc_h.max(v.abs());
+        sc_h = sc_h.max(abs_bits(v));
     }
-    let mut sc_m = 0.0f64;
-    let mut off_diag = 0.0f64;
+    let mut sc_m = 0u64;
+    let mut off_diag = 0u64;
     match problem.hess {
         Some(h) => {
             // One pass: the symmetric part, whitened, plus max |H_ij − H_ji| and max |H| for
             // the symmetry check of `validate`.
-            let (mut asym, mut max_abs) = (0.0f64, 0.0f64);
+            let (mut asym, mut max_abs) = (0u64, 0u64);
             let hmat = &mut ws.hmat[..d * d];
             let h = &h[..d * d];
             for i in 0..d {
                 let si = std[i];
                 let hii = h[i * d + i];
-                max_abs = max_abs.max(hii.abs());
+                max_abs = max_abs.max(abs_bits(hii));
                 let v = si * (0.5 * hii + 0.5 * hii) * si;
                 hmat[i * d + i] = v;
-                sc_m = sc_m.max(v.abs());
+                sc_m = sc_m.max(abs_bits(v));
                 for j in i + 1..d {
                     let (upper, lower) = (h[i * d + j], h[j * d + i]);
-                    asym = asym.max((upper - lower).abs());
-                    max_abs = max_abs.max(upper.abs()).max(lower.abs());
+                    asym = asym.max(abs_bits(upper - lower));
+                    max_abs = max_abs.max(abs_bits(upper)).max(abs_bits(lower));
                     let v = si * (0.5 * upper + 0.5 * lower) * std[j];
                     hmat[i * d + j] = v;
                     hmat[j * d + i] = v;
-                    off_diag = off_diag.max(v.abs());
+                    off_diag = off_diag.max(abs_bits(v));
                 }
             }
             sc_m = sc_m.max(off_diag);
-            if asym > ASYMMETRY_TOL * max_abs {
+            if f64::from_bits(asym) > ASYMMETRY_TOL * f64::from_bits(max_abs) {
                 // Names the first asymmetric pair.
                 validate(problem, method)?;
             }
         }
         None => ws.hmat[..d * d].fill(0.0),
     }
+    let (sc_h, sc_m) = (f64::from_bits(sc_h), f64::from_bits(sc_m));
     if !sc_h.is_finite() {
         return Err(ExploreError::Overflow {
             quantity: "std·grad",
@@ -498,7 +507,7 @@ pub fn solve_into(
             quantity: "std·hess·std",
         });
     }
-    let diagonal = off_diag == 0.0;
+    let diagonal = off_diag == 0;
     let sc = sc_h.max(sc_m);
     let (unscale, f1, f2) = pow2_normaliser(sc);
     if sc > 0.0 {

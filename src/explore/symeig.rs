@@ -84,15 +84,18 @@ fn fixed<const N: usize, const SORT: bool>(
 ) -> bool {
     // Lower triangle into a full symmetric array.
     let mut a = [[0.0f64; N]; N];
-    let mut max = 0.0f64;
+    // max |a_ij| as the integer maximum of the bits of |a_ij| (monotone; a NaN's bits exceed
+    // infinity's, so a NaN anywhere makes `max` non-finite too).
+    let mut max_bits = 0u64;
     for i in 0..N {
         for j in 0..=i {
             let x = a_flat[i * N + j];
             a[i][j] = x;
             a[j][i] = x;
-            max = max.max(x.abs());
+            max_bits = max_bits.max(x.to_bits() & !(1u64 << 63));
         }
     }
+    let mut max = f64::from_bits(max_bits);
     if !max.is_finite() {
         return false;
     }
