@@ -3,7 +3,12 @@
 //! eigendecomposition of the same size, and the previous OAC2 path (cyclic Jacobi
 //! eigendecomposition, d ≤ 6). Goal: OAC2 ≤ 2 µs per state at d = 6 on one core.
 //!
+//! At d = 6 the solver as it was before session 3 (a frozen copy in `benches/explore_old/`)
+//! runs on the same inputs: alternately with the current one in the quick "old/new" table, and
+//! as the criterion rows `explore_d6/*_old/…`.
+//!
 //! `cargo bench --bench explore -- --warm-up-time 1 --measurement-time 3`
+//! (`OAC2_EXPLORE_TABLE=0`: criterion only; `OAC2_EXPLORE_TABLE=ab`: only the old/new table)
 
 use criterion::{BenchmarkId, Criterion, Throughput};
 use faer::dyn_stack::{MemBuffer, MemStack};
