@@ -37,7 +37,7 @@
 //! trust-region subproblems.
 
 use super::jacobi::{JACOBI_MAX_DIM, jacobi_eigen};
-use super::symeig::{SMALL_MAX_DIM, sym_eigen};
+use super::symeig::{SMALL_MAX_DIM, sym_eigen_unsorted};
 use super::{EigenSolver, ExploreError, MethodUsed, Whitened, Workspace, oac};
 use faer::Par;
 use faer::dyn_stack::{MemStack, StackReq};
@@ -273,7 +273,7 @@ pub(crate) fn solve_whitened(
     } else {
         let done = match ws.eigensolver {
             EigenSolver::Auto if d <= SMALL_MAX_DIM => {
-                sym_eigen(d, &ws.hmat, &mut ws.eta, &mut ws.v)
+                sym_eigen_unsorted(d, &ws.hmat, &mut ws.eta, &mut ws.v)
             }
             EigenSolver::Jacobi if d <= JACOBI_MAX_DIM => {
                 ws.jac.copy_from_slice(&ws.hmat);
@@ -340,7 +340,18 @@ pub(crate) fn solve_whitened(
             ex: x.exp(),
             mean_g,
         };
-        let at_zero = if concave { Some(dual.eval(0.0)) } else { None };
+        // Concave: λ = 0 unless KL(0) > δ. The mean part of KL(0), ½ Σ (c_i/η_i)², is a lower
+        // bound found without a logarithm; when it already exceeds δ, skip evaluating KL(0).
+        let at_zero = if concave {
+            let mut mean_part = 0.0;
+            for i in 0..d {
+                let q = dual.c[i] / dual.g[i];
+                mean_part += q * q;
+            }
+            (0.5 * mean_part <= delta).then(|| dual.eval(0.0))
+        } else {
+            None
+        };
         let (tau, e) = match at_zero {
             Some(e) if e.kl <= delta => (0.0, e),
             _ => find_tau(&dual, d, delta).ok_or_else(infeasible)?,
@@ -405,12 +416,15 @@ pub(crate) fn solve_whitened(
 /// logarithms) inside a bracket, bisecting geometrically when Newton leaves it or stalls.
 /// `None` if even `τ → ∞` leaves `KL > δ(1 + 1e-9)`.
 fn find_tau(dual: &Dual<'_>, d: usize, delta: f64) -> Option<(f64, Eval)> {
-    // Initial guess from the large-λ expansion KL ≈ (½‖c‖² + ¼‖η‖²)/τ².
+    // Initial guess from the large-λ expansion KL ≈ (½‖c‖² + ¼‖η‖²)/τ², moved by the mean
+    // distance ḡ to the poles (KL ≈ num/(τ + ḡ)², which counts ~1 evaluation fewer on
+    // SAC-like states), but never below a quarter of the first guess.
     let mut num = 0.0;
     for i in 0..d {
         num += 0.5 * dual.c[i] * dual.c[i] + 0.25 * dual.eta[i] * dual.eta[i];
     }
-    let guess = (num / delta).sqrt();
+    let far_guess = (num / delta).sqrt();
+    let guess = (far_guess - dual.mean_g).max(0.25 * far_guess);
     let mut tau = if guess > 0.0 && guess.is_finite() {
         guess.clamp(TAU_MIN, TAU_MAX)
     } else {
@@ -421,6 +435,7 @@ fn find_tau(dual: &Dual<'_>, d: usize, delta: f64) -> Option<(f64, Eval)> {
     let mut hi = f64::INFINITY;
     // Before the first step nothing counts as stalled.
     let mut r_prev = f64::INFINITY;
+    let inv_sqrt_delta = 1.0 / delta.sqrt();
     for _ in 0..MAX_ITER {
         let e = dual.eval(tau);
         let r = e.kl / delta;
@@ -436,8 +451,9 @@ fn find_tau(dual: &Dual<'_>, d: usize, delta: f64) -> Option<(f64, Eval)> {
         if bracketed && hi - lo <= 8.0 * f64::EPSILON * hi {
             return Some((hi, dual.eval(hi)));
         }
-        // Newton on φ − δ^{−1/2}: φ' = −½ KL^{−3/2} KL', so the step is 2 KL (1 − √r) / KL'.
-        let sr = r.sqrt();
+        // Newton on φ − δ^{−1/2}: φ' = −½ KL^{−3/2} KL', so the step is 2 KL (1 − √r) / KL'
+        // (√r as √KL · δ^{−1/2}, which does not wait for the division r = KL/δ).
+        let sr = e.kl.sqrt() * inv_sqrt_delta;
         let newton = tau + 2.0 * e.kl * (1.0 - sr) / e.dkl;
         // Stalled if |√r − 1/√r| = 2 |sinh(½ ln r)| (a residual symmetric in ln r) did not
         // halve: (r − 1)²/r > ¼ (r_prev − 1)²/r_prev, compared without dividing.

@@ -27,6 +27,16 @@ const MAX_ITER_PER_EIGENVALUE: usize = 30;
 /// (row-major) the orthonormal eigenvectors as its columns, `A = V diag(η) Vᵀ`. Returns `false`
 /// (outputs unspecified) for another `d`, a non-finite entry, or if QL did not converge.
 pub fn sym_eigen(d: usize, a: &[f64], eta: &mut [f64], v: &mut [f64]) -> bool {
+    sym_eigen_in::<true>(d, a, eta, v)
+}
+
+/// [`sym_eigen`] with the eigenpairs in the order QL delivers them (the solver needs no order;
+/// sorting costs ~2 % of an OAC2 solve at d = 6).
+pub(crate) fn sym_eigen_unsorted(d: usize, a: &[f64], eta: &mut [f64], v: &mut [f64]) -> bool {
+    sym_eigen_in::<false>(d, a, eta, v)
+}
+
+fn sym_eigen_in<const SORT: bool>(d: usize, a: &[f64], eta: &mut [f64], v: &mut [f64]) -> bool {
     if a.len() < d * d || eta.len() < d || v.len() < d * d {
         return false;
     }
@@ -36,13 +46,13 @@ pub fn sym_eigen(d: usize, a: &[f64], eta: &mut [f64], v: &mut [f64]) -> bool {
             v[0] = 1.0;
             a[0].is_finite()
         }
-        2 => fixed::<2>(a, eta, v),
-        3 => fixed::<3>(a, eta, v),
-        4 => fixed::<4>(a, eta, v),
-        5 => fixed::<5>(a, eta, v),
-        6 => fixed::<6>(a, eta, v),
-        7 => fixed::<7>(a, eta, v),
-        8 => fixed::<8>(a, eta, v),
+        2 => fixed::<2, SORT>(a, eta, v),
+        3 => fixed::<3, SORT>(a, eta, v),
+        4 => fixed::<4, SORT>(a, eta, v),
+        5 => fixed::<5, SORT>(a, eta, v),
+        6 => fixed::<6, SORT>(a, eta, v),
+        7 => fixed::<7, SORT>(a, eta, v),
+        8 => fixed::<8, SORT>(a, eta, v),
         _ => false,
     }
 }
@@ -67,18 +77,25 @@ fn hypot_scaled(x: f64, y: f64) -> f64 {
     if s >= 1e-200 { s.sqrt() } else { x.hypot(y) }
 }
 
-fn fixed<const N: usize>(a_flat: &[f64], eta: &mut [f64], v_flat: &mut [f64]) -> bool {
+fn fixed<const N: usize, const SORT: bool>(
+    a_flat: &[f64],
+    eta: &mut [f64],
+    v_flat: &mut [f64],
+) -> bool {
     // Lower triangle into a full symmetric array.
     let mut a = [[0.0f64; N]; N];
-    let mut max = 0.0f64;
+    // max |a_ij| as the integer maximum of the bits of |a_ij| (monotone; a NaN's bits exceed
+    // infinity's, so a NaN anywhere makes `max` non-finite too).
+    let mut max_bits = 0u64;
     for i in 0..N {
         for j in 0..=i {
             let x = a_flat[i * N + j];
             a[i][j] = x;
             a[j][i] = x;
-            max = max.max(x.abs());
+            max_bits = max_bits.max(x.to_bits() & !(1u64 << 63));
         }
     }
+    let mut max = f64::from_bits(max_bits);
     if !max.is_finite() {
         return false;
     }
@@ -116,7 +133,7 @@ fn fixed<const N: usize>(a_flat: &[f64], eta: &mut [f64], v_flat: &mut [f64]) ->
     }
 
     // Sort ascending (selection sort moving whole eigenvectors).
-    for i in 0..N {
+    for i in 0..if SORT { N } else { 0 } {
         let mut k = i;
         for j in i + 1..N {
             if d[j] < d[k] {
@@ -278,15 +295,23 @@ fn ql<const N: usize>(d: &mut [f64; N], e: &mut [f64; N], q: &mut [[f64; N]; N])
             if iter > MAX_ITER_PER_EIGENVALUE {
                 return false;
             }
-            // Shift: the eigenvalue of the top 2×2 block nearest d_l, written as
-            // g = d_m − shift + e_l / (θ + sgn θ · sqrt(θ² + 1)), θ = (d_{l+1} − d_l) / (2 e_l).
-            let theta = (d[l + 1] - d[l]) / (2.0 * e[l]);
-            let r = if theta.abs() > 1e150 {
-                theta.abs()
+            // Shift: the eigenvalue of the top 2×2 block nearest d_l, d_l − e_l²/(δ + sgn δ · q),
+            // δ = ½(d_{l+1} − d_l), q = sqrt(δ² + e_l²) (one division on the chain); written as
+            // g = d_m − shift. Where the squares would underflow, the same with θ = δ/e_l:
+            // e_l / (θ + sgn θ · sqrt(θ² + 1)).
+            let half_gap = 0.5 * (d[l + 1] - d[l]);
+            let q2 = half_gap * half_gap + e[l] * e[l];
+            let mut g = if q2 >= 1e-200 {
+                d[m] - d[l] + e[l] * e[l] / (half_gap + q2.sqrt().copysign(half_gap))
             } else {
-                (theta * theta + 1.0).sqrt()
+                let theta = (d[l + 1] - d[l]) / (2.0 * e[l]);
+                let r = if theta.abs() > 1e150 {
+                    theta.abs()
+                } else {
+                    (theta * theta + 1.0).sqrt()
+                };
+                d[m] - d[l] + e[l] / (theta + r.copysign(theta))
             };
-            let mut g = d[m] - d[l] + e[l] / (theta + r.copysign(theta));
             let (mut s, mut c, mut p) = (1.0f64, 1.0f64, 0.0f64);
             let mut early = false;
             let mut i = m;
