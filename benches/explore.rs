@@ -18,7 +18,7 @@ use oac2::explore::jacobi::{JACOBI_MAX_DIM, jacobi_eigen};
 use oac2::explore::symeig::{SMALL_MAX_DIM, sym_eigen};
 use oac2::explore::{
     Batch, BatchSolution, EigenSolver, Method, Oac2Mode, Problem, Workspace, solve_batch_into,
-    solve_into,
+    solve_batch_into_one_by_one, solve_into,
 };
 use oac2::rng::{self, Purpose};
 use std::hint::black_box;
@@ -323,6 +323,12 @@ fn benches(c: &mut Criterion) {
             g.throughput(Throughput::Elements(BATCH as u64));
             g.bench_function(BenchmarkId::new(name, "batch256_1thread"), |b| {
                 pool.install(|| b.iter(|| solve_batch_into(&batch, method, &mut out).unwrap()))
+            });
+            // The same batch one state at a time (no pairing), for a paired/one-by-one ratio.
+            g.bench_function(BenchmarkId::new(name, "batch256_1thread_one_by_one"), |b| {
+                pool.install(|| {
+                    b.iter(|| solve_batch_into_one_by_one(&batch, method, &mut out).unwrap())
+                })
             });
         }
         if d == 6 {

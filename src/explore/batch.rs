@@ -7,7 +7,7 @@
 //! `N×d×d` (state `k`'s Hessian is `hess[k·d·d..(k+1)·d·d]`, itself row-major). The answer holds
 //! `N×d` means, `N×d×d` factors (`Σ_k = L_k L_kᵀ`) and `N` [`Stats`].
 
-use super::{ExploreError, Field, Method, Problem, Stats, Workspace, solve_into};
+use super::{ExploreError, Field, Method, Problem, Stats, Workspace, solve_into, solve_pair_into};
 use rayon::prelude::*;
 
 /// Many states sharing `δ` and `ε`.
@@ -125,12 +125,35 @@ pub fn solve_batch(batch: &Batch<'_>, method: Method) -> Result<BatchSolution, E
 }
 
 /// Solves every state of `batch` in parallel into `out` (resized; no allocation when `out`
-/// already has the right size, apart from one [`Workspace`] per rayon task). On error — the
+/// already has the right size, apart from two [`Workspace`]s per rayon task). On error — the
 /// failing state with the lowest index, whatever the thread count — `out` is unspecified.
+///
+/// States are taken two at a time, so that their eigendecompositions can overlap in the core
+/// (each answer is bit-identical to [`solve_into`]'s on that state alone).
 pub fn solve_batch_into(
     batch: &Batch<'_>,
     method: Method,
     out: &mut BatchSolution,
+) -> Result<(), ExploreError> {
+    solve_batch_impl(batch, method, out, true)
+}
+
+/// [`solve_batch_into`] one state at a time (the path before pairing; for benchmarks and the
+/// bit-identity test).
+#[doc(hidden)]
+pub fn solve_batch_into_one_by_one(
+    batch: &Batch<'_>,
+    method: Method,
+    out: &mut BatchSolution,
+) -> Result<(), ExploreError> {
+    solve_batch_impl(batch, method, out, false)
+}
+
+fn solve_batch_impl(
+    batch: &Batch<'_>,
+    method: Method,
+    out: &mut BatchSolution,
+    paired: bool,
 ) -> Result<(), ExploreError> {
     let n = batch.check()?;
     let d = batch.dim;
@@ -138,19 +161,47 @@ pub fn solve_batch_into(
     out.mean.resize(n * d, 0.0);
     out.factor.resize(n * d * d, 0.0);
     out.stats.resize(n, placeholder());
-    let run = out
-        .mean
-        .par_chunks_mut(d)
-        .zip(out.factor.par_chunks_mut(d * d))
-        .zip(out.stats.par_iter_mut())
-        .enumerate()
-        .try_for_each_init(
-            || Workspace::new(d),
-            |ws, (k, ((mean, factor), stats))| {
-                *stats = solve_into(&batch.state(k), method, ws, mean, factor)?;
-                Ok::<(), ExploreError>(())
-            },
-        );
+    let run = if paired {
+        out.mean
+            .par_chunks_mut(2 * d)
+            .zip(out.factor.par_chunks_mut(2 * d * d))
+            .zip(out.stats.par_chunks_mut(2))
+            .enumerate()
+            .try_for_each_init(
+                || (Workspace::new(d), Workspace::new(d)),
+                |(ws0, ws1), (k, ((mean, factor), stats))| {
+                    if let ([s0, s1], true) = (&mut *stats, mean.len() == 2 * d) {
+                        let (m0, m1) = mean.split_at_mut(d);
+                        let (f0, f1) = factor.split_at_mut(d * d);
+                        let [r0, r1] = solve_pair_into(
+                            [&batch.state(2 * k), &batch.state(2 * k + 1)],
+                            method,
+                            [ws0, ws1],
+                            [m0, m1],
+                            [f0, f1],
+                        );
+                        *s0 = r0?;
+                        *s1 = r1?;
+                    } else {
+                        stats[0] = solve_into(&batch.state(2 * k), method, ws0, mean, factor)?;
+                    }
+                    Ok::<(), ExploreError>(())
+                },
+            )
+    } else {
+        out.mean
+            .par_chunks_mut(d)
+            .zip(out.factor.par_chunks_mut(d * d))
+            .zip(out.stats.par_iter_mut())
+            .enumerate()
+            .try_for_each_init(
+                || Workspace::new(d),
+                |ws, (k, ((mean, factor), stats))| {
+                    *stats = solve_into(&batch.state(k), method, ws, mean, factor)?;
+                    Ok::<(), ExploreError>(())
+                },
+            )
+    };
     if run.is_ok() {
         return Ok(());
     }

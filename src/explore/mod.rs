@@ -52,6 +52,8 @@ pub mod oac;
 pub mod oac2;
 pub mod symeig;
 
+#[doc(hidden)]
+pub use batch::solve_batch_into_one_by_one;
 pub use batch::{Batch, BatchSolution, solve_batch, solve_batch_into};
 pub use error::{ASYMMETRY_TOL, ExploreError, Field};
 pub use oac2::Oac2Mode;
@@ -436,6 +438,48 @@ pub fn solve_into(
     mean_out: &mut [f64],
     factor_out: &mut [f64],
 ) -> Result<Stats, ExploreError> {
+    let prep = prepare(problem, method, ws, mean_out, factor_out)?;
+    let w = match method {
+        Method::Oac => oac_whitened(problem, ws, prep.d),
+        Method::Oac2(mode) => oac2::solve_whitened(
+            ws,
+            prep.d,
+            prep.diagonal,
+            problem.delta,
+            problem.min_entropy,
+            prep.target_entropy,
+            mode,
+        )?,
+    };
+    conclude(problem, &prep, &w, ws, mean_out, factor_out)
+}
+
+/// What [`prepare`] learnt about a state, for the steps after it.
+struct Prep {
+    d: usize,
+    /// `Ĥ` has no off-diagonal entry.
+    diagonal: bool,
+    /// `2^k`, the scale of `ĥ, Ĥ` to undo.
+    unscale: f64,
+    /// `entropy(π_T)`.
+    target_entropy: f64,
+}
+
+#[inline]
+fn oac_whitened(problem: &Problem<'_>, ws: &mut Workspace, d: usize) -> Whitened {
+    let concave = problem.hess.is_some() && oac::negative_definite(ws, d);
+    oac::closed_form(ws, d, problem.delta, concave)
+}
+
+/// Validation and whitening: `ĥ` and `Ĥ` (scaled) into `ws`.
+#[inline(always)]
+fn prepare(
+    problem: &Problem<'_>,
+    method: Method,
+    ws: &mut Workspace,
+    mean_out: &[f64],
+    factor_out: &[f64],
+) -> Result<Prep, ExploreError> {
     let d = problem.mean.len();
     let lengths_ok = d > 0
         && problem.std.len() == d
@@ -520,22 +564,125 @@ pub fn solve_into(
     }
     let target_entropy = d as f64 * HALF_LN_2PI_E + sum_ln(std);
 
-    let w = match method {
-        Method::Oac => {
-            let concave = problem.hess.is_some() && oac::negative_definite(ws, d);
-            oac::closed_form(ws, d, problem.delta, concave)
-        }
-        Method::Oac2(mode) => oac2::solve_whitened(
-            ws,
-            d,
-            diagonal,
-            problem.delta,
-            problem.min_entropy,
-            target_entropy,
-            mode,
-        )?,
-    };
+    Ok(Prep {
+        d,
+        diagonal,
+        unscale,
+        target_entropy,
+    })
+}
 
+/// Two states at once on one thread (for [`batch`]): each result is bit-identical to
+/// [`solve_into`]'s, but when both need [`symeig`] at the same dimension their
+/// eigendecompositions run interleaved ([`symeig::sym_eigen_pair`]).
+#[doc(hidden)]
+pub fn solve_pair_into(
+    problems: [&Problem<'_>; 2],
+    method: Method,
+    ws: [&mut Workspace; 2],
+    means: [&mut [f64]; 2],
+    factors: [&mut [f64]; 2],
+) -> [Result<Stats, ExploreError>; 2] {
+    let [ws0, ws1] = ws;
+    let [m0, m1] = means;
+    let [f0, f1] = factors;
+    let Method::Oac2(mode) = method else {
+        return [
+            solve_into(problems[0], method, ws0, m0, f0),
+            solve_into(problems[1], method, ws1, m1, f1),
+        ];
+    };
+    let s0 = pair_begin(problems[0], method, mode, ws0, m0, f0);
+    let s1 = pair_begin(problems[1], method, mode, ws1, m1, f1);
+    let mut small = [None, None];
+    if let (Ok((p0, None)), Ok((p1, None))) = (&s0, &s1) {
+        let d = p0.d;
+        if p1.d == d
+            && oac2::uses_symeig(ws0, d, p0.diagonal)
+            && oac2::uses_symeig(ws1, d, p1.diagonal)
+        {
+            let [ok0, ok1] = symeig::sym_eigen_pair_unsorted(
+                d,
+                [&ws0.hmat, &ws1.hmat],
+                [&mut ws0.eta, &mut ws1.eta],
+                [&mut ws0.v, &mut ws1.v],
+            );
+            small = [Some(ok0), Some(ok1)];
+        }
+    }
+    [
+        pair_end(problems[0], mode, s0, small[0], ws0, m0, f0),
+        pair_end(problems[1], mode, s1, small[1], ws1, m1, f1),
+    ]
+}
+
+/// [`solve_pair_into`]'s first half for one state: up to the eigendecomposition (`None`) or the
+/// answer, if decided before it.
+type Begun = Result<(Prep, Option<Whitened>), ExploreError>;
+
+#[inline(always)]
+fn pair_begin(
+    problem: &Problem<'_>,
+    method: Method,
+    mode: Oac2Mode,
+    ws: &mut Workspace,
+    mean_out: &[f64],
+    factor_out: &[f64],
+) -> Begun {
+    let prep = prepare(problem, method, ws, mean_out, factor_out)?;
+    let w = oac2::begin(
+        ws,
+        prep.d,
+        prep.diagonal,
+        problem.delta,
+        problem.min_entropy,
+        prep.target_entropy,
+        mode,
+    )?;
+    Ok((prep, w))
+}
+
+#[inline(always)]
+fn pair_end(
+    problem: &Problem<'_>,
+    mode: Oac2Mode,
+    begun: Begun,
+    small: Option<bool>,
+    ws: &mut Workspace,
+    mean_out: &mut [f64],
+    factor_out: &mut [f64],
+) -> Result<Stats, ExploreError> {
+    let (prep, w) = begun?;
+    let w = match w {
+        Some(w) => w,
+        None => {
+            oac2::eigen(ws, prep.d, prep.diagonal, small)?;
+            oac2::after_eigen(
+                ws,
+                prep.d,
+                prep.diagonal,
+                problem.delta,
+                problem.min_entropy,
+                prep.target_entropy,
+                mode,
+            )?
+        }
+    };
+    conclude(problem, &prep, &w, ws, mean_out, factor_out)
+}
+
+/// Back from whitened coordinates, and the last checks on the answer.
+#[inline(always)]
+fn conclude(
+    problem: &Problem<'_>,
+    prep: &Prep,
+    w: &Whitened,
+    ws: &Workspace,
+    mean_out: &mut [f64],
+    factor_out: &mut [f64],
+) -> Result<Stats, ExploreError> {
+    let (d, unscale, target_entropy) = (prep.d, prep.unscale, prep.target_entropy);
+    let std = problem.std;
     // Back to the original coordinates: μ = μ_T + S ν, L = S L̂.
     for i in 0..d {
         mean_out[i] = problem.mean[i] + std[i] * ws.nu[i];

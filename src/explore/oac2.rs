@@ -240,77 +240,136 @@ pub(crate) fn solve_whitened(
     target_entropy: f64,
     mode: Oac2Mode,
 ) -> Result<Whitened, ExploreError> {
+    if let Some(w) = begin(ws, d, diagonal, delta, min_entropy, target_entropy, mode)? {
+        return Ok(w);
+    }
+    eigen(ws, d, diagonal, None)?;
+    after_eigen(ws, d, diagonal, delta, min_entropy, target_entropy, mode)
+}
+
+/// Step 6: the least KL at entropy ≥ ε, with `x = 2ε̂/d`.
+#[inline]
+fn least_kl(d: usize, min_entropy: f64, target_entropy: f64) -> (f64, f64) {
     let eps_hat = min_entropy - target_entropy;
     let x = 2.0 * eps_hat / d as f64;
-    // Step 6: the least KL at entropy ≥ ε.
     let min_kl = if x > 0.0 {
         0.5 * d as f64 * (x.exp_m1() - x)
     } else {
         0.0
     };
+    (x, min_kl)
+}
+
+/// The part of [`solve_whitened`] before the eigendecomposition: the feasibility check and,
+/// in `Paper` mode, the concavity test. `Some` if that already decides the answer.
+pub(crate) fn begin(
+    ws: &mut Workspace,
+    d: usize,
+    diagonal: bool,
+    delta: f64,
+    min_entropy: f64,
+    target_entropy: f64,
+    mode: Oac2Mode,
+) -> Result<Option<Whitened>, ExploreError> {
+    let (_, min_kl) = least_kl(d, min_entropy, target_entropy);
+    if min_kl.is_nan() || min_kl > delta {
+        return Err(ExploreError::InfeasibleEntropyBound {
+            min_entropy,
+            target_entropy,
+            min_kl,
+            delta,
+        });
+    }
+
+    // Paper mode needs the eigendecomposition only for concave models: a Cholesky of −Ĥ decides.
+    if mode == Oac2Mode::Paper && !diagonal && !oac::negative_definite(ws, d) {
+        return Ok(Some(oac::closed_form(ws, d, delta, false)));
+    }
+    Ok(None)
+}
+
+/// Whether [`eigen`] would use [`sym_eigen_unsorted`] (so two such states can share
+/// [`super::symeig::sym_eigen_pair`]).
+pub(crate) fn uses_symeig(ws: &Workspace, d: usize, diagonal: bool) -> bool {
+    !diagonal && ws.eigensolver == EigenSolver::Auto && (2..=SMALL_MAX_DIM).contains(&d)
+}
+
+/// Step 2: eigen-decomposition (trivial when Ĥ is diagonal, e.g. ReLU critics; fixed-size
+/// tridiagonal QL for d ≤ 8; faer above, or if QL does not converge), and `c = Vᵀĥ`.
+/// `small`: the outcome of [`sym_eigen_unsorted`] if it has already been run on `ws`.
+pub(crate) fn eigen(
+    ws: &mut Workspace,
+    d: usize,
+    diagonal: bool,
+    small: Option<bool>,
+) -> Result<(), ExploreError> {
+    if diagonal {
+        for i in 0..d {
+            ws.eta[i] = ws.hmat[i * d + i];
+            ws.c[i] = ws.hh[i];
+        }
+        return Ok(());
+    }
+    let done = match (small, ws.eigensolver) {
+        (Some(done), _) => done,
+        (None, EigenSolver::Auto) if d <= SMALL_MAX_DIM => {
+            sym_eigen_unsorted(d, &ws.hmat, &mut ws.eta, &mut ws.v)
+        }
+        (None, EigenSolver::Jacobi) if d <= JACOBI_MAX_DIM => {
+            ws.jac.copy_from_slice(&ws.hmat);
+            let ok = jacobi_eigen(d, &mut ws.jac, &mut ws.v);
+            for i in 0..d {
+                ws.eta[i] = ws.jac[i * d + i];
+            }
+            ok
+        }
+        _ => false,
+    };
+    if !done {
+        let stack = MemStack::new(&mut ws.mem);
+        self_adjoint_evd(
+            faer::MatRef::from_row_major_slice(&ws.hmat, d, d),
+            ws.evals.as_diagonal_mut(),
+            Some(ws.evecs.as_mut()),
+            Par::Seq,
+            stack,
+            Default::default(),
+        )
+        .map_err(|_| ExploreError::EigenNoConvergence)?;
+        for i in 0..d {
+            ws.eta[i] = ws.evals[i];
+            for j in 0..d {
+                ws.v[i * d + j] = ws.evecs[(i, j)];
+            }
+        }
+    }
+    for j in 0..d {
+        let mut cj = 0.0;
+        for i in 0..d {
+            cj += ws.v[i * d + j] * ws.hh[i];
+        }
+        ws.c[j] = cj;
+    }
+    Ok(())
+}
+
+/// The part of [`solve_whitened`] after [`eigen`]: the root find and the answer.
+pub(crate) fn after_eigen(
+    ws: &mut Workspace,
+    d: usize,
+    diagonal: bool,
+    delta: f64,
+    min_entropy: f64,
+    target_entropy: f64,
+    mode: Oac2Mode,
+) -> Result<Whitened, ExploreError> {
+    let (x, min_kl) = least_kl(d, min_entropy, target_entropy);
     let infeasible = || ExploreError::InfeasibleEntropyBound {
         min_entropy,
         target_entropy,
         min_kl,
         delta,
     };
-    if min_kl.is_nan() || min_kl > delta {
-        return Err(infeasible());
-    }
-
-    // Paper mode needs the eigendecomposition only for concave models: a Cholesky of −Ĥ decides.
-    if mode == Oac2Mode::Paper && !diagonal && !oac::negative_definite(ws, d) {
-        return Ok(oac::closed_form(ws, d, delta, false));
-    }
-
-    // Step 2: eigen-decomposition (trivial when Ĥ is diagonal, e.g. ReLU critics; fixed-size
-    // tridiagonal QL for d ≤ 8; faer above, or if QL does not converge).
-    if diagonal {
-        for i in 0..d {
-            ws.eta[i] = ws.hmat[i * d + i];
-            ws.c[i] = ws.hh[i];
-        }
-    } else {
-        let done = match ws.eigensolver {
-            EigenSolver::Auto if d <= SMALL_MAX_DIM => {
-                sym_eigen_unsorted(d, &ws.hmat, &mut ws.eta, &mut ws.v)
-            }
-            EigenSolver::Jacobi if d <= JACOBI_MAX_DIM => {
-                ws.jac.copy_from_slice(&ws.hmat);
-                let ok = jacobi_eigen(d, &mut ws.jac, &mut ws.v);
-                for i in 0..d {
-                    ws.eta[i] = ws.jac[i * d + i];
-                }
-                ok
-            }
-            _ => false,
-        };
-        if !done {
-            let stack = MemStack::new(&mut ws.mem);
-            self_adjoint_evd(
-                faer::MatRef::from_row_major_slice(&ws.hmat, d, d),
-                ws.evals.as_diagonal_mut(),
-                Some(ws.evecs.as_mut()),
-                Par::Seq,
-                stack,
-                Default::default(),
-            )
-            .map_err(|_| ExploreError::EigenNoConvergence)?;
-            for i in 0..d {
-                ws.eta[i] = ws.evals[i];
-                for j in 0..d {
-                    ws.v[i * d + j] = ws.evecs[(i, j)];
-                }
-            }
-        }
-        for j in 0..d {
-            let mut cj = 0.0;
-            for i in 0..d {
-                cj += ws.v[i * d + j] * ws.hh[i];
-            }
-            ws.c[j] = cj;
-        }
-    }
     let eta_max = ws.eta.iter().fold(f64::NEG_INFINITY, |m, &e| m.max(e));
     let eta_abs_max = ws.eta.iter().fold(0.0f64, |m, &e| m.max(e.abs()));
     let concave = eta_max < 0.0;

@@ -36,6 +36,53 @@ pub(crate) fn sym_eigen_unsorted(d: usize, a: &[f64], eta: &mut [f64], v: &mut [
     sym_eigen_in::<false>(d, a, eta, v)
 }
 
+/// [`sym_eigen`] on two matrices of the same dimension `d` at once (results bit-identical to
+/// two calls of [`sym_eigen`]; faster, as the two solves' dependency chains overlap).
+pub fn sym_eigen_pair(
+    d: usize,
+    a: [&[f64]; 2],
+    eta: [&mut [f64]; 2],
+    v: [&mut [f64]; 2],
+) -> [bool; 2] {
+    sym_eigen_pair_in::<true>(d, a, eta, v)
+}
+
+/// [`sym_eigen_pair`] unsorted, as [`sym_eigen_unsorted`].
+pub(crate) fn sym_eigen_pair_unsorted(
+    d: usize,
+    a: [&[f64]; 2],
+    eta: [&mut [f64]; 2],
+    v: [&mut [f64]; 2],
+) -> [bool; 2] {
+    sym_eigen_pair_in::<false>(d, a, eta, v)
+}
+
+fn sym_eigen_pair_in<const SORT: bool>(
+    d: usize,
+    a: [&[f64]; 2],
+    eta: [&mut [f64]; 2],
+    v: [&mut [f64]; 2],
+) -> [bool; 2] {
+    let sizes_ok = (0..2).all(|k| a[k].len() >= d * d && eta[k].len() >= d && v[k].len() >= d * d);
+    if !sizes_ok || !(2..=SMALL_MAX_DIM).contains(&d) {
+        let [e0, e1] = eta;
+        let [v0, v1] = v;
+        return [
+            sym_eigen_in::<SORT>(d, a[0], e0, v0),
+            sym_eigen_in::<SORT>(d, a[1], e1, v1),
+        ];
+    }
+    match d {
+        2 => fixed_pair::<2, SORT>(a, eta, v),
+        3 => fixed_pair::<3, SORT>(a, eta, v),
+        4 => fixed_pair::<4, SORT>(a, eta, v),
+        5 => fixed_pair::<5, SORT>(a, eta, v),
+        6 => fixed_pair::<6, SORT>(a, eta, v),
+        7 => fixed_pair::<7, SORT>(a, eta, v),
+        _ => fixed_pair::<8, SORT>(a, eta, v),
+    }
+}
+
 fn sym_eigen_in<const SORT: bool>(d: usize, a: &[f64], eta: &mut [f64], v: &mut [f64]) -> bool {
     if a.len() < d * d || eta.len() < d || v.len() < d * d {
         return false;
@@ -77,11 +124,24 @@ fn hypot_scaled(x: f64, y: f64) -> f64 {
     if s >= 1e-200 { s.sqrt() } else { x.hypot(y) }
 }
 
-fn fixed<const N: usize, const SORT: bool>(
-    a_flat: &[f64],
-    eta: &mut [f64],
-    v_flat: &mut [f64],
-) -> bool {
+/// The first part of [`fixed`]: the scaled full matrix and its power-of-two shift, or the
+/// answer already (a non-finite entry, or the zero matrix).
+enum Start<const N: usize> {
+    Done(bool),
+    Run { a: [[f64; N]; N], shift: i32 },
+}
+
+#[inline(always)]
+fn identity<const N: usize>() -> [[f64; N]; N] {
+    let mut q = [[0.0f64; N]; N];
+    for (j, row) in q.iter_mut().enumerate() {
+        row[j] = 1.0;
+    }
+    q
+}
+
+#[inline(always)]
+fn start<const N: usize>(a_flat: &[f64], eta: &mut [f64], v_flat: &mut [f64]) -> Start<N> {
     // Lower triangle into a full symmetric array.
     let mut a = [[0.0f64; N]; N];
     // max |a_ij| as the integer maximum of the bits of |a_ij| (monotone; a NaN's bits exceed
@@ -97,17 +157,12 @@ fn fixed<const N: usize, const SORT: bool>(
     }
     let mut max = f64::from_bits(max_bits);
     if !max.is_finite() {
-        return false;
-    }
-    // `q[j]` is column j of Q (then of V), stored as a row for contiguous updates.
-    let mut q = [[0.0f64; N]; N];
-    for (j, row) in q.iter_mut().enumerate() {
-        row[j] = 1.0;
+        return Start::Done(false);
     }
     if max == 0.0 {
         eta[..N].fill(0.0);
-        write_vectors(&q, v_flat);
-        return true;
+        write_vectors(&identity::<N>(), v_flat);
+        return Start::Done(true);
     }
 
     // Exact scaling by 2^shift (at most two power-of-two factors) so that max ∈ [1, 4).
@@ -124,14 +179,18 @@ fn fixed<const N: usize, const SORT: bool>(
             *x = *x * f1 * f2;
         }
     }
+    Start::Run { a, shift }
+}
 
-    let mut d = [0.0f64; N];
-    let mut e = [0.0f64; N];
-    tridiagonalise(&mut a, &mut q, &mut d, &mut e);
-    if !ql(&mut d, &mut e, &mut q) {
-        return false;
-    }
-
+/// The last part of [`fixed`]: sort (if `SORT`), undo the scaling, write the outputs.
+#[inline(always)]
+fn finish<const N: usize, const SORT: bool>(
+    d: &mut [f64; N],
+    q: &mut [[f64; N]; N],
+    shift: i32,
+    eta: &mut [f64],
+    v_flat: &mut [f64],
+) -> bool {
     // Sort ascending (selection sort moving whole eigenvectors).
     for i in 0..if SORT { N } else { 0 } {
         let mut k = i;
@@ -159,8 +218,62 @@ fn fixed<const N: usize, const SORT: bool>(
         }
         eta[i] = x;
     }
-    write_vectors(&q, v_flat);
+    write_vectors(q, v_flat);
     true
+}
+
+fn fixed<const N: usize, const SORT: bool>(
+    a_flat: &[f64],
+    eta: &mut [f64],
+    v_flat: &mut [f64],
+) -> bool {
+    let (mut a, shift) = match start::<N>(a_flat, eta, v_flat) {
+        Start::Done(ok) => return ok,
+        Start::Run { a, shift } => (a, shift),
+    };
+    // `q[j]` is column j of Q (then of V), stored as a row for contiguous updates.
+    let mut q = identity::<N>();
+    let mut d = [0.0f64; N];
+    let mut e = [0.0f64; N];
+    tridiagonalise(&mut a, &mut q, &mut d, &mut e);
+    if !ql(&mut d, &mut e, &mut q) {
+        return false;
+    }
+    finish::<N, SORT>(&mut d, &mut q, shift, eta, v_flat)
+}
+
+/// Two problems of the same size at once: each gets exactly the arithmetic of [`fixed`], but
+/// their QL rotation chains run in lockstep, so the two dependency chains overlap in the core.
+fn fixed_pair<const N: usize, const SORT: bool>(
+    a_flat: [&[f64]; 2],
+    eta: [&mut [f64]; 2],
+    v_flat: [&mut [f64]; 2],
+) -> [bool; 2] {
+    let [eta0, eta1] = eta;
+    let [v0, v1] = v_flat;
+    let s0 = start::<N>(a_flat[0], eta0, v0);
+    let s1 = start::<N>(a_flat[1], eta1, v1);
+    let ((mut a0, shift0), (mut a1, shift1)) = match (s0, s1) {
+        (Start::Run { a: a0, shift: h0 }, Start::Run { a: a1, shift: h1 }) => ((a0, h0), (a1, h1)),
+        (s0, s1) => {
+            // At most one needs QL: nothing to overlap.
+            let one = |s: Start<N>, a_flat: &[f64], eta: &mut [f64], v: &mut [f64]| match s {
+                Start::Done(ok) => ok,
+                Start::Run { .. } => fixed::<N, SORT>(a_flat, eta, v),
+            };
+            return [one(s0, a_flat[0], eta0, v0), one(s1, a_flat[1], eta1, v1)];
+        }
+    };
+    let (mut q0, mut q1) = (identity::<N>(), identity::<N>());
+    let (mut d0, mut d1) = ([0.0f64; N], [0.0f64; N]);
+    let (mut e0, mut e1) = ([0.0f64; N], [0.0f64; N]);
+    tridiagonalise(&mut a0, &mut q0, &mut d0, &mut e0);
+    tridiagonalise(&mut a1, &mut q1, &mut d1, &mut e1);
+    let [ok0, ok1] = ql_pair([&mut d0, &mut d1], [&mut e0, &mut e1], [&mut q0, &mut q1]);
+    [
+        ok0 && finish::<N, SORT>(&mut d0, &mut q0, shift0, eta0, v0),
+        ok1 && finish::<N, SORT>(&mut d1, &mut q1, shift1, eta1, v1),
+    ]
 }
 
 /// `v[i][j] = q[j][i]`: eigenvectors as the columns of the row-major output.
@@ -249,108 +362,285 @@ fn tridiagonalise<const N: usize>(
     e[N - 1] = 0.0;
 }
 
+/// The first negligible off-diagonal at or below `l` (`N − 1` if none).
+#[inline(always)]
+fn first_negligible<const N: usize>(d: &[f64; N], e: &[f64; N], l: usize) -> usize {
+    let mut m = l;
+    while m + 1 < N {
+        let dd = d[m].abs() + d[m + 1].abs();
+        if e[m].abs() <= f64::EPSILON * dd || e[m].abs() < f64::MIN_POSITIVE {
+            break;
+        }
+        m += 1;
+    }
+    m
+}
+
+/// A 2×2 block `l, l+1`: diagonalise it directly with one Jacobi rotation,
+/// `t = tan φ = sgn θ / (|θ| + sqrt(θ² + 1))`, `θ = (d_{l+1} − d_l) / (2 e_l)`.
+#[inline(always)]
+fn jacobi_2x2<const N: usize>(d: &mut [f64; N], e: &mut [f64; N], q: &mut [[f64; N]; N], l: usize) {
+    let theta = (d[l + 1] - d[l]) / (2.0 * e[l]);
+    let t = if theta.abs() > 1e150 {
+        0.5 / theta
+    } else {
+        let t = 1.0 / (theta.abs() + (theta * theta + 1.0).sqrt());
+        if theta < 0.0 { -t } else { t }
+    };
+    let c = 1.0 / (t * t + 1.0).sqrt();
+    let s = t * c;
+    d[l] -= t * e[l];
+    d[l + 1] += t * e[l];
+    e[l] = 0.0;
+    let (lo, hi) = q.split_at_mut(l + 1);
+    let (ql, ql1) = (&mut lo[l], &mut hi[0]);
+    for k in 0..N {
+        let (x, y) = (ql[k], ql1[k]);
+        ql[k] = c * x - s * y;
+        ql1[k] = s * x + c * y;
+    }
+}
+
+/// Shift: the eigenvalue of the top 2×2 block nearest d_l, d_l − e_l²/(δ + sgn δ · q),
+/// δ = ½(d_{l+1} − d_l), q = sqrt(δ² + e_l²) (one division on the chain); returned as
+/// g = d_m − shift. Where the squares would underflow, the same with θ = δ/e_l:
+/// e_l / (θ + sgn θ · sqrt(θ² + 1)).
+#[inline(always)]
+fn shifted_start<const N: usize>(d: &[f64; N], e: &[f64; N], l: usize, m: usize) -> f64 {
+    let half_gap = 0.5 * (d[l + 1] - d[l]);
+    let q2 = half_gap * half_gap + e[l] * e[l];
+    if q2 >= 1e-200 {
+        d[m] - d[l] + e[l] * e[l] / (half_gap + q2.sqrt().copysign(half_gap))
+    } else {
+        let theta = (d[l + 1] - d[l]) / (2.0 * e[l]);
+        let r = if theta.abs() > 1e150 {
+            theta.abs()
+        } else {
+            (theta * theta + 1.0).sqrt()
+        };
+        d[m] - d[l] + e[l] / (theta + r.copysign(theta))
+    }
+}
+
+/// The state of one QL sweep's rotation chain (`s, c, p, g` as in the loop of [`ql`]).
+#[derive(Clone, Copy)]
+struct Chain {
+    s: f64,
+    c: f64,
+    p: f64,
+    g: f64,
+}
+
+/// One rotation of a sweep's chain, at rows `i, i+1` of the block ending at `m`. Returns
+/// `false` if the chain decoupled (`r = 0`), after deflating.
+#[inline(always)]
+fn rotate<const N: usize>(
+    d: &mut [f64; N],
+    e: &mut [f64; N],
+    q: &mut [[f64; N]; N],
+    i: usize,
+    m: usize,
+    ch: &mut Chain,
+) -> bool {
+    let f = ch.s * e[i];
+    let b = ch.c * e[i];
+    let r = hypot_scaled(f, ch.g);
+    e[i + 1] = r;
+    if r == 0.0 {
+        // The chain decoupled: deflate and start again.
+        d[i + 1] -= ch.p;
+        e[m] = 0.0;
+        return false;
+    }
+    // Two independent divisions: shorter dependency chain than 1/r then two products.
+    ch.s = f / r;
+    ch.c = ch.g / r;
+    let (s, c) = (ch.s, ch.c);
+    let gg = d[i + 1] - ch.p;
+    let rr = (d[i] - gg) * s + 2.0 * c * b;
+    ch.p = s * rr;
+    d[i + 1] = gg + ch.p;
+    ch.g = c * rr - b;
+    let (lo, hi) = q.split_at_mut(i + 1);
+    let (qi, qi1) = (&mut lo[i], &mut hi[0]);
+    for k in 0..N {
+        let (x, y) = (qi[k], qi1[k]);
+        qi1[k] = s * x + c * y;
+        qi[k] = c * x - s * y;
+    }
+    true
+}
+
 /// Step 2: implicit-shift QL on the tridiagonal `(d, e)`, rotating the eigenvector rows of `q`.
 #[inline]
 fn ql<const N: usize>(d: &mut [f64; N], e: &mut [f64; N], q: &mut [[f64; N]; N]) -> bool {
     for l in 0..N {
         let mut iter = 0;
         loop {
-            // The first negligible off-diagonal at or below l.
-            let mut m = l;
-            while m + 1 < N {
-                let dd = d[m].abs() + d[m + 1].abs();
-                if e[m].abs() <= f64::EPSILON * dd || e[m].abs() < f64::MIN_POSITIVE {
-                    break;
-                }
-                m += 1;
-            }
+            let m = first_negligible(d, e, l);
             if m == l {
                 break;
             }
             if m == l + 1 {
-                // A 2×2 block: diagonalise it directly with one Jacobi rotation,
-                // t = tan φ = sgn θ / (|θ| + sqrt(θ² + 1)), θ = (d_{l+1} − d_l) / (2 e_l).
-                let theta = (d[l + 1] - d[l]) / (2.0 * e[l]);
-                let t = if theta.abs() > 1e150 {
-                    0.5 / theta
-                } else {
-                    let t = 1.0 / (theta.abs() + (theta * theta + 1.0).sqrt());
-                    if theta < 0.0 { -t } else { t }
-                };
-                let c = 1.0 / (t * t + 1.0).sqrt();
-                let s = t * c;
-                d[l] -= t * e[l];
-                d[l + 1] += t * e[l];
-                e[l] = 0.0;
-                let (lo, hi) = q.split_at_mut(l + 1);
-                let (ql, ql1) = (&mut lo[l], &mut hi[0]);
-                for k in 0..N {
-                    let (x, y) = (ql[k], ql1[k]);
-                    ql[k] = c * x - s * y;
-                    ql1[k] = s * x + c * y;
-                }
+                jacobi_2x2(d, e, q, l);
                 break;
             }
             iter += 1;
             if iter > MAX_ITER_PER_EIGENVALUE {
                 return false;
             }
-            // Shift: the eigenvalue of the top 2×2 block nearest d_l, d_l − e_l²/(δ + sgn δ · q),
-            // δ = ½(d_{l+1} − d_l), q = sqrt(δ² + e_l²) (one division on the chain); written as
-            // g = d_m − shift. Where the squares would underflow, the same with θ = δ/e_l:
-            // e_l / (θ + sgn θ · sqrt(θ² + 1)).
-            let half_gap = 0.5 * (d[l + 1] - d[l]);
-            let q2 = half_gap * half_gap + e[l] * e[l];
-            let mut g = if q2 >= 1e-200 {
-                d[m] - d[l] + e[l] * e[l] / (half_gap + q2.sqrt().copysign(half_gap))
-            } else {
-                let theta = (d[l + 1] - d[l]) / (2.0 * e[l]);
-                let r = if theta.abs() > 1e150 {
-                    theta.abs()
-                } else {
-                    (theta * theta + 1.0).sqrt()
-                };
-                d[m] - d[l] + e[l] / (theta + r.copysign(theta))
+            let mut ch = Chain {
+                s: 1.0,
+                c: 1.0,
+                p: 0.0,
+                g: shifted_start(d, e, l, m),
             };
-            let (mut s, mut c, mut p) = (1.0f64, 1.0f64, 0.0f64);
             let mut early = false;
             let mut i = m;
             while i > l {
                 i -= 1;
-                let f = s * e[i];
-                let b = c * e[i];
-                let r = hypot_scaled(f, g);
-                e[i + 1] = r;
-                if r == 0.0 {
-                    // The chain decoupled: deflate and start again.
-                    d[i + 1] -= p;
-                    e[m] = 0.0;
+                if !rotate(d, e, q, i, m, &mut ch) {
                     early = true;
                     break;
-                }
-                // Two independent divisions: shorter dependency chain than 1/r then two products.
-                s = f / r;
-                c = g / r;
-                let gg = d[i + 1] - p;
-                let rr = (d[i] - gg) * s + 2.0 * c * b;
-                p = s * rr;
-                d[i + 1] = gg + p;
-                g = c * rr - b;
-                let (lo, hi) = q.split_at_mut(i + 1);
-                let (qi, qi1) = (&mut lo[i], &mut hi[0]);
-                for k in 0..N {
-                    let (x, y) = (qi[k], qi1[k]);
-                    qi1[k] = s * x + c * y;
-                    qi[k] = c * x - s * y;
                 }
             }
             if early {
                 continue;
             }
-            d[l] -= p;
-            e[l] = g;
+            d[l] -= ch.p;
+            e[l] = ch.g;
             e[m] = 0.0;
         }
     }
     d.iter().all(|x| x.is_finite())
+}
+
+/// One problem's progress through [`ql`], resumable one rotation at a time.
+struct QlRun<'a, const N: usize> {
+    d: &'a mut [f64; N],
+    e: &'a mut [f64; N],
+    q: &'a mut [[f64; N]; N],
+    l: usize,
+    iter: usize,
+    /// The sweep in progress: block `l … m`, next rotation at `i − 1`.
+    m: usize,
+    i: usize,
+    ch: Chain,
+    in_chain: bool,
+    /// `Some(converged)` once finished.
+    done: Option<bool>,
+}
+
+impl<'a, const N: usize> QlRun<'a, N> {
+    fn new(d: &'a mut [f64; N], e: &'a mut [f64; N], q: &'a mut [[f64; N]; N]) -> Self {
+        QlRun {
+            d,
+            e,
+            q,
+            l: 0,
+            iter: 0,
+            m: 0,
+            i: 0,
+            ch: Chain {
+                s: 1.0,
+                c: 1.0,
+                p: 0.0,
+                g: 0.0,
+            },
+            in_chain: false,
+            done: None,
+        }
+    }
+
+    /// [`ql`]'s outer loops up to the start of the next rotation chain, or to the end.
+    #[inline(always)]
+    fn advance(&mut self) {
+        loop {
+            let l = self.l;
+            if l >= N {
+                self.done = Some(self.d.iter().all(|x| x.is_finite()));
+                return;
+            }
+            let m = first_negligible(self.d, self.e, l);
+            if m == l {
+                self.l += 1;
+                self.iter = 0;
+                continue;
+            }
+            if m == l + 1 {
+                jacobi_2x2(self.d, self.e, self.q, l);
+                self.l += 1;
+                self.iter = 0;
+                continue;
+            }
+            self.iter += 1;
+            if self.iter > MAX_ITER_PER_EIGENVALUE {
+                self.done = Some(false);
+                return;
+            }
+            self.ch = Chain {
+                s: 1.0,
+                c: 1.0,
+                p: 0.0,
+                g: shifted_start(self.d, self.e, l, m),
+            };
+            self.m = m;
+            self.i = m;
+            self.in_chain = true;
+            return;
+        }
+    }
+
+    /// The next rotation of the chain in progress (and the sweep's end after the last).
+    #[inline(always)]
+    fn step(&mut self) {
+        self.i -= 1;
+        let (i, m, l) = (self.i, self.m, self.l);
+        if !rotate(self.d, self.e, self.q, i, m, &mut self.ch) {
+            self.in_chain = false;
+            return;
+        }
+        if i == l {
+            self.d[l] -= self.ch.p;
+            self.e[l] = self.ch.g;
+            self.e[m] = 0.0;
+            self.in_chain = false;
+        }
+    }
+
+    /// Starts the next chain if none is running; whether one is.
+    #[inline(always)]
+    fn ready(&mut self) -> bool {
+        if !self.in_chain && self.done.is_none() {
+            self.advance();
+        }
+        self.in_chain
+    }
+}
+
+/// [`ql`] on two problems in lockstep: the same operations on each, interleaved one rotation
+/// at a time (a problem that has finished, or waits, idles).
+#[inline]
+fn ql_pair<const N: usize>(
+    d: [&mut [f64; N]; 2],
+    e: [&mut [f64; N]; 2],
+    q: [&mut [[f64; N]; N]; 2],
+) -> [bool; 2] {
+    let [d0, d1] = d;
+    let [e0, e1] = e;
+    let [q0, q1] = q;
+    let mut x = QlRun::new(d0, e0, q0);
+    let mut y = QlRun::new(d1, e1, q1);
+    loop {
+        match (x.ready(), y.ready()) {
+            (true, true) => {
+                x.step();
+                y.step();
+            }
+            (true, false) => x.step(),
+            (false, true) => y.step(),
+            (false, false) => break,
+        }
+    }
+    [x.done == Some(true), y.done == Some(true)]
 }

@@ -1,0 +1,210 @@
+//! Two states solved together (the batch's pairing) give exactly the bits of solving each
+//! alone: answers, and errors state by state.
+#![allow(clippy::needless_range_loop)]
+
+mod explore_common;
+
+use explore_common::*;
+use oac2::explore::symeig::{sym_eigen, sym_eigen_pair};
+use oac2::explore::{
+    Batch, BatchSolution, ExploreError, Method, Oac2Mode, Stats, Workspace, solve_batch_into,
+    solve_batch_into_one_by_one, solve_into, solve_pair_into,
+};
+use oac2::rng::{self, Purpose};
+use rand_chacha::ChaCha8Rng;
+
+/// Uniform in `lo..hi`.
+fn pick(r: &mut ChaCha8Rng, lo: usize, hi: usize) -> usize {
+    (lo + (rng::uniform01(r) * (hi - lo) as f64) as usize).min(hi - 1)
+}
+
+const METHODS: [Method; 3] = [
+    Method::Oac,
+    Method::Oac2(Oac2Mode::Paper),
+    Method::Oac2(Oac2Mode::TrustRegion),
+];
+
+/// A random case, sometimes made invalid or infeasible in one of several ways.
+fn random_case(d: usize, seed: u64) -> Case {
+    let mut r = rng::stream(seed, Purpose::Testing, 0);
+    let kind = KINDS[pick(&mut r, 0, KINDS.len())];
+    let mut c = gen_case(d, seed, kind);
+    match pick(&mut r, 0, 12) {
+        0 => c.std[pick(&mut r, 0, d)] = -0.5,
+        1 => c.grad[pick(&mut r, 0, d)] = f64::NAN,
+        2 if d >= 2 => {
+            let mut h = c.hess_dense();
+            h[1] += 1.0 + h[1].abs();
+            c.hess = Some(h);
+        }
+        3 => c.min_entropy = 1e3,
+        4 => c.delta = 0.0,
+        _ => {}
+    }
+    c
+}
+
+/// Everything an answer holds, as bits (or the error).
+fn bits(r: &Result<Stats, ExploreError>, mean: &[f64], factor: &[f64]) -> Result<Vec<u64>, String> {
+    match r {
+        Ok(st) => {
+            let mut v: Vec<u64> = mean.iter().chain(factor).map(|x| x.to_bits()).collect();
+            v.extend([st.lambda, st.omega, st.kl, st.entropy, st.objective].map(f64::to_bits));
+            v.push(st.concave as u64);
+            v.push(st.method_used as u64);
+            Ok(v)
+        }
+        Err(e) => Err(format!("{e:?}")),
+    }
+}
+
+fn alone(c: &Case, method: Method) -> Result<Vec<u64>, String> {
+    let mut ws = Workspace::new(c.d);
+    let (mut m, mut f) = (vec![0.0; c.d], vec![0.0; c.d * c.d]);
+    let r = solve_into(&c.problem(), method, &mut ws, &mut m, &mut f);
+    bits(&r, &m, &f)
+}
+
+#[test]
+fn pair_solve_is_bit_identical_to_two_single_solves() {
+    let mut r = rng::stream(7, Purpose::Testing, 1);
+    // Reused workspaces (of whatever dimension came before), as in the batch.
+    let (mut ws0, mut ws1) = (Workspace::new(3), Workspace::new(3));
+    for k in 0..3000u64 {
+        let d0 = pick(&mut r, 1, 17usize + 1);
+        // Mostly equal dimensions (the paired case), sometimes mixed.
+        let d1 = if pick(&mut r, 0, 4) == 0 {
+            pick(&mut r, 1, 17usize + 1)
+        } else {
+            d0
+        };
+        let (c0, c1) = (random_case(d0, 2 * k), random_case(d1, 2 * k + 1));
+        for method in METHODS {
+            let (mut m0, mut f0) = (vec![0.0; d0], vec![0.0; d0 * d0]);
+            let (mut m1, mut f1) = (vec![0.0; d1], vec![0.0; d1 * d1]);
+            let [r0, r1] = solve_pair_into(
+                [&c0.problem(), &c1.problem()],
+                method,
+                [&mut ws0, &mut ws1],
+                [&mut m0, &mut m1],
+                [&mut f0, &mut f1],
+            );
+            assert_eq!(
+                bits(&r0, &m0, &f0),
+                alone(&c0, method),
+                "pair {k}, first, {method:?}"
+            );
+            assert_eq!(
+                bits(&r1, &m1, &f1),
+                alone(&c1, method),
+                "pair {k}, second, {method:?}"
+            );
+        }
+    }
+}
+
+#[test]
+fn sym_eigen_pair_is_bit_identical_to_two_single_calls() {
+    let mut r = rng::stream(8, Purpose::Testing, 0);
+    for k in 0..4000 {
+        let d = pick(&mut r, 1, 8usize + 1);
+        let mut mats = [vec![0.0; d * d], vec![0.0; d * d]];
+        for a in &mut mats {
+            // Random symmetric, sometimes with exact zeros (early deflation) or scaled far.
+            let scale = [1.0, 1e-150, 1e150, 1e-310][pick(&mut r, 0, 4)];
+            for i in 0..d {
+                for j in 0..=i {
+                    let x = if pick(&mut r, 0, 4) == 0 {
+                        0.0
+                    } else {
+                        normal(&mut r) * scale
+                    };
+                    a[i * d + j] = x;
+                    a[j * d + i] = x;
+                }
+            }
+        }
+        if k % 50 == 0 {
+            mats[1][0] = f64::NAN;
+        }
+        let (mut e0, mut e1) = (vec![0.0; d], vec![0.0; d]);
+        let (mut v0, mut v1) = (vec![0.0; d * d], vec![0.0; d * d]);
+        let ok = sym_eigen_pair(
+            d,
+            [&mats[0], &mats[1]],
+            [&mut e0, &mut e1],
+            [&mut v0, &mut v1],
+        );
+        for (j, (e, v)) in [(&e0, &v0), (&e1, &v1)].into_iter().enumerate() {
+            let (mut es, mut vs) = (vec![0.0; d], vec![0.0; d * d]);
+            let ok_single = sym_eigen(d, &mats[j], &mut es, &mut vs);
+            assert_eq!(ok[j], ok_single, "case {k}, matrix {j}");
+            if ok_single {
+                let b = |x: &[f64]| x.iter().map(|y| y.to_bits()).collect::<Vec<_>>();
+                assert_eq!(b(e), b(&es), "case {k}, matrix {j}: eigenvalues");
+                assert_eq!(b(v), b(&vs), "case {k}, matrix {j}: eigenvectors");
+            }
+        }
+    }
+}
+
+#[test]
+fn paired_batch_is_bit_identical_to_one_by_one_batch() {
+    let mut r = rng::stream(9, Purpose::Testing, 0);
+    for t in 0..60u64 {
+        let d = pick(&mut r, 1, 17usize + 1);
+        let n = [1, 2, 3, 7, 64, 65][t as usize % 6];
+        // Invalid states only in some batches, so most batches compare full answers.
+        let with_errors = t % 3 == 0;
+        let (mut m, mut s, mut g, mut h) = (vec![], vec![], vec![], vec![]);
+        for k in 0..n as u64 {
+            let seed = 1000 * t + k;
+            let c = if with_errors {
+                random_case(d, seed)
+            } else {
+                let kind = [
+                    HessKind::Concave,
+                    HessKind::Indefinite,
+                    HessKind::Diagonal,
+                    HessKind::Zero,
+                ][k as usize % 4];
+                gen_case(d, seed, kind)
+            };
+            m.extend(&c.mean);
+            s.extend(&c.std);
+            g.extend(&c.grad);
+            h.extend(c.hess_dense());
+        }
+        let batch = Batch {
+            dim: d,
+            mean: &m,
+            std: &s,
+            grad: &g,
+            hess: Some(&h),
+            delta: 2.0,
+            min_entropy: -6.0,
+        };
+        for method in METHODS {
+            let (mut a, mut b) = (BatchSolution::default(), BatchSolution::default());
+            let ra = solve_batch_into(&batch, method, &mut a);
+            let rb = solve_batch_into_one_by_one(&batch, method, &mut b);
+            // Compared as text: an error may carry a NaN.
+            assert_eq!(
+                format!("{ra:?}"),
+                format!("{rb:?}"),
+                "batch {t} (d = {d}, n = {n}), {method:?}"
+            );
+            if ra.is_ok() {
+                let bits = |x: &BatchSolution| {
+                    x.mean
+                        .iter()
+                        .chain(&x.factor)
+                        .map(|y| y.to_bits())
+                        .collect::<Vec<_>>()
+                };
+                assert_eq!(bits(&a), bits(&b), "batch {t}, {method:?}");
+                assert_eq!(a.stats, b.stats, "batch {t}, {method:?}");
+            }
+        }
+    }
+}
