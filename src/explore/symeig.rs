@@ -267,8 +267,12 @@ fn fixed_pair<const N: usize, const SORT: bool>(
     let (mut q0, mut q1) = (identity::<N>(), identity::<N>());
     let (mut d0, mut d1) = ([0.0f64; N], [0.0f64; N]);
     let (mut e0, mut e1) = ([0.0f64; N], [0.0f64; N]);
-    tridiagonalise(&mut a0, &mut q0, &mut d0, &mut e0);
-    tridiagonalise(&mut a1, &mut q1, &mut d1, &mut e1);
+    tridiagonalise_pair(
+        [&mut a0, &mut a1],
+        [&mut q0, &mut q1],
+        [&mut d0, &mut d1],
+        [&mut e0, &mut e1],
+    );
     let [ok0, ok1] = ql_pair([&mut d0, &mut d1], [&mut e0, &mut e1], [&mut q0, &mut q1]);
     [
         ok0 && finish::<N, SORT>(&mut d0, &mut q0, shift0, eta0, v0),
@@ -296,64 +300,99 @@ fn tridiagonalise<const N: usize>(
     e: &mut [f64; N],
 ) {
     for k in 0..N.saturating_sub(2) {
-        let x0 = a[k + 1][k];
-        let mut tail = 0.0;
-        for i in k + 2..N {
-            tail += a[i][k] * a[i][k];
-        }
-        if x0 * x0 + tail < 1e-200 {
-            // Already reduced in this column, up to entries below 1e-100 (≪ ε max |A|, since
-            // max |A| ≥ 1 here): dropping them is a backward error far below rounding, whereas
-            // a reflector built from subnormal squares would not be orthogonal.
-            d[k] = a[k][k];
-            e[k] = x0;
-            continue;
-        }
-        let norm = (x0 * x0 + tail).sqrt();
-        let alpha = if x0 >= 0.0 { -norm } else { norm };
-        // u = (x − α e₁) / ‖x − α e₁‖, ‖x − α e₁‖² = (x₀ − α)² + tail.
-        let mut u = [0.0f64; N];
-        let u0 = x0 - alpha;
-        let inv = 1.0 / (u0 * u0 + tail).sqrt();
-        u[k + 1] = u0 * inv;
-        for i in k + 2..N {
-            u[i] = a[i][k] * inv;
-        }
-        // p = A₂₂ u, γ = uᵀp, w = p − γ u.
-        let mut p = [0.0f64; N];
-        let mut gamma = 0.0;
-        for i in k + 1..N {
-            let mut s = 0.0;
-            for j in k + 1..N {
-                s += a[i][j] * u[j];
-            }
-            p[i] = s;
-            gamma += u[i] * s;
-        }
-        for i in k + 1..N {
-            p[i] -= gamma * u[i];
-        }
-        for i in k + 1..N {
-            for j in k + 1..N {
-                a[i][j] -= 2.0 * (u[i] * p[j] + p[i] * u[j]);
-            }
-        }
+        reflect(a, q, d, e, k);
+    }
+    tridiagonal_tail(a, d, e);
+}
+
+/// [`tridiagonalise`] on two problems, one reflector of each in turn.
+#[inline]
+fn tridiagonalise_pair<const N: usize>(
+    a: [&mut [[f64; N]; N]; 2],
+    q: [&mut [[f64; N]; N]; 2],
+    d: [&mut [f64; N]; 2],
+    e: [&mut [f64; N]; 2],
+) {
+    let ([a0, a1], [q0, q1], [d0, d1], [e0, e1]) = (a, q, d, e);
+    for k in 0..N.saturating_sub(2) {
+        reflect(a0, q0, d0, e0, k);
+        reflect(a1, q1, d1, e1, k);
+    }
+    tridiagonal_tail(a0, d0, e0);
+    tridiagonal_tail(a1, d1, e1);
+}
+
+/// Column `k` of [`tridiagonalise`]: the reflector `P_k` applied to `A` and accumulated in `Q`.
+#[inline(always)]
+fn reflect<const N: usize>(
+    a: &mut [[f64; N]; N],
+    q: &mut [[f64; N]; N],
+    d: &mut [f64; N],
+    e: &mut [f64; N],
+    k: usize,
+) {
+    let x0 = a[k + 1][k];
+    let mut tail = 0.0;
+    for i in k + 2..N {
+        tail += a[i][k] * a[i][k];
+    }
+    if x0 * x0 + tail < 1e-200 {
+        // Already reduced in this column, up to entries below 1e-100 (≪ ε max |A|, since
+        // max |A| ≥ 1 here): dropping them is a backward error far below rounding, whereas
+        // a reflector built from subnormal squares would not be orthogonal.
         d[k] = a[k][k];
-        e[k] = alpha;
-        // Q ← Q P: column j of Q loses 2 u_j (Q u).
-        let mut qu = [0.0f64; N];
+        e[k] = x0;
+        return;
+    }
+    let norm = (x0 * x0 + tail).sqrt();
+    let alpha = if x0 >= 0.0 { -norm } else { norm };
+    // u = (x − α e₁) / ‖x − α e₁‖, ‖x − α e₁‖² = (x₀ − α)² + tail.
+    let mut u = [0.0f64; N];
+    let u0 = x0 - alpha;
+    let inv = 1.0 / (u0 * u0 + tail).sqrt();
+    u[k + 1] = u0 * inv;
+    for i in k + 2..N {
+        u[i] = a[i][k] * inv;
+    }
+    // p = A₂₂ u, γ = uᵀp, w = p − γ u.
+    let mut p = [0.0f64; N];
+    let mut gamma = 0.0;
+    for i in k + 1..N {
+        let mut s = 0.0;
         for j in k + 1..N {
-            for r in 0..N {
-                qu[r] += u[j] * q[j][r];
-            }
+            s += a[i][j] * u[j];
         }
+        p[i] = s;
+        gamma += u[i] * s;
+    }
+    for i in k + 1..N {
+        p[i] -= gamma * u[i];
+    }
+    for i in k + 1..N {
         for j in k + 1..N {
-            let f = 2.0 * u[j];
-            for r in 0..N {
-                q[j][r] -= f * qu[r];
-            }
+            a[i][j] -= 2.0 * (u[i] * p[j] + p[i] * u[j]);
         }
     }
+    d[k] = a[k][k];
+    e[k] = alpha;
+    // Q ← Q P: column j of Q loses 2 u_j (Q u).
+    let mut qu = [0.0f64; N];
+    for j in k + 1..N {
+        for r in 0..N {
+            qu[r] += u[j] * q[j][r];
+        }
+    }
+    for j in k + 1..N {
+        let f = 2.0 * u[j];
+        for r in 0..N {
+            q[j][r] -= f * qu[r];
+        }
+    }
+}
+
+/// The last two diagonal entries and the last off-diagonal of [`tridiagonalise`].
+#[inline(always)]
+fn tridiagonal_tail<const N: usize>(a: &[[f64; N]; N], d: &mut [f64; N], e: &mut [f64; N]) {
     if N >= 2 {
         d[N - 2] = a[N - 2][N - 2];
         e[N - 2] = a[N - 1][N - 2];
