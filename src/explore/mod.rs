@@ -610,15 +610,34 @@ pub fn solve_pair_into(
             small = [Some(ok0), Some(ok1)];
         }
     }
+    let t0 = pair_middle(problems[0], mode, s0, small[0], ws0);
+    let t1 = pair_middle(problems[1], mode, s1, small[1], ws1);
+    // Both need a root search: run the two in lockstep.
+    let mut found = [None, None];
+    if let (Ok((p0, Ok(r0))), Ok((p1, Ok(r1)))) = (&t0, &t1)
+        && r0.needs_search()
+        && r1.needs_search()
+    {
+        let [a, b] = oac2::find_tau_pair(
+            [ws0, ws1],
+            [r0, r1],
+            [p0.d, p1.d],
+            [problems[0].delta, problems[1].delta],
+        );
+        found = [Some(a), Some(b)];
+    }
     [
-        pair_end(problems[0], mode, s0, small[0], ws0, m0, f0),
-        pair_end(problems[1], mode, s1, small[1], ws1, m1, f1),
+        pair_end(problems[0], t0, found[0], ws0, m0, f0),
+        pair_end(problems[1], t1, found[1], ws1, m1, f1),
     ]
 }
 
-/// [`solve_pair_into`]'s first half for one state: up to the eigendecomposition (`None`) or the
+/// [`solve_pair_into`]'s first part for one state: up to the eigendecomposition (`None`) or the
 /// answer, if decided before it.
 type Begun = Result<(Prep, Option<Whitened>), ExploreError>;
+
+/// The second part: through the eigendecomposition to the root search (`Ok`) or the answer.
+type Middle = Result<(Prep, Result<oac2::RootPlan, Whitened>), ExploreError>;
 
 #[inline(always)]
 fn pair_begin(
@@ -643,28 +662,53 @@ fn pair_begin(
 }
 
 #[inline(always)]
-fn pair_end(
+fn pair_middle(
     problem: &Problem<'_>,
     mode: Oac2Mode,
     begun: Begun,
     small: Option<bool>,
     ws: &mut Workspace,
+) -> Middle {
+    let (prep, w) = begun?;
+    if let Some(w) = w {
+        return Ok((prep, Err(w)));
+    }
+    oac2::eigen(ws, prep.d, prep.diagonal, small)?;
+    let plan = oac2::before_root(
+        ws,
+        prep.d,
+        problem.delta,
+        problem.min_entropy,
+        prep.target_entropy,
+        mode,
+    );
+    Ok((prep, plan))
+}
+
+/// The last part: the root (`found`, if already searched for), the answer, its checks.
+#[inline(always)]
+fn pair_end(
+    problem: &Problem<'_>,
+    middle: Middle,
+    found: Option<Option<(f64, oac2::Eval)>>,
+    ws: &mut Workspace,
     mean_out: &mut [f64],
     factor_out: &mut [f64],
 ) -> Result<Stats, ExploreError> {
-    let (prep, w) = begun?;
-    let w = match w {
-        Some(w) => w,
-        None => {
-            oac2::eigen(ws, prep.d, prep.diagonal, small)?;
-            oac2::after_eigen(
+    let (prep, plan) = middle?;
+    let w = match plan {
+        Err(w) => w,
+        Ok(plan) => {
+            let found = found.unwrap_or_else(|| oac2::root(ws, &plan, prep.d, problem.delta));
+            oac2::at_root(
                 ws,
                 prep.d,
                 prep.diagonal,
+                &plan,
+                found,
                 problem.delta,
                 problem.min_entropy,
                 prep.target_entropy,
-                mode,
             )?
         }
     };

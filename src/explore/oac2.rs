@@ -70,7 +70,7 @@ const MAX_ITER: usize = 300;
 
 /// KL and its `τ`-derivative at `λ = λ_min + τ`, with `ω = ω(λ)`.
 #[derive(Clone, Copy, Debug)]
-struct Eval {
+pub(crate) struct Eval {
     kl: f64,
     dkl: f64,
     omega: f64,
@@ -363,60 +363,178 @@ pub(crate) fn after_eigen(
     target_entropy: f64,
     mode: Oac2Mode,
 ) -> Result<Whitened, ExploreError> {
-    let (x, min_kl) = least_kl(d, min_entropy, target_entropy);
-    let infeasible = || ExploreError::InfeasibleEntropyBound {
+    let plan = match before_root(ws, d, delta, min_entropy, target_entropy, mode) {
+        Ok(plan) => plan,
+        Err(w) => return Ok(w),
+    };
+    let found = root(ws, &plan, d, delta);
+    at_root(
+        ws,
+        d,
+        diagonal,
+        &plan,
+        found,
+        delta,
         min_entropy,
         target_entropy,
-        min_kl,
-        delta,
-    };
+    )
+}
+
+/// What [`before_root`] found: the pole `λ_min`, and the root if it needed no search.
+#[derive(Clone, Copy, Debug)]
+pub(crate) struct RootPlan {
+    x: f64,
+    concave: bool,
+    lam_min: f64,
+    mean_g: f64,
+    /// `(τ, dual at τ)` when no search is needed (`τ = 0`, or NaN when `h = 0`, `H = 0`).
+    found: Option<(f64, Eval)>,
+}
+
+impl RootPlan {
+    /// Whether [`find_tau`] must run.
+    pub(crate) fn needs_search(&self) -> bool {
+        self.found.is_none()
+    }
+
+    fn dual<'a>(&self, ws: &'a Workspace) -> Dual<'a> {
+        Dual {
+            c: &ws.c,
+            eta: &ws.eta,
+            g: &ws.g,
+            lam_min: self.lam_min,
+            x: self.x,
+            ex: self.x.exp(),
+            mean_g: self.mean_g,
+        }
+    }
+}
+
+/// Steps 4–5 up to the root search: `Err` holds the answer if `Paper` mode falls back to OAC.
+pub(crate) fn before_root(
+    ws: &mut Workspace,
+    d: usize,
+    delta: f64,
+    min_entropy: f64,
+    target_entropy: f64,
+    mode: Oac2Mode,
+) -> Result<RootPlan, Whitened> {
+    let (x, _) = least_kl(d, min_entropy, target_entropy);
     let eta_max = ws.eta.iter().fold(f64::NEG_INFINITY, |m, &e| m.max(e));
     let eta_abs_max = ws.eta.iter().fold(0.0f64, |m, &e| m.max(e.abs()));
     let concave = eta_max < 0.0;
     if mode == Oac2Mode::Paper && !concave {
-        return Ok(oac::closed_form(ws, d, delta, false));
+        return Err(oac::closed_form(ws, d, delta, false));
     }
-
-    let eta = &ws.eta[..];
-    let t_min = if x > 0.0 { x.exp() } else { 1.0 };
-    let (tau, lam_min, omega, m) = if eta_abs_max == 0.0 && ws.c.iter().all(|&c| c == 0.0) {
+    if eta_abs_max == 0.0 && ws.c.iter().all(|&c| c == 0.0) {
         // h = 0 and H = 0: the objective is constant; return the least-KL point ν = 0,
         // Σ̂ = t I with λ = ω = 0 (a KKT point: every term of the stationarity conditions is 0).
         ws.g.fill(0.0);
-        (f64::NAN, 0.0, 0.0, f64::NAN)
-    } else {
-        let lam_min = if concave { 0.0 } else { eta_max };
-        for i in 0..d {
-            ws.g[i] = lam_min - eta[i];
-        }
-        let mean_g = ws.g.iter().sum::<f64>() / d as f64;
-        let dual = Dual {
-            c: &ws.c,
-            eta,
-            g: &ws.g,
-            lam_min,
+        let trivial = Eval {
+            kl: 0.0,
+            dkl: 0.0,
+            omega: 0.0,
+            m: f64::NAN,
+        };
+        return Ok(RootPlan {
             x,
-            ex: x.exp(),
-            mean_g,
-        };
-        // Concave: λ = 0 unless KL(0) > δ. The mean part of KL(0), ½ Σ (c_i/η_i)², is a lower
-        // bound found without a logarithm; when it already exceeds δ, skip evaluating KL(0).
-        let at_zero = if concave {
-            let mut mean_part = 0.0;
-            for i in 0..d {
-                let q = dual.c[i] / dual.g[i];
-                mean_part += q * q;
-            }
-            (0.5 * mean_part <= delta).then(|| dual.eval(0.0))
-        } else {
-            None
-        };
-        let (tau, e) = match at_zero {
-            Some(e) if e.kl <= delta => (0.0, e),
-            _ => find_tau(&dual, d, delta).ok_or_else(infeasible)?,
-        };
-        (tau, lam_min, e.omega, e.m)
+            concave,
+            lam_min: 0.0,
+            mean_g: 0.0,
+            found: Some((f64::NAN, trivial)),
+        });
+    }
+    let lam_min = if concave { 0.0 } else { eta_max };
+    for i in 0..d {
+        ws.g[i] = lam_min - ws.eta[i];
+    }
+    let mean_g = ws.g.iter().sum::<f64>() / d as f64;
+    let mut plan = RootPlan {
+        x,
+        concave,
+        lam_min,
+        mean_g,
+        found: None,
     };
+    let dual = plan.dual(ws);
+    // Concave: λ = 0 unless KL(0) > δ. The mean part of KL(0), ½ Σ (c_i/η_i)², is a lower
+    // bound found without a logarithm; when it already exceeds δ, skip evaluating KL(0).
+    let at_zero = if concave {
+        let mut mean_part = 0.0;
+        for i in 0..d {
+            let q = dual.c[i] / dual.g[i];
+            mean_part += q * q;
+        }
+        (0.5 * mean_part <= delta).then(|| dual.eval(0.0))
+    } else {
+        None
+    };
+    if let Some(e) = at_zero
+        && e.kl <= delta
+    {
+        plan.found = Some((0.0, e));
+    }
+    Ok(plan)
+}
+
+/// The root `(τ, dual at τ)`: the plan's, or [`find_tau`]'s.
+#[inline]
+pub(crate) fn root(ws: &Workspace, plan: &RootPlan, d: usize, delta: f64) -> Option<(f64, Eval)> {
+    match plan.found {
+        Some(found) => Some(found),
+        None => find_tau(&plan.dual(ws), d, delta),
+    }
+}
+
+/// [`find_tau`] for two states in lockstep, one dual evaluation of each in turn (each search
+/// does exactly what it does alone).
+pub(crate) fn find_tau_pair(
+    ws: [&Workspace; 2],
+    plans: [&RootPlan; 2],
+    d: [usize; 2],
+    delta: [f64; 2],
+) -> [Option<(f64, Eval)>; 2] {
+    let (dual0, dual1) = (plans[0].dual(ws[0]), plans[1].dual(ws[1]));
+    let mut a = TauSearch::new(&dual0, d[0], delta[0]);
+    let mut b = TauSearch::new(&dual1, d[1], delta[1]);
+    loop {
+        match (a.out.is_none(), b.out.is_none()) {
+            (true, true) => {
+                a.step(&dual0);
+                b.step(&dual1);
+            }
+            (true, false) => a.step(&dual0),
+            (false, true) => b.step(&dual1),
+            (false, false) => break,
+        }
+    }
+    [a.out.flatten(), b.out.flatten()]
+}
+
+/// Step 3 at the root `found` (`None`: the search failed, the entropy bound is infeasible).
+#[allow(clippy::too_many_arguments)]
+pub(crate) fn at_root(
+    ws: &mut Workspace,
+    d: usize,
+    diagonal: bool,
+    plan: &RootPlan,
+    found: Option<(f64, Eval)>,
+    delta: f64,
+    min_entropy: f64,
+    target_entropy: f64,
+) -> Result<Whitened, ExploreError> {
+    let (x, min_kl) = least_kl(d, min_entropy, target_entropy);
+    let Some((tau, e)) = found else {
+        return Err(ExploreError::InfeasibleEntropyBound {
+            min_entropy,
+            target_entropy,
+            min_kl,
+            delta,
+        });
+    };
+    let (concave, lam_min, omega, m) = (plan.concave, plan.lam_min, e.omega, e.m);
+    let eta = &ws.eta[..];
+    let t_min = if x > 0.0 { x.exp() } else { 1.0 };
 
     // Step 3 at the root: ν = c/a, s = (λ + ω)/a, in eigen coordinates.
     let mut kl = 0.0;
@@ -475,49 +593,100 @@ pub(crate) fn after_eigen(
 /// logarithms) inside a bracket, bisecting geometrically when Newton leaves it or stalls.
 /// `None` if even `τ → ∞` leaves `KL > δ(1 + 1e-9)`.
 fn find_tau(dual: &Dual<'_>, d: usize, delta: f64) -> Option<(f64, Eval)> {
-    // Initial guess from the large-λ expansion KL ≈ (½‖c‖² + ¼‖η‖²)/τ², moved by the mean
-    // distance ḡ to the poles (KL ≈ num/(τ + ḡ)², which counts ~1 evaluation fewer on
-    // SAC-like states), but never below a quarter of the first guess.
-    let mut num = 0.0;
-    for i in 0..d {
-        num += 0.5 * dual.c[i] * dual.c[i] + 0.25 * dual.eta[i] * dual.eta[i];
+    let mut search = TauSearch::new(dual, d, delta);
+    loop {
+        if let Some(out) = search.out {
+            return out;
+        }
+        search.step(dual);
     }
-    let far_guess = (num / delta).sqrt();
-    let guess = (far_guess - dual.mean_g).max(0.25 * far_guess);
-    let mut tau = if guess > 0.0 && guess.is_finite() {
-        guess.clamp(TAU_MIN, TAU_MAX)
-    } else {
-        1.0
-    };
-    // lo: KL > δ (τ too small); hi: KL ≤ δ. 0 and ∞ mean "not found yet".
-    let mut lo = 0.0f64;
-    let mut hi = f64::INFINITY;
-    // Before the first step nothing counts as stalled.
-    let mut r_prev = f64::INFINITY;
-    let inv_sqrt_delta = 1.0 / delta.sqrt();
-    for _ in 0..MAX_ITER {
+}
+
+/// [`find_tau`]'s iteration, resumable one dual evaluation at a time.
+struct TauSearch {
+    delta: f64,
+    inv_sqrt_delta: f64,
+    tau: f64,
+    /// lo: KL > δ (τ too small); hi: KL ≤ δ. 0 and ∞ mean "not found yet".
+    lo: f64,
+    hi: f64,
+    r_prev: f64,
+    iter: usize,
+    /// `Some(result)` once finished.
+    out: Option<Option<(f64, Eval)>>,
+}
+
+impl TauSearch {
+    #[inline(always)]
+    fn new(dual: &Dual<'_>, d: usize, delta: f64) -> Self {
+        // Initial guess from the large-λ expansion KL ≈ (½‖c‖² + ¼‖η‖²)/τ², moved by the mean
+        // distance ḡ to the poles (KL ≈ num/(τ + ḡ)², which counts ~1 evaluation fewer on
+        // SAC-like states), but never below a quarter of the first guess.
+        let mut num = 0.0;
+        for i in 0..d {
+            num += 0.5 * dual.c[i] * dual.c[i] + 0.25 * dual.eta[i] * dual.eta[i];
+        }
+        let far_guess = (num / delta).sqrt();
+        let guess = (far_guess - dual.mean_g).max(0.25 * far_guess);
+        let tau = if guess > 0.0 && guess.is_finite() {
+            guess.clamp(TAU_MIN, TAU_MAX)
+        } else {
+            1.0
+        };
+        TauSearch {
+            delta,
+            inv_sqrt_delta: 1.0 / delta.sqrt(),
+            tau,
+            lo: 0.0,
+            hi: f64::INFINITY,
+            // Before the first step nothing counts as stalled.
+            r_prev: f64::INFINITY,
+            iter: 0,
+            out: None,
+        }
+    }
+
+    /// One iteration (or, after `MAX_ITER`, the final answer).
+    #[inline(always)]
+    fn step(&mut self, dual: &Dual<'_>) {
+        let delta = self.delta;
+        if self.iter == MAX_ITER {
+            self.out = Some(if self.hi < f64::INFINITY {
+                Some((self.hi, dual.eval(self.hi)))
+            } else {
+                let e = dual.eval(self.lo);
+                (e.kl <= delta * (1.0 + 1e-9)).then_some((self.lo, e))
+            });
+            return;
+        }
+        self.iter += 1;
+        let tau = self.tau;
         let e = dual.eval(tau);
         let r = e.kl / delta;
         if (r - 1.0).abs() <= LN_KL_TOL {
-            return Some((tau, e));
+            self.out = Some(Some((tau, e)));
+            return;
         }
         if r > 1.0 || r.is_nan() {
-            lo = tau;
+            self.lo = tau;
         } else {
-            hi = tau;
+            self.hi = tau;
         }
+        let (lo, hi) = (self.lo, self.hi);
         let bracketed = lo > 0.0 && hi < f64::INFINITY;
         if bracketed && hi - lo <= 8.0 * f64::EPSILON * hi {
-            return Some((hi, dual.eval(hi)));
+            self.out = Some(Some((hi, dual.eval(hi))));
+            return;
         }
         // Newton on φ − δ^{−1/2}: φ' = −½ KL^{−3/2} KL', so the step is 2 KL (1 − √r) / KL'
         // (√r as √KL · δ^{−1/2}, which does not wait for the division r = KL/δ).
-        let sr = e.kl.sqrt() * inv_sqrt_delta;
+        let sr = e.kl.sqrt() * self.inv_sqrt_delta;
         let newton = tau + 2.0 * e.kl * (1.0 - sr) / e.dkl;
         // Stalled if |√r − 1/√r| = 2 |sinh(½ ln r)| (a residual symmetric in ln r) did not
         // halve: (r − 1)²/r > ¼ (r_prev − 1)²/r_prev, compared without dividing.
+        let r_prev = self.r_prev;
         let stalled = (r - 1.0) * (r - 1.0) * r_prev > 0.25 * (r_prev - 1.0) * (r_prev - 1.0) * r;
-        r_prev = r;
+        self.r_prev = r;
         let newton_ok = newton.is_finite() && e.dkl < 0.0 && newton > lo && newton < hi;
         let tau_new = if newton_ok && !(stalled && bracketed) {
             newton
@@ -531,19 +700,14 @@ fn find_tau(dual: &Dual<'_>, d: usize, delta: f64) -> Option<(f64, Eval)> {
         let tau_new = tau_new.clamp(TAU_MIN, TAU_MAX);
         if tau_new == tau {
             // Pinned at the end of the range.
-            return if tau >= TAU_MAX {
+            self.out = Some(if tau >= TAU_MAX {
                 (e.kl <= delta * (1.0 + 1e-9)).then_some((tau, e))
             } else {
                 Some((tau, e))
-            };
+            });
+            return;
         }
-        tau = tau_new;
-    }
-    if hi < f64::INFINITY {
-        Some((hi, dual.eval(hi)))
-    } else {
-        let e = dual.eval(lo);
-        (e.kl <= delta * (1.0 + 1e-9)).then_some((lo, e))
+        self.tau = tau_new;
     }
 }
 
