@@ -592,8 +592,20 @@ pub fn solve_pair_into(
             solve_into(problems[1], method, ws1, m1, f1),
         ];
     };
-    let s0 = pair_begin(problems[0], method, mode, ws0, m0, f0);
-    let s1 = pair_begin(problems[1], method, mode, ws1, m1, f1);
+    let r0 = prepare(problems[0], method, ws0, m0, f0);
+    let r1 = prepare(problems[1], method, ws1, m1, f1);
+    // Paper mode tests concavity by a Cholesky of −Ĥ: both in lockstep if both need one.
+    let mut nd = [None, None];
+    if let (Ok(p0), Ok(p1), Oac2Mode::Paper) = (&r0, &r1, mode)
+        && p0.d == p1.d
+        && !p0.diagonal
+        && !p1.diagonal
+    {
+        let [a, b] = oac::negative_definite_pair([ws0, ws1], p0.d);
+        nd = [Some(a), Some(b)];
+    }
+    let s0 = pair_begin(problems[0], mode, r0, nd[0], ws0);
+    let s1 = pair_begin(problems[1], mode, r1, nd[1], ws1);
     let mut small = [None, None];
     if let (Ok((p0, None)), Ok((p1, None))) = (&s0, &s1) {
         let d = p0.d;
@@ -642,13 +654,12 @@ type Middle = Result<(Prep, Result<oac2::RootPlan, Whitened>), ExploreError>;
 #[inline(always)]
 fn pair_begin(
     problem: &Problem<'_>,
-    method: Method,
     mode: Oac2Mode,
+    prepared: Result<Prep, ExploreError>,
+    negative_definite: Option<bool>,
     ws: &mut Workspace,
-    mean_out: &[f64],
-    factor_out: &[f64],
 ) -> Begun {
-    let prep = prepare(problem, method, ws, mean_out, factor_out)?;
+    let prep = prepared?;
     let w = oac2::begin(
         ws,
         prep.d,
@@ -657,6 +668,7 @@ fn pair_begin(
         problem.min_entropy,
         prep.target_entropy,
         mode,
+        negative_definite,
     )?;
     Ok((prep, w))
 }

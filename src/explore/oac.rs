@@ -61,24 +61,40 @@ pub(crate) fn closed_form(ws: &mut Workspace, d: usize, delta: f64, concave: boo
 /// Whether the whitened Hessian in `ws.hmat` is negative definite (Cholesky of `−Ĥ`, using
 /// `ws.lhat` as scratch).
 pub(crate) fn negative_definite(ws: &mut Workspace, d: usize) -> bool {
-    let l = &mut ws.lhat;
+    (0..d).all(|j| cholesky_column(ws, d, j))
+}
+
+/// [`negative_definite`] for two workspaces of dimension `d`, one column of each in turn.
+pub(crate) fn negative_definite_pair(ws: [&mut Workspace; 2], d: usize) -> [bool; 2] {
+    let [ws0, ws1] = ws;
+    let (mut ok0, mut ok1) = (true, true);
     for j in 0..d {
-        let mut diag = -ws.hmat[j * d + j];
+        ok0 = ok0 && cholesky_column(ws0, d, j);
+        ok1 = ok1 && cholesky_column(ws1, d, j);
+    }
+    [ok0, ok1]
+}
+
+/// Column `j` of the Cholesky factor of `−Ĥ` (columns `< j` done); `false` if the pivot is
+/// not positive.
+#[inline(always)]
+fn cholesky_column(ws: &mut Workspace, d: usize, j: usize) -> bool {
+    let l = &mut ws.lhat;
+    let mut diag = -ws.hmat[j * d + j];
+    for k in 0..j {
+        diag -= l[j * d + k] * l[j * d + k];
+    }
+    if diag.is_nan() || diag <= 0.0 {
+        return false;
+    }
+    let ljj = diag.sqrt();
+    l[j * d + j] = ljj;
+    for i in j + 1..d {
+        let mut v = -ws.hmat[i * d + j];
         for k in 0..j {
-            diag -= l[j * d + k] * l[j * d + k];
+            v -= l[i * d + k] * l[j * d + k];
         }
-        if diag.is_nan() || diag <= 0.0 {
-            return false;
-        }
-        let ljj = diag.sqrt();
-        l[j * d + j] = ljj;
-        for i in j + 1..d {
-            let mut v = -ws.hmat[i * d + j];
-            for k in 0..j {
-                v -= l[i * d + k] * l[j * d + k];
-            }
-            l[i * d + j] = v / ljj;
-        }
+        l[i * d + j] = v / ljj;
     }
     true
 }

@@ -240,7 +240,16 @@ pub(crate) fn solve_whitened(
     target_entropy: f64,
     mode: Oac2Mode,
 ) -> Result<Whitened, ExploreError> {
-    if let Some(w) = begin(ws, d, diagonal, delta, min_entropy, target_entropy, mode)? {
+    if let Some(w) = begin(
+        ws,
+        d,
+        diagonal,
+        delta,
+        min_entropy,
+        target_entropy,
+        mode,
+        None,
+    )? {
         return Ok(w);
     }
     eigen(ws, d, diagonal, None)?;
@@ -261,7 +270,9 @@ fn least_kl(d: usize, min_entropy: f64, target_entropy: f64) -> (f64, f64) {
 }
 
 /// The part of [`solve_whitened`] before the eigendecomposition: the feasibility check and,
-/// in `Paper` mode, the concavity test. `Some` if that already decides the answer.
+/// in `Paper` mode, the concavity test (`negative_definite`: its outcome if already known).
+/// `Some` if that already decides the answer.
+#[allow(clippy::too_many_arguments)]
 pub(crate) fn begin(
     ws: &mut Workspace,
     d: usize,
@@ -270,6 +281,7 @@ pub(crate) fn begin(
     min_entropy: f64,
     target_entropy: f64,
     mode: Oac2Mode,
+    negative_definite: Option<bool>,
 ) -> Result<Option<Whitened>, ExploreError> {
     let (_, min_kl) = least_kl(d, min_entropy, target_entropy);
     if min_kl.is_nan() || min_kl > delta {
@@ -282,7 +294,10 @@ pub(crate) fn begin(
     }
 
     // Paper mode needs the eigendecomposition only for concave models: a Cholesky of −Ĥ decides.
-    if mode == Oac2Mode::Paper && !diagonal && !oac::negative_definite(ws, d) {
+    if mode == Oac2Mode::Paper
+        && !diagonal
+        && !negative_definite.unwrap_or_else(|| oac::negative_definite(ws, d))
+    {
         return Ok(Some(oac::closed_form(ws, d, delta, false)));
     }
     Ok(None)
