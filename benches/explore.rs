@@ -6,6 +6,8 @@
 //! At d = 6 the solver as it was before session 3 (a frozen copy in `benches/explore_old/`)
 //! runs on the same inputs: alternately with the current one in the quick "old/new" table, and
 //! as the criterion rows `explore_d6/*_old/…`.
+//! Each batch also runs one state at a time (`…/batch256_1thread_one_by_one`, the path before
+//! states were paired), for a paired/one-by-one ratio.
 //!
 //! `cargo bench --bench explore -- --warm-up-time 1 --measurement-time 3`
 //! (`OAC2_EXPLORE_TABLE=0`: criterion only; `OAC2_EXPLORE_TABLE=ab`: only the old/new table)
