@@ -6,6 +6,8 @@
 //! At d = 6 the solver as it was before session 3 (a frozen copy in `benches/explore_old/`)
 //! runs on the same inputs: alternately with the current one in the quick "old/new" table, and
 //! as the criterion rows `explore_d6/*_old/…`.
+//! Each batch also runs one state at a time (`…/batch256_1thread_one_by_one`, the path before
+//! states were paired), for a paired/one-by-one ratio.
 //!
 //! `cargo bench --bench explore -- --warm-up-time 1 --measurement-time 3`
 //! (`OAC2_EXPLORE_TABLE=0`: criterion only; `OAC2_EXPLORE_TABLE=ab`: only the old/new table)
@@ -18,7 +20,7 @@ use oac2::explore::jacobi::{JACOBI_MAX_DIM, jacobi_eigen};
 use oac2::explore::symeig::{SMALL_MAX_DIM, sym_eigen};
 use oac2::explore::{
     Batch, BatchSolution, EigenSolver, Method, Oac2Mode, Problem, Workspace, solve_batch_into,
-    solve_into,
+    solve_batch_into_one_by_one, solve_into,
 };
 use oac2::rng::{self, Purpose};
 use std::hint::black_box;
@@ -323,6 +325,12 @@ fn benches(c: &mut Criterion) {
             g.throughput(Throughput::Elements(BATCH as u64));
             g.bench_function(BenchmarkId::new(name, "batch256_1thread"), |b| {
                 pool.install(|| b.iter(|| solve_batch_into(&batch, method, &mut out).unwrap()))
+            });
+            // The same batch one state at a time (no pairing), for a paired/one-by-one ratio.
+            g.bench_function(BenchmarkId::new(name, "batch256_1thread_one_by_one"), |b| {
+                pool.install(|| {
+                    b.iter(|| solve_batch_into_one_by_one(&batch, method, &mut out).unwrap())
+                })
             });
         }
         if d == 6 {
