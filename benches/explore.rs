@@ -3,14 +3,13 @@
 //! eigendecomposition of the same size, and the previous OAC2 path (cyclic Jacobi
 //! eigendecomposition, d ≤ 6). Goal: OAC2 ≤ 2 µs per state at d = 6 on one core.
 //!
-//! At d = 6 the solver as it was before session 3 (a frozen copy in `benches/explore_old/`)
-//! runs on the same inputs: alternately with the current one in the quick "old/new" table, and
-//! as the criterion rows `explore_d6/*_old/…`.
+//! (Session 3 compared the solver with a frozen copy of its previous version, `_old` rows; the
+//! copy is in git history at commit 991321c, `benches/explore_old/`.)
 //! Each batch also runs one state at a time (`…/batch256_1thread_one_by_one`, the path before
 //! states were paired), for a paired/one-by-one ratio.
 //!
 //! `cargo bench --bench explore -- --warm-up-time 1 --measurement-time 3`
-//! (`OAC2_EXPLORE_TABLE=0`: criterion only; `OAC2_EXPLORE_TABLE=ab`: only the old/new table)
+//! (`OAC2_EXPLORE_TABLE=0`: criterion only)
 
 use criterion::{BenchmarkId, Criterion, Throughput};
 use faer::dyn_stack::{MemBuffer, MemStack};
@@ -25,11 +24,6 @@ use oac2::explore::{
 use oac2::rng::{self, Purpose};
 use std::hint::black_box;
 use std::time::Instant;
-
-/// The solver before this session's speed-ups, for in-run old/new ratios.
-#[allow(dead_code, unused_imports, clippy::all)]
-#[path = "explore_old/mod.rs"]
-mod old;
 
 const DIMS: [usize; 4] = [3, 6, 8, 17];
 const BATCH: usize = 256;
@@ -333,200 +327,14 @@ fn benches(c: &mut Criterion) {
                 })
             });
         }
-        if d == 6 {
-            // The previous solver on the same inputs (`*_old`), for an old/new ratio.
-            let mut ws = old::Workspace::new(d);
-            for (name, method, hess) in [
-                (
-                    "oac2_paper_old",
-                    old::Method::Oac2(old::Oac2Mode::Paper),
-                    &inp.concave,
-                ),
-                (
-                    "oac2_trust_region_old",
-                    old::Method::Oac2(old::Oac2Mode::TrustRegion),
-                    &inp.indefinite,
-                ),
-            ] {
-                g.throughput(Throughput::Elements(1));
-                g.bench_function(BenchmarkId::new(name, "single"), |b| {
-                    let mut k = 0;
-                    b.iter(|| {
-                        k = (k + 1) % BATCH;
-                        let p = problem(&inp, hess, k);
-                        let p = old::Problem {
-                            mean: p.mean,
-                            std: p.std,
-                            grad: p.grad,
-                            hess: p.hess,
-                            delta: p.delta,
-                            min_entropy: p.min_entropy,
-                        };
-                        old::solve_into(&p, method, &mut ws, &mut m, &mut f).unwrap()
-                    })
-                });
-                let batch = old::Batch {
-                    dim: d,
-                    mean: &inp.mean,
-                    std: &inp.std,
-                    grad: &inp.grad,
-                    hess: Some(hess),
-                    delta: 23.53,
-                    min_entropy: -6.0,
-                };
-                let mut out = old::BatchSolution::default();
-                g.throughput(Throughput::Elements(BATCH as u64));
-                g.bench_function(BenchmarkId::new(name, "batch256_1thread"), |b| {
-                    pool.install(|| {
-                        b.iter(|| old::solve_batch_into(&batch, method, &mut out).unwrap())
-                    })
-                });
-            }
-        }
         g.finish();
     }
 }
 
-/// The old/new A/B at d = 6: new and old solver timed alternately (61 rounds of ~2 ms each, wall
-/// time), so load changes hit both; prints the medians and the median of the per-round ratios.
-fn old_new() {
-    let d = 6;
-    let inp = inputs(d, BATCH);
-    let pool = rayon::ThreadPoolBuilder::new()
-        .num_threads(1)
-        .build()
-        .unwrap();
-    let cases = [
-        (
-            "oac2_paper",
-            Oac2Mode::Paper,
-            old::Oac2Mode::Paper,
-            &inp.concave,
-        ),
-        (
-            "oac2_trust_region",
-            Oac2Mode::TrustRegion,
-            old::Oac2Mode::TrustRegion,
-            &inp.indefinite,
-        ),
-    ];
-    println!("explore old/new, d = 6 (ns per state; medians of 61 alternating rounds)");
-    for (name, mode, old_mode, hess) in cases {
-        let (mut m, mut f) = (vec![0.0; d], vec![0.0; d * d]);
-        let mut ws = Workspace::new(d);
-        let mut ws_old = old::Workspace::new(d);
-        let batch = Batch {
-            dim: d,
-            mean: &inp.mean,
-            std: &inp.std,
-            grad: &inp.grad,
-            hess: Some(hess),
-            delta: 23.53,
-            min_entropy: -6.0,
-        };
-        let batch_old = old::Batch {
-            dim: d,
-            mean: &inp.mean,
-            std: &inp.std,
-            grad: &inp.grad,
-            hess: Some(hess),
-            delta: 23.53,
-            min_entropy: -6.0,
-        };
-        let (mut out, mut out_old) = (BatchSolution::default(), old::BatchSolution::default());
-        // Wall time over ~2 ms (the CPU clock of `cpu_ns` ticks too coarsely for this).
-        let time = |f: &mut dyn FnMut()| {
-            let t = Instant::now();
-            for _ in 0..4 {
-                f();
-            }
-            t.elapsed().as_nanos() as f64 / (4 * BATCH) as f64
-        };
-        let mut rows = [Vec::new(), Vec::new(), Vec::new(), Vec::new()];
-        for _ in 0..61 {
-            let single_new = time(&mut || {
-                for k in 0..BATCH {
-                    black_box(
-                        solve_into(
-                            &problem(&inp, hess, k),
-                            Method::Oac2(mode),
-                            &mut ws,
-                            &mut m,
-                            &mut f,
-                        )
-                        .unwrap(),
-                    );
-                }
-            });
-            let single_old = time(&mut || {
-                for k in 0..BATCH {
-                    let p = problem(&inp, hess, k);
-                    let p = old::Problem {
-                        mean: p.mean,
-                        std: p.std,
-                        grad: p.grad,
-                        hess: p.hess,
-                        delta: p.delta,
-                        min_entropy: p.min_entropy,
-                    };
-                    black_box(
-                        old::solve_into(
-                            &p,
-                            old::Method::Oac2(old_mode),
-                            &mut ws_old,
-                            &mut m,
-                            &mut f,
-                        )
-                        .unwrap(),
-                    );
-                }
-            });
-            let batch_new = pool.install(|| {
-                time(&mut || solve_batch_into(&batch, Method::Oac2(mode), &mut out).unwrap())
-            });
-            let batch_old = pool.install(|| {
-                time(&mut || {
-                    old::solve_batch_into(&batch_old, old::Method::Oac2(old_mode), &mut out_old)
-                        .unwrap()
-                })
-            });
-            rows[0].push(single_new);
-            rows[1].push(single_old);
-            rows[2].push(batch_new);
-            rows[3].push(batch_old);
-        }
-        let median = |v: &[f64]| {
-            let mut v = v.to_vec();
-            v.sort_by(f64::total_cmp);
-            v[v.len() / 2]
-        };
-        let ratio = |a: &[f64], b: &[f64]| {
-            let r: Vec<f64> = a.iter().zip(b).map(|(x, y)| x / y).collect();
-            median(&r)
-        };
-        println!(
-            "  {name:18} single {:6.0} ns (old {:6.0}, new/old {:4.2})   batch {:6.0} ns/state (old {:6.0}, new/old {:4.2})",
-            median(&rows[0]),
-            median(&rows[1]),
-            ratio(&rows[0], &rows[1]),
-            median(&rows[2]),
-            median(&rows[3]),
-            ratio(&rows[2], &rows[3]),
-        );
-    }
-}
-
 fn main() {
-    // OAC2_EXPLORE_TABLE=0 skips the quick tables (criterion only); =ab prints only the
-    // old/new A/B at d = 6 and exits.
-    let table = std::env::var("OAC2_EXPLORE_TABLE").unwrap_or_default();
-    if table == "ab" {
-        old_new();
-        return;
-    }
-    if table != "0" {
+    // OAC2_EXPLORE_TABLE=0 skips the quick table (criterion only).
+    if !std::env::var("OAC2_EXPLORE_TABLE").is_ok_and(|v| v == "0") {
         ratios();
-        old_new();
     }
     let mut c = Criterion::default().configure_from_args();
     benches(&mut c);
