@@ -91,6 +91,9 @@ struct Job<T: Real> {
     q: Vec<f64>,
     g: Vec<f64>,
     h: Vec<f64>,
+    /// Whether every `H` in `h` is diagonal (the critic's `H_a` is structurally zero, as for
+    /// ReLU critics): the combine then touches only the diagonals.
+    h_diagonal: bool,
     /// Row path: per-layer pre-activations, the input row and two adjoint buffers.
     row: RowScratch<T>,
 }
@@ -270,8 +273,19 @@ impl<T: Real> QubEvaluator<T> {
                 }
                 if hessian {
                     let dd = d * d;
-                    for e in 0..dd {
-                        out.hessian[row * dd + e] = w1 * j1.h[r * dd + e] + w2 * j2.h[r * dd + e];
+                    let hr = &mut out.hessian[row * dd..(row + 1) * dd];
+                    if j1.h_diagonal && j2.h_diagonal {
+                        // Off the diagonal both terms are ±0 and one weight is positive
+                        // (w1 + w2 = 1), so the full sum would give +0 there too.
+                        hr.fill(0.0);
+                        for i in 0..d {
+                            let e = i * d + i;
+                            hr[e] = w1 * j1.h[r * dd + e] + w2 * j2.h[r * dd + e];
+                        }
+                    } else {
+                        for (e, v) in hr.iter_mut().enumerate() {
+                            *v = w1 * j1.h[r * dd + e] + w2 * j2.h[r * dd + e];
+                        }
                     }
                 }
             }
@@ -326,13 +340,17 @@ fn critic_block<T: Real, U: Real>(
     }
     if hessian {
         // Adjoint tangent of a: column i, block j, row r = (H_a)_r[i][j].
-        job.h.resize(rows * d * d, 0.0);
         let ha = tape.grad_tangent(av);
+        job.h_diagonal = ha.is_none();
+        job.h.clear();
+        job.h.resize(rows * d * d, 0.0);
         for r in 0..rows {
             let ar = &job.a[r * d..(r + 1) * d];
             for i in 0..d {
                 let tpi = 1.0 - ar[i] * ar[i];
-                for j in 0..d {
+                // With `H_a` structurally zero only the diagonal is written (zeros elsewhere).
+                let cols = if job.h_diagonal { i..i + 1 } else { 0..d };
+                for j in cols {
                     let tpj = 1.0 - ar[j] * ar[j];
                     let mut h = ha.map_or(0.0, |h| tpi * h[(i * d + j) * rows + r].to_f64() * tpj);
                     if i == j {
@@ -497,6 +515,7 @@ fn critic_row<T: Real, U: Real>(
             .map(|(&t, &ga)| ga.to_f64() * (1.0 - t * t)),
     );
     if hessian {
+        job.h_diagonal = true;
         job.h.clear();
         job.h.resize(d * d, 0.0);
         for i in 0..d {
