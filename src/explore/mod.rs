@@ -441,15 +441,7 @@ pub fn solve_into(
     let prep = prepare(problem, method, ws, mean_out, factor_out)?;
     let w = match method {
         Method::Oac => oac_whitened(problem, ws, prep.d),
-        Method::Oac2(mode) => oac2::solve_whitened(
-            ws,
-            prep.d,
-            prep.diagonal,
-            problem.delta,
-            problem.min_entropy,
-            prep.target_entropy,
-            mode,
-        )?,
+        Method::Oac2(mode) => oac2::solve_whitened(ws, &prep.oac2(problem, mode))?,
     };
     conclude(problem, &prep, &w, ws, mean_out, factor_out)
 }
@@ -463,6 +455,21 @@ struct Prep {
     unscale: f64,
     /// `entropy(π_T)`.
     target_entropy: f64,
+}
+
+impl Prep {
+    /// The whitened OAC2 problem of `problem` after this preparation.
+    #[inline]
+    fn oac2(&self, problem: &Problem<'_>, mode: Oac2Mode) -> oac2::Oac2Setup {
+        oac2::Oac2Setup::new(
+            self.d,
+            self.diagonal,
+            problem.delta,
+            problem.min_entropy,
+            self.target_entropy,
+            mode,
+        )
+    }
 }
 
 #[inline]
@@ -607,7 +614,7 @@ pub fn solve_pair_into(
     let s0 = pair_begin(problems[0], mode, r0, nd[0], ws0);
     let s1 = pair_begin(problems[1], mode, r1, nd[1], ws1);
     let mut small = [None, None];
-    if let (Ok((p0, None)), Ok((p1, None))) = (&s0, &s1) {
+    if let (Ok((p0, _, None)), Ok((p1, _, None))) = (&s0, &s1) {
         let d = p0.d;
         if p1.d == d
             && oac2::uses_symeig(ws0, d, p0.diagonal)
@@ -622,11 +629,11 @@ pub fn solve_pair_into(
             small = [Some(ok0), Some(ok1)];
         }
     }
-    let t0 = pair_middle(problems[0], mode, s0, small[0], ws0);
-    let t1 = pair_middle(problems[1], mode, s1, small[1], ws1);
+    let t0 = pair_middle(s0, small[0], ws0);
+    let t1 = pair_middle(s1, small[1], ws1);
     // Both need a root search: run the two in lockstep.
     let mut found = [None, None];
-    if let (Ok((p0, Ok(r0))), Ok((p1, Ok(r1)))) = (&t0, &t1)
+    if let (Ok((p0, _, Ok(r0))), Ok((p1, _, Ok(r1)))) = (&t0, &t1)
         && r0.needs_search()
         && r1.needs_search()
     {
@@ -646,10 +653,10 @@ pub fn solve_pair_into(
 
 /// [`solve_pair_into`]'s first part for one state: up to the eigendecomposition (`None`) or the
 /// answer, if decided before it.
-type Begun = Result<(Prep, Option<Whitened>), ExploreError>;
+type Begun = Result<(Prep, oac2::Oac2Setup, Option<Whitened>), ExploreError>;
 
 /// The second part: through the eigendecomposition to the root search (`Ok`) or the answer.
-type Middle = Result<(Prep, Result<oac2::RootPlan, Whitened>), ExploreError>;
+type Middle = Result<(Prep, oac2::Oac2Setup, Result<oac2::RootPlan, Whitened>), ExploreError>;
 
 #[inline(always)]
 fn pair_begin(
@@ -660,41 +667,20 @@ fn pair_begin(
     ws: &mut Workspace,
 ) -> Begun {
     let prep = prepared?;
-    let w = oac2::begin(
-        ws,
-        prep.d,
-        prep.diagonal,
-        problem.delta,
-        problem.min_entropy,
-        prep.target_entropy,
-        mode,
-        negative_definite,
-    )?;
-    Ok((prep, w))
+    let setup = prep.oac2(problem, mode);
+    let w = oac2::begin(ws, &setup, negative_definite)?;
+    Ok((prep, setup, w))
 }
 
 #[inline(always)]
-fn pair_middle(
-    problem: &Problem<'_>,
-    mode: Oac2Mode,
-    begun: Begun,
-    small: Option<bool>,
-    ws: &mut Workspace,
-) -> Middle {
-    let (prep, w) = begun?;
+fn pair_middle(begun: Begun, small: Option<bool>, ws: &mut Workspace) -> Middle {
+    let (prep, setup, w) = begun?;
     if let Some(w) = w {
-        return Ok((prep, Err(w)));
+        return Ok((prep, setup, Err(w)));
     }
     oac2::eigen(ws, prep.d, prep.diagonal, small)?;
-    let plan = oac2::before_root(
-        ws,
-        prep.d,
-        problem.delta,
-        problem.min_entropy,
-        prep.target_entropy,
-        mode,
-    );
-    Ok((prep, plan))
+    let plan = oac2::before_root(ws, &setup);
+    Ok((prep, setup, plan))
 }
 
 /// The last part: the root (`found`, if already searched for), the answer, its checks.
@@ -707,21 +693,12 @@ fn pair_end(
     mean_out: &mut [f64],
     factor_out: &mut [f64],
 ) -> Result<Stats, ExploreError> {
-    let (prep, plan) = middle?;
+    let (prep, setup, plan) = middle?;
     let w = match plan {
         Err(w) => w,
         Ok(plan) => {
             let found = found.unwrap_or_else(|| oac2::root(ws, &plan, prep.d, problem.delta));
-            oac2::at_root(
-                ws,
-                prep.d,
-                prep.diagonal,
-                &plan,
-                found,
-                problem.delta,
-                problem.min_entropy,
-                prep.target_entropy,
-            )?
+            oac2::at_root(ws, &setup, &plan, found)?
         }
     };
     conclude(problem, &prep, &w, ws, mean_out, factor_out)

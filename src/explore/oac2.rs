@@ -229,76 +229,89 @@ impl Dual<'_> {
     }
 }
 
-/// Solves the whitened, scaled OAC2 problem held in `ws` (`ĥ` in `ws.hh`, `Ĥ` in `ws.hmat`):
-/// writes `ν` and `L̂` into the workspace.
-pub(crate) fn solve_whitened(
-    ws: &mut Workspace,
-    d: usize,
-    diagonal: bool,
-    delta: f64,
-    min_entropy: f64,
-    target_entropy: f64,
-    mode: Oac2Mode,
-) -> Result<Whitened, ExploreError> {
-    if let Some(w) = begin(
-        ws,
-        d,
-        diagonal,
-        delta,
-        min_entropy,
-        target_entropy,
-        mode,
-        None,
-    )? {
-        return Ok(w);
-    }
-    eigen(ws, d, diagonal, None)?;
-    after_eigen(ws, d, diagonal, delta, min_entropy, target_entropy, mode)
+/// The scalars of one whitened OAC2 problem (its vectors and matrices live in the
+/// [`Workspace`]), with the two quantities every step needs computed once.
+#[derive(Clone, Copy, Debug)]
+pub(crate) struct Oac2Setup {
+    pub d: usize,
+    /// `Ĥ` is diagonal (e.g. ReLU critics): no eigendecomposition.
+    pub diagonal: bool,
+    pub delta: f64,
+    pub min_entropy: f64,
+    /// `entropy(π_T)`.
+    pub target_entropy: f64,
+    pub mode: Oac2Mode,
+    /// `2ε̂/d`, `ε̂ = ε − entropy(π_T)` (step 4).
+    x: f64,
+    /// The least KL at entropy ≥ ε (step 6).
+    min_kl: f64,
 }
 
-/// Step 6: the least KL at entropy ≥ ε, with `x = 2ε̂/d`.
-#[inline]
-fn least_kl(d: usize, min_entropy: f64, target_entropy: f64) -> (f64, f64) {
-    let eps_hat = min_entropy - target_entropy;
-    let x = 2.0 * eps_hat / d as f64;
-    let min_kl = if x > 0.0 {
-        0.5 * d as f64 * (x.exp_m1() - x)
-    } else {
-        0.0
-    };
-    (x, min_kl)
+impl Oac2Setup {
+    pub(crate) fn new(
+        d: usize,
+        diagonal: bool,
+        delta: f64,
+        min_entropy: f64,
+        target_entropy: f64,
+        mode: Oac2Mode,
+    ) -> Self {
+        let x = 2.0 * (min_entropy - target_entropy) / d as f64;
+        let min_kl = if x > 0.0 {
+            0.5 * d as f64 * (x.exp_m1() - x)
+        } else {
+            0.0
+        };
+        Oac2Setup {
+            d,
+            diagonal,
+            delta,
+            min_entropy,
+            target_entropy,
+            mode,
+            x,
+            min_kl,
+        }
+    }
+
+    fn infeasible(&self) -> ExploreError {
+        ExploreError::InfeasibleEntropyBound {
+            min_entropy: self.min_entropy,
+            target_entropy: self.target_entropy,
+            min_kl: self.min_kl,
+            delta: self.delta,
+        }
+    }
+}
+
+/// Solves the whitened, scaled OAC2 problem held in `ws` (`ĥ` in `ws.hh`, `Ĥ` in `ws.hmat`):
+/// writes `ν` and `L̂` into the workspace.
+pub(crate) fn solve_whitened(ws: &mut Workspace, p: &Oac2Setup) -> Result<Whitened, ExploreError> {
+    if let Some(w) = begin(ws, p, None)? {
+        return Ok(w);
+    }
+    eigen(ws, p.d, p.diagonal, None)?;
+    after_eigen(ws, p)
 }
 
 /// The part of [`solve_whitened`] before the eigendecomposition: the feasibility check and,
 /// in `Paper` mode, the concavity test (`negative_definite`: its outcome if already known).
 /// `Some` if that already decides the answer.
-#[allow(clippy::too_many_arguments)]
 pub(crate) fn begin(
     ws: &mut Workspace,
-    d: usize,
-    diagonal: bool,
-    delta: f64,
-    min_entropy: f64,
-    target_entropy: f64,
-    mode: Oac2Mode,
+    p: &Oac2Setup,
     negative_definite: Option<bool>,
 ) -> Result<Option<Whitened>, ExploreError> {
-    let (_, min_kl) = least_kl(d, min_entropy, target_entropy);
-    if min_kl.is_nan() || min_kl > delta {
-        return Err(ExploreError::InfeasibleEntropyBound {
-            min_entropy,
-            target_entropy,
-            min_kl,
-            delta,
-        });
+    if p.min_kl.is_nan() || p.min_kl > p.delta {
+        return Err(p.infeasible());
     }
 
     // Paper mode needs the eigendecomposition only for concave models: a Cholesky of −Ĥ decides.
-    if mode == Oac2Mode::Paper
-        && !diagonal
-        && !negative_definite.unwrap_or_else(|| oac::negative_definite(ws, d))
+    if p.mode == Oac2Mode::Paper
+        && !p.diagonal
+        && !negative_definite.unwrap_or_else(|| oac::negative_definite(ws, p.d))
     {
-        return Ok(Some(oac::closed_form(ws, d, delta, false)));
+        return Ok(Some(oac::closed_form(ws, p.d, p.delta, false)));
     }
     Ok(None)
 }
@@ -369,30 +382,13 @@ pub(crate) fn eigen(
 }
 
 /// The part of [`solve_whitened`] after [`eigen`]: the root find and the answer.
-pub(crate) fn after_eigen(
-    ws: &mut Workspace,
-    d: usize,
-    diagonal: bool,
-    delta: f64,
-    min_entropy: f64,
-    target_entropy: f64,
-    mode: Oac2Mode,
-) -> Result<Whitened, ExploreError> {
-    let plan = match before_root(ws, d, delta, min_entropy, target_entropy, mode) {
+pub(crate) fn after_eigen(ws: &mut Workspace, p: &Oac2Setup) -> Result<Whitened, ExploreError> {
+    let plan = match before_root(ws, p) {
         Ok(plan) => plan,
         Err(w) => return Ok(w),
     };
-    let found = root(ws, &plan, d, delta);
-    at_root(
-        ws,
-        d,
-        diagonal,
-        &plan,
-        found,
-        delta,
-        min_entropy,
-        target_entropy,
-    )
+    let found = root(ws, &plan, p.d, p.delta);
+    at_root(ws, p, &plan, found)
 }
 
 /// What [`before_root`] found: the pole `λ_min`, and the root if it needed no search.
@@ -426,15 +422,8 @@ impl RootPlan {
 }
 
 /// Steps 4–5 up to the root search: `Err` holds the answer if `Paper` mode falls back to OAC.
-pub(crate) fn before_root(
-    ws: &mut Workspace,
-    d: usize,
-    delta: f64,
-    min_entropy: f64,
-    target_entropy: f64,
-    mode: Oac2Mode,
-) -> Result<RootPlan, Whitened> {
-    let (x, _) = least_kl(d, min_entropy, target_entropy);
+pub(crate) fn before_root(ws: &mut Workspace, p: &Oac2Setup) -> Result<RootPlan, Whitened> {
+    let (d, delta, mode, x) = (p.d, p.delta, p.mode, p.x);
     let eta_max = ws.eta.iter().fold(f64::NEG_INFINITY, |m, &e| m.max(e));
     let eta_abs_max = ws.eta.iter().fold(0.0f64, |m, &e| m.max(e.abs()));
     let concave = eta_max < 0.0;
@@ -527,25 +516,15 @@ pub(crate) fn find_tau_pair(
 }
 
 /// Step 3 at the root `found` (`None`: the search failed, the entropy bound is infeasible).
-#[allow(clippy::too_many_arguments)]
 pub(crate) fn at_root(
     ws: &mut Workspace,
-    d: usize,
-    diagonal: bool,
+    p: &Oac2Setup,
     plan: &RootPlan,
     found: Option<(f64, Eval)>,
-    delta: f64,
-    min_entropy: f64,
-    target_entropy: f64,
 ) -> Result<Whitened, ExploreError> {
-    let (x, min_kl) = least_kl(d, min_entropy, target_entropy);
+    let (d, diagonal, x) = (p.d, p.diagonal, p.x);
     let Some((tau, e)) = found else {
-        return Err(ExploreError::InfeasibleEntropyBound {
-            min_entropy,
-            target_entropy,
-            min_kl,
-            delta,
-        });
+        return Err(p.infeasible());
     };
     let (concave, lam_min, omega, m) = (plan.concave, plan.lam_min, e.omega, e.m);
     let eta = &ws.eta[..];
