@@ -539,12 +539,19 @@ fn summary(xs: &[f64]) -> (f64, f64, f64) {
     (median, v[0], v[m - 1])
 }
 
+/// A positive whole number from the environment, `default` when unset; any other value stops
+/// the bench with a message naming it.
 fn env_number(name: &str, default: u64) -> u64 {
-    std::env::var(name)
-        .ok()
-        .and_then(|v| v.parse().ok())
-        .filter(|&v| v > 0)
-        .unwrap_or(default)
+    match std::env::var(name) {
+        Err(_) => default,
+        Ok(v) => match v.parse::<u64>() {
+            Ok(n) if n > 0 => n,
+            _ => {
+                eprintln!("physics bench: {name}={v:?} is not a whole number ≥ 1");
+                std::process::exit(2);
+            }
+        },
+    }
 }
 
 /// Sizes of `BatchEnv` in the rounds (the goal is stated for N ≥ 64).
@@ -721,7 +728,11 @@ fn main() {
     let (do_rounds, do_table) = match which.as_str() {
         "rounds" => (true, false),
         "table" => (false, true),
-        _ => (true, true),
+        "" => (true, true),
+        other => {
+            eprintln!("physics bench: OAC2_PHYSICS_BENCH={other:?}: expected `rounds` or `table`");
+            std::process::exit(2);
+        }
     };
     // The rounds first (the verdict), printed last so it ends the output.
     let verdict: Vec<String> = if do_rounds {
