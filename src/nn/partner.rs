@@ -307,15 +307,35 @@ mod tests {
         assert_eq!(join(|| x = 2, || 2), 2);
         assert_eq!(x, 2);
         let before = partner_runs();
-        for i in 0..1_000_000u64 {
+        // Calls in a tight loop (well inside the wake window). The caller's half waits up to
+        // 100 µs for the other half, so a woken partner can claim it even on a loaded machine
+        // (with a trivial caller half the caller reclaims before the partner is scheduled).
+        let start = std::time::Instant::now();
+        let mut i = 0u64;
+        while start.elapsed() < Duration::from_secs(20) {
+            let done = AtomicBool::new(false);
             let mut y = 0;
-            assert_eq!(join(|| y = i, || i + 1), i + 1);
-            assert_eq!(y, i);
+            let r = join(
+                || {
+                    y = i;
+                    done.store(true, Ordering::Release);
+                },
+                || {
+                    let t = Instant::now();
+                    while !done.load(Ordering::Acquire) && t.elapsed() < Duration::from_micros(100)
+                    {
+                        spin_loop();
+                    }
+                    i + 1
+                },
+            );
+            assert_eq!((r, y), (i + 1, i));
             if partner_runs() > before {
                 return;
             }
+            i += 1;
         }
-        panic!("the partner never woke up");
+        panic!("the partner never woke up in 20 s of calls");
     }
 
     #[test]
