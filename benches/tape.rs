@@ -11,7 +11,8 @@
 //! critics' weights (the memory floor), measured in the same run.
 //!
 //! Run: `cargo bench --bench tape -- --warm-up-time 1 --measurement-time 3`
-//! (`OAC2_TAPE_BENCH=b1` runs only the `B = 1` cases.)
+//! (`OAC2_TAPE_BENCH=b1` runs only the `B = 1` cases, `OAC2_TAPE_BENCH=b256` only the `B = 256`
+//! `h` / `h + H` cases.)
 
 use criterion::{Criterion, criterion_group, criterion_main};
 use faer::{Accum, Mat, MatMut, MatRef, Par};
@@ -297,9 +298,25 @@ fn sum64(params: &[&[f32]]) -> f32 {
     acc.iter().sum()
 }
 
-/// `OAC2_TAPE_BENCH=b1`: only the one-state cases.
-fn only_b1() -> bool {
-    std::env::var("OAC2_TAPE_BENCH").is_ok_and(|v| v == "b1")
+/// Which cases `OAC2_TAPE_BENCH` selects: unset runs all, `b1` only the one-state cases, `b256`
+/// only the 256-state `qub` cases (the criterion filter alone does not skip the `RATIO` runs).
+#[derive(Clone, Copy, PartialEq)]
+enum Cases {
+    All,
+    B1,
+    B256,
+}
+
+fn cases() -> Cases {
+    match std::env::var("OAC2_TAPE_BENCH").as_deref() {
+        Err(_) | Ok("") => Cases::All,
+        Ok("b1") => Cases::B1,
+        Ok("b256") => Cases::B256,
+        Ok(v) => {
+            eprintln!("OAC2_TAPE_BENCH is {v:?}; expected b1, b256 or unset");
+            std::process::exit(2)
+        }
+    }
 }
 
 fn qub_benches(c: &mut Criterion) {
@@ -308,7 +325,7 @@ fn qub_benches(c: &mut Criterion) {
         let q1 = net(&sizes, 1);
         let q2 = net(&sizes, 2);
         for b in [1usize, 256] {
-            if b != 1 && only_b1() {
+            if (b == 1 && cases() == Cases::B256) || (b != 1 && cases() == Cases::B1) {
                 continue;
             }
             let obs = mat_f32(b, obs_dim, 3);
@@ -505,7 +522,7 @@ impl Update {
 }
 
 fn sac_bench(c: &mut Criterion) {
-    if only_b1() {
+    if cases() != Cases::All {
         return;
     }
     let (obs_dim, d, b) = (17, 6, 256);

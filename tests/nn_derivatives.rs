@@ -1,7 +1,7 @@
 //! Whole networks: MLP gradients per activation, critic Hessians (closed form for ReLU, finite
-#![allow(clippy::needless_range_loop)]
 //! differences for smooth critics), and the SAC losses' gradients, all in f64 against central
 //! finite differences. Tolerances are stated next to each check.
+#![allow(clippy::needless_range_loop)]
 
 mod common;
 use common::*;
@@ -102,58 +102,72 @@ fn qub(
     out
 }
 
+/// Checks `h` against central differences of `Q_UB` and `H` against central differences of
+/// `h` (|·| ≤ 1e-6 + 1e-5·|fd| for H: second differences of a gradient through two networks;
+/// step `H`), and `H` symmetric (|H_ij − H_ji| ≤ 1e-12·(1 + |H_ij|)). Returns the largest
+/// off-diagonal |H_ij|.
+fn assert_qub_matches_fd(
+    label: &str,
+    q1: &Mlp<f64>,
+    q2: &Mlp<f64>,
+    obs: MatRef<'_, f64>,
+    u: &Mat<f64>,
+    beta: f64,
+) -> f64 {
+    let (b, d) = (u.nrows(), u.ncols());
+    let out = qub(q1, q2, obs, u.as_ref(), beta);
+    let mut max_off: f64 = 0.0;
+    for j in 0..d {
+        let mut up = u.clone();
+        let mut um = u.clone();
+        for r in 0..b {
+            up[(r, j)] += H;
+            um[(r, j)] -= H;
+        }
+        let op = qub(q1, q2, obs, up.as_ref(), beta);
+        let om = qub(q1, q2, obs, um.as_ref(), beta);
+        for r in 0..b {
+            let fd_h = (op.value[r] - om.value[r]) / (2.0 * H);
+            assert_close(
+                &format!("{label}: h[{r}][{j}]"),
+                &[out.grad_row(r)[j]],
+                &[fd_h],
+                1e-7,
+                1e-6,
+            );
+            for i in 0..d {
+                let fd = (op.grad_row(r)[i] - om.grad_row(r)[i]) / (2.0 * H);
+                let got = out.hessian_of(r)[(i, j)];
+                assert_close(
+                    &format!("{label}: H[{r}][{i}][{j}]"),
+                    &[got],
+                    &[fd],
+                    1e-6,
+                    1e-5,
+                );
+                let sym = out.hessian_of(r)[(j, i)];
+                assert!(
+                    (got - sym).abs() <= 1e-12 * (1.0 + got.abs()),
+                    "{label}: symmetry"
+                );
+                if i != j {
+                    max_off = max_off.max(got.abs());
+                }
+            }
+        }
+    }
+    max_off
+}
+
 #[test]
 fn critic_hessians_match_finite_differences_and_are_symmetric() {
-    // h vs FD of Q_UB, H vs FD of h: |·| ≤ 1e-6 + 1e-5·|fd| (second differences of a gradient
-    // through two networks; step 1e-5). Symmetry: |H_ij − H_ji| ≤ 1e-12·(1 + |H_ij|).
     let (obs_dim, d, b) = (3, 3, 5);
     for (ai, &act) in ACTS.iter().enumerate() {
         let q1 = mlp(&[obs_dim + d, 8, 6, 1], act, 40 + ai as u64);
         let q2 = mlp(&[obs_dim + d, 8, 6, 1], act, 50 + ai as u64);
         let obs = random_mat(60 + ai as u64, b, obs_dim, -1.0, 1.0);
         let u = random_mat(70 + ai as u64, b, d, -1.5, 1.5);
-        let beta = 0.7;
-        let out = qub(&q1, &q2, obs.as_ref(), u.as_ref(), beta);
-        let mut max_off: f64 = 0.0;
-        for j in 0..d {
-            let mut up = u.clone();
-            let mut um = u.clone();
-            for r in 0..b {
-                up[(r, j)] += H;
-                um[(r, j)] -= H;
-            }
-            let op = qub(&q1, &q2, obs.as_ref(), up.as_ref(), beta);
-            let om = qub(&q1, &q2, obs.as_ref(), um.as_ref(), beta);
-            for r in 0..b {
-                let fd_h = (op.value[r] - om.value[r]) / (2.0 * H);
-                assert_close(
-                    &format!("{act:?}: h[{r}][{j}]"),
-                    &[out.grad_row(r)[j]],
-                    &[fd_h],
-                    1e-7,
-                    1e-6,
-                );
-                for i in 0..d {
-                    let fd = (op.grad_row(r)[i] - om.grad_row(r)[i]) / (2.0 * H);
-                    let got = out.hessian_of(r)[(i, j)];
-                    assert_close(
-                        &format!("{act:?}: H[{r}][{i}][{j}]"),
-                        &[got],
-                        &[fd],
-                        1e-6,
-                        1e-5,
-                    );
-                    let sym = out.hessian_of(r)[(j, i)];
-                    assert!(
-                        (got - sym).abs() <= 1e-12 * (1.0 + got.abs()),
-                        "{act:?}: symmetry"
-                    );
-                    if i != j {
-                        max_off = max_off.max(got.abs());
-                    }
-                }
-            }
-        }
+        let max_off = assert_qub_matches_fd(&format!("{act:?}"), &q1, &q2, obs.as_ref(), &u, 0.7);
         if act == Activation::Relu {
             assert_eq!(max_off, 0.0, "ReLU critics: H is diagonal");
         } else {
@@ -162,6 +176,21 @@ fn critic_hessians_match_finite_differences_and_are_symmetric() {
                 "{act:?}: smooth critics have off-diagonal curvature ({max_off})"
             );
         }
+    }
+}
+
+#[test]
+fn a_relu_critic_paired_with_a_smooth_one_matches_finite_differences() {
+    // One critic's Hessians are stored as diagonals, the other's in full: the combine reads
+    // both layouts. Either order, and a batch of more than one row block.
+    let (obs_dim, d, b) = (3, 3, 70);
+    let relu = mlp(&[obs_dim + d, 8, 6, 1], Activation::Relu, 110);
+    let smooth = mlp(&[obs_dim + d, 8, 6, 1], Activation::Tanh, 111);
+    let obs = random_mat(112, b, obs_dim, -1.0, 1.0);
+    let u = random_mat(113, b, d, -1.5, 1.5);
+    for (label, q1, q2) in [("relu, tanh", &relu, &smooth), ("tanh, relu", &smooth, &relu)] {
+        let max_off = assert_qub_matches_fd(label, q1, q2, obs.as_ref(), &u, 0.7);
+        assert!(max_off > 1e-4, "{label}: off-diagonal curvature ({max_off})");
     }
 }
 

@@ -525,16 +525,22 @@ impl<T: Real> Tape<'_, T> {
                         let (dst, rep) = adj_of!(a, n);
                         let it = dst.iter_mut().zip(&xv[..n]).zip(&yv[..n]).zip(ybar);
                         match (u, rep) {
-                            (Unary::Relu, true) => {
-                                for (((d, &x), _), &g) in it {
-                                    *d = if x > T::ZERO { g } else { T::ZERO };
-                                }
-                            }
-                            (Unary::Relu, false) => {
-                                for (((d, &x), _), &g) in it {
-                                    *d += if x > T::ZERO { g } else { T::ZERO };
-                                }
-                            }
+                            (Unary::Relu, true) => super::wide(
+                                #[inline(always)]
+                                || {
+                                    for (((d, &x), _), &g) in it {
+                                        *d = if x > T::ZERO { g } else { T::ZERO };
+                                    }
+                                },
+                            ),
+                            (Unary::Relu, false) => super::wide(
+                                #[inline(always)]
+                                || {
+                                    for (((d, &x), _), &g) in it {
+                                        *d += if x > T::ZERO { g } else { T::ZERO };
+                                    }
+                                },
+                            ),
                             (_, true) => {
                                 for (((d, &x), &y), &g) in it {
                                     *d = ops::d1(u, x, y) * g;

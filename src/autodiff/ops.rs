@@ -63,11 +63,14 @@ pub(crate) fn softplus<T: Real>(x: T) -> T {
 pub(crate) fn forward<T: Real>(f: Unary, x: &[T], y: &mut [T]) {
     debug_assert_eq!(x.len(), y.len());
     match f {
-        Unary::Relu => {
-            for (y, &x) in y.iter_mut().zip(x) {
-                *y = if x > T::ZERO { x } else { T::ZERO };
-            }
-        }
+        Unary::Relu => super::wide(
+            #[inline(always)]
+            || {
+                for (y, &x) in y.iter_mut().zip(x) {
+                    *y = if x > T::ZERO { x } else { T::ZERO };
+                }
+            },
+        ),
         Unary::Tanh => y.iter_mut().zip(x).for_each(|(y, &x)| *y = x.tanh()),
         Unary::Elu => y
             .iter_mut()

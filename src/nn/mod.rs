@@ -55,26 +55,7 @@ pub enum NnError {
     },
 }
 
-/// Runs `f` compiled for AVX-512 when the CPU has it, else as is: for element-wise loops the
-/// compiler vectorises. Same bits either way (IEEE `+ − × ÷ √` and selects are exact per lane,
-/// and Rust never fuses a multiply and an add by itself).
-#[inline(always)]
-pub(crate) fn wide<R>(f: impl FnOnce() -> R) -> R {
-    #[cfg(target_arch = "x86_64")]
-    {
-        #[target_feature(enable = "avx512f,avx512vl,avx2")]
-        fn avx512<R>(f: impl FnOnce() -> R) -> R {
-            f()
-        }
-        if std::arch::is_x86_feature_detected!("avx512f")
-            && std::arch::is_x86_feature_detected!("avx512vl")
-        {
-            // SAFETY: the CPU has the features `avx512` is compiled for (checked just above).
-            return unsafe { avx512(f) };
-        }
-    }
-    f()
-}
+pub(crate) use crate::autodiff::wide;
 
 /// Fails with [`NnError::NonFinite`] on the first non-finite entry.
 pub(crate) fn check_finite<T: crate::autodiff::Real>(

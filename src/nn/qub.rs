@@ -38,10 +38,9 @@
 
 use super::matvec::{self, Isa};
 use super::partner;
-use super::{Activation, Mlp, NnError, check_finite, mat_entries};
+use super::{Activation, Mlp, NnError, check_finite, check_finite_slice, mat_entries};
 use crate::autodiff::{Real, Seed, Tape, Workspace};
 use faer::MatRef;
-use rayon::prelude::*;
 
 /// Rows per parallel block (fixed: the split never depends on the pool size).
 pub const QUB_BLOCK_ROWS: usize = 64;
@@ -86,16 +85,53 @@ impl QubOutput {
 #[derive(Default)]
 struct Job<T: Real> {
     ws: Workspace<T>,
-    /// `tanh u` of the block, row-major.
-    a: Vec<f64>,
     q: Vec<f64>,
     g: Vec<f64>,
+    /// Hessians w.r.t. `u`: `rows` row-major `d × d` matrices, or only their diagonals
+    /// (`rows × d`) if `h_diagonal`.
     h: Vec<f64>,
-    /// Whether every `H` in `h` is diagonal (the critic's `H_a` is structurally zero, as for
-    /// ReLU critics): the combine then touches only the diagonals.
+    /// Whether every `H` is diagonal (the critic's `H_a` is structurally zero, as for ReLU
+    /// critics): `h` then stores the diagonals only and the combine touches only those.
     h_diagonal: bool,
     /// Row path: per-layer pre-activations, the input row and two adjoint buffers.
     row: RowScratch<T>,
+}
+
+impl<T: Real> Job<T> {
+    /// Entry `(i, j)` of row `r`'s Hessian (`d × d`).
+    #[inline(always)]
+    fn h_at(&self, r: usize, i: usize, j: usize, d: usize) -> f64 {
+        if !self.h_diagonal {
+            self.h[(r * d + i) * d + j]
+        } else if i == j {
+            self.h[r * d + i]
+        } else {
+            0.0
+        }
+    }
+}
+
+/// One block of rows: `tanh u` (shared by both critics), each critic's job, and whether the
+/// block's inputs and combined outputs were all finite.
+#[derive(Default)]
+struct Block<T: Real> {
+    /// `tanh u` of the block, row-major `rows × d`.
+    a: Vec<f64>,
+    jobs: [Job<T>; 2],
+    inputs_finite: bool,
+    outputs_finite: bool,
+}
+
+/// What every block of one [`QubEvaluator::evaluate`] call shares.
+struct Call<'c, T: Real, U: Real> {
+    critics: [&'c Mlp<T>; 2],
+    obs: MatRef<'c, U>,
+    u: MatRef<'c, f64>,
+    half_beta: f64,
+    hessian: bool,
+    row_path: bool,
+    block_rows: usize,
+    isa: Isa,
 }
 
 #[derive(Default)]
@@ -110,7 +146,7 @@ struct RowScratch<T> {
 /// caller; nothing is allocated once warmed up for a given batch size).
 #[derive(Default)]
 pub struct QubEvaluator<T: Real> {
-    jobs: Vec<Job<T>>,
+    blocks: Vec<Block<T>>,
     isa: Option<Isa>,
     tape_only: bool,
     one_thread: bool,
@@ -119,7 +155,7 @@ pub struct QubEvaluator<T: Real> {
 impl<T: Real> QubEvaluator<T> {
     pub fn new() -> Self {
         QubEvaluator {
-            jobs: Vec::new(),
+            blocks: Vec::new(),
             isa: None,
             tape_only: false,
             one_thread: false,
@@ -206,9 +242,6 @@ impl<T: Real> QubEvaluator<T> {
                 value: beta_ub,
             });
         }
-        check_finite("obs", mat_entries(obs))?;
-        check_finite("u", mat_entries(u))?;
-
         out.batch = b;
         out.act_dim = d;
         out.value.resize(b, 0.0);
@@ -216,84 +249,188 @@ impl<T: Real> QubEvaluator<T> {
         out.hessian.resize(if hessian { b * d * d } else { 0 }, 0.0);
         let row_path = !self.tape_only && Self::uses_row_path(q1, q2, b);
         let block_rows = if row_path { 1 } else { QUB_BLOCK_ROWS };
-        let isa = *self.isa.get_or_insert_with(matvec::detect);
-        let blocks = b.div_ceil(block_rows);
-        let njobs = 2 * blocks;
-        if self.jobs.len() < njobs {
-            self.jobs.resize_with(njobs, Job::default);
-        }
-        let critics = [q1, q2];
-        let run = |(ji, job): (usize, &mut Job<T>)| {
-            let (bi, ci) = (ji / 2, ji % 2);
-            let start = bi * block_rows;
-            let rows = block_rows.min(b - start);
-            let (o, uu) = (obs.subrows(start, rows), u.subrows(start, rows));
-            if row_path {
-                critic_row_dispatch(isa, critics[ci], o, uu, hessian, job);
-            } else {
-                critic_block(critics[ci], o, uu, hessian, job);
-            }
+        let call = Call {
+            critics: [q1, q2],
+            obs,
+            u,
+            half_beta: 0.5 * beta_ub,
+            hessian,
+            row_path,
+            block_rows,
+            isa: *self.isa.get_or_insert_with(matvec::detect),
         };
+        let nblocks = b.div_ceil(block_rows);
+        if self.blocks.len() < nblocks {
+            self.blocks.resize_with(nblocks, Block::default);
+        }
+        let blocks = &mut self.blocks[..nblocks];
         if row_path && rayon::current_thread_index().is_none() {
             // A few microseconds of work, called from outside the pool (the training loop):
             // handing a critic to a pool thread costs a wake-up and a wait on a latch, more
             // than the critic itself, so critic 2 goes to the partner thread (a spin
             // hand-off) while critic 1 runs here, each on its own core and L2.
-            let jobs = &mut self.jobs[..njobs];
-            if !self.one_thread && njobs == 2 {
-                let (j1, j2) = jobs.split_at_mut(1);
-                partner::join(|| run((1, &mut j2[0])), || run((0, &mut j1[0])));
+            let one_thread = self.one_thread;
+            blocks[0].run(&call, 0, &mut out.value, &mut out.grad, &mut out.hessian, |c1, c2| {
+                if one_thread {
+                    c1();
+                    c2();
+                } else {
+                    partner::join(c2, c1);
+                }
+            });
+        } else {
+            run_blocks(&call, blocks, 0, &mut out.value, &mut out.grad, &mut out.hessian);
+        }
+        // The fast per-block checks only say whether something is not finite; the full
+        // checks name the first offending entry.
+        if !blocks.iter().all(|bl| bl.inputs_finite) {
+            check_finite("obs", mat_entries(obs))?;
+            check_finite("u", mat_entries(u))?;
+        }
+        if !blocks.iter().all(|bl| bl.outputs_finite) {
+            check_finite("Q_UB", out.value.iter().copied())?;
+            check_finite("h", out.grad.iter().copied())?;
+            check_finite("H", out.hessian.iter().copied())?;
+        }
+        Ok(())
+    }
+}
+
+/// Runs `blocks` (consecutive, from row `first_row`) on the rayon pool by halving, each half's
+/// outputs a disjoint part of `value`, `grad`, `hessian`. The split depends only on the number
+/// of blocks, and every block computes the same bits wherever it runs.
+fn run_blocks<T: Real, U: Real>(
+    call: &Call<'_, T, U>,
+    blocks: &mut [Block<T>],
+    first_row: usize,
+    value: &mut [f64],
+    grad: &mut [f64],
+    hessian: &mut [f64],
+) {
+    if let [block] = blocks {
+        block.run(call, first_row, value, grad, hessian, |c1, c2| {
+            rayon::join(c1, c2);
+        });
+        return;
+    }
+    if blocks.is_empty() {
+        return;
+    }
+    let d = call.u.ncols();
+    let half = blocks.len() / 2;
+    let rows = half * call.block_rows;
+    let (b1, b2) = blocks.split_at_mut(half);
+    let (v1, v2) = value.split_at_mut(rows);
+    let (g1, g2) = grad.split_at_mut(rows * d);
+    let (h1, h2) = hessian.split_at_mut(if call.hessian { rows * d * d } else { 0 });
+    rayon::join(
+        || run_blocks(call, b1, first_row, v1, g1, h1),
+        || run_blocks(call, b2, first_row + rows, v2, g2, h2),
+    );
+}
+
+impl<T: Real> Block<T> {
+    /// Both critics on this block's rows (`first_row ..`, as many as `value` has), run by
+    /// `both(critic 1, critic 2)`, then combined into the block's part of the outputs.
+    fn run<U: Real>(
+        &mut self,
+        call: &Call<'_, T, U>,
+        first_row: usize,
+        value: &mut [f64],
+        grad: &mut [f64],
+        hessian: &mut [f64],
+        both: impl FnOnce(&mut (dyn FnMut() + Send), &mut (dyn FnMut() + Send)),
+    ) {
+        let rows = value.len();
+        let d = call.u.ncols();
+        let (obs, u) = (
+            call.obs.subrows(first_row, rows),
+            call.u.subrows(first_row, rows),
+        );
+        self.inputs_finite = all_finite(obs) && all_finite(u);
+        self.outputs_finite = true;
+        if !self.inputs_finite {
+            return;
+        }
+        self.a.clear();
+        self.a
+            .extend((0..rows).flat_map(|r| (0..d).map(move |i| u.get(r, i).tanh())));
+        let a = &self.a[..];
+        let [j1, j2] = &mut self.jobs;
+        let one = |q: &Mlp<T>, job: &mut Job<T>| {
+            if call.row_path {
+                critic_row_dispatch(call.isa, q, obs, a, call.hessian, job);
             } else {
-                jobs.iter_mut().enumerate().for_each(run);
+                critic_block(q, obs, a, call.hessian, job);
+            }
+        };
+        let [q1, q2] = call.critics;
+        both(&mut || one(q1, j1), &mut || one(q2, j2));
+        combine(j1, j2, call.half_beta, d, value, grad, hessian);
+        self.outputs_finite = check_finite_slice("Q_UB", value).is_ok()
+            && check_finite_slice("h", grad).is_ok()
+            && check_finite_slice("H", hessian).is_ok();
+    }
+}
+
+/// Whether every entry of `m` is finite (no early exit: `0·v` is ±0 for finite `v`, NaN
+/// otherwise).
+fn all_finite<U: Real>(m: MatRef<'_, U>) -> bool {
+    let mut acc = U::ZERO;
+    for j in 0..m.ncols() {
+        for i in 0..m.nrows() {
+            acc += *m.get(i, j) * U::ZERO;
+        }
+    }
+    acc.is_finite()
+}
+
+/// The critics' results combined per row (f64): `Q_UB = ½(Q₁+Q₂) + β_UB·½|Q₁−Q₂|`,
+/// `h = w₁g₁ + w₂g₂` and `H = w₁H₁ + w₂H₂` with `w₁,₂ = ½ ± β_UB·½·sign(Q₁−Q₂)` (`|·|''` is
+/// zero; `sign(0) = 0`).
+fn combine<T: Real>(
+    j1: &Job<T>,
+    j2: &Job<T>,
+    half_beta: f64,
+    d: usize,
+    value: &mut [f64],
+    grad: &mut [f64],
+    hessian: &mut [f64],
+) {
+    let dd = d * d;
+    for (r, v) in value.iter_mut().enumerate() {
+        let (a, c) = (j1.q[r], j2.q[r]);
+        let diff = a - c;
+        let s = if diff > 0.0 {
+            1.0
+        } else if diff < 0.0 {
+            -1.0
+        } else {
+            0.0
+        };
+        *v = 0.5 * (a + c) + half_beta * diff.abs();
+        let (w1, w2) = (0.5 + half_beta * s, 0.5 - half_beta * s);
+        for i in 0..d {
+            grad[r * d + i] = w1 * j1.g[r * d + i] + w2 * j2.g[r * d + i];
+        }
+        if hessian.is_empty() {
+            continue;
+        }
+        let hr = &mut hessian[r * dd..(r + 1) * dd];
+        if j1.h_diagonal && j2.h_diagonal {
+            // Off the diagonal both terms are ±0 and one weight is positive (w1 + w2 = 1),
+            // so the full sum would give +0 there too.
+            hr.fill(0.0);
+            for i in 0..d {
+                hr[i * d + i] = w1 * j1.h[r * d + i] + w2 * j2.h[r * d + i];
             }
         } else {
-            self.jobs[..njobs].par_iter_mut().enumerate().for_each(run);
-        }
-        // Combine the critics per row (f64).
-        let half_beta = 0.5 * beta_ub;
-        for bi in 0..blocks {
-            let (j1, j2) = (&self.jobs[2 * bi], &self.jobs[2 * bi + 1]);
-            let start = bi * block_rows;
-            let rows = block_rows.min(b - start);
-            for r in 0..rows {
-                let (a, c) = (j1.q[r], j2.q[r]);
-                let diff = a - c;
-                let s = if diff > 0.0 {
-                    1.0
-                } else if diff < 0.0 {
-                    -1.0
-                } else {
-                    0.0
-                };
-                let row = start + r;
-                out.value[row] = 0.5 * (a + c) + half_beta * diff.abs();
-                let (w1, w2) = (0.5 + half_beta * s, 0.5 - half_beta * s);
-                for i in 0..d {
-                    out.grad[row * d + i] = w1 * j1.g[r * d + i] + w2 * j2.g[r * d + i];
-                }
-                if hessian {
-                    let dd = d * d;
-                    let hr = &mut out.hessian[row * dd..(row + 1) * dd];
-                    if j1.h_diagonal && j2.h_diagonal {
-                        // Off the diagonal both terms are ±0 and one weight is positive
-                        // (w1 + w2 = 1), so the full sum would give +0 there too.
-                        hr.fill(0.0);
-                        for i in 0..d {
-                            let e = i * d + i;
-                            hr[e] = w1 * j1.h[r * dd + e] + w2 * j2.h[r * dd + e];
-                        }
-                    } else {
-                        for (e, v) in hr.iter_mut().enumerate() {
-                            *v = w1 * j1.h[r * dd + e] + w2 * j2.h[r * dd + e];
-                        }
-                    }
+            for i in 0..d {
+                for j in 0..d {
+                    hr[i * d + j] = w1 * j1.h_at(r, i, j, d) + w2 * j2.h_at(r, i, j, d);
                 }
             }
         }
-        check_finite("Q_UB", out.value.iter().copied())?;
-        check_finite("h", out.grad.iter().copied())?;
-        check_finite("H", out.hessian.iter().copied())?;
-        Ok(())
     }
 }
 
@@ -307,18 +444,15 @@ impl<T: Real> QubEvaluator<T> {
 fn critic_block<T: Real, U: Real>(
     q: &Mlp<T>,
     obs: MatRef<'_, U>,
-    u: MatRef<'_, f64>,
+    a: &[f64],
     hessian: bool,
     job: &mut Job<T>,
 ) {
     let rows = obs.nrows();
-    let d = u.ncols();
-    job.a.clear();
-    job.a
-        .extend((0..rows).flat_map(|r| (0..d).map(move |i| u.get(r, i).tanh())));
+    let d = a.len() / rows.max(1);
     let mut tape = Tape::with_workspace(std::mem::take(&mut job.ws));
     let s = tape.input(obs, false);
-    let av = tape.input(MatRef::from_row_major_slice(&job.a, rows, d), false);
+    let av = tape.input(MatRef::from_row_major_slice(a, rows, d), false);
     let x = tape.concat_cols(s, av);
     let out = q.on_tape(&mut tape, x, false).out;
     let res = if hessian {
@@ -331,11 +465,11 @@ fn critic_block<T: Real, U: Real>(
     job.q.extend(tape.value(out).iter().map(|v| v.to_f64()));
     job.g.resize(rows * d, 0.0);
     let ga = tape.grad(av);
+    let ga_at = |r: usize, i: usize| ga.map_or(0.0, |g| g[i * rows + r].to_f64());
     for r in 0..rows {
         for i in 0..d {
-            let t = job.a[r * d + i];
-            let gi = ga.map_or(0.0, |g| g[i * rows + r].to_f64());
-            job.g[r * d + i] = gi * (1.0 - t * t);
+            let t = a[r * d + i];
+            job.g[r * d + i] = ga_at(r, i) * (1.0 - t * t);
         }
     }
     if hessian {
@@ -343,21 +477,30 @@ fn critic_block<T: Real, U: Real>(
         let ha = tape.grad_tangent(av);
         job.h_diagonal = ha.is_none();
         job.h.clear();
-        job.h.resize(rows * d * d, 0.0);
-        for r in 0..rows {
-            let ar = &job.a[r * d..(r + 1) * d];
-            for i in 0..d {
-                let tpi = 1.0 - ar[i] * ar[i];
-                // With `H_a` structurally zero only the diagonal is written (zeros elsewhere).
-                let cols = if job.h_diagonal { i..i + 1 } else { 0..d };
-                for j in cols {
-                    let tpj = 1.0 - ar[j] * ar[j];
-                    let mut h = ha.map_or(0.0, |h| tpi * h[(i * d + j) * rows + r].to_f64() * tpj);
-                    if i == j {
-                        let gi = ga.map_or(0.0, |g| g[i * rows + r].to_f64());
-                        h += gi * (-2.0 * ar[i] * tpi);
+        match ha {
+            // `H_a` structurally zero: only the diagonals `g_i t''_i` (as `0 + g_i t''_i`,
+            // the bits of the full formula below).
+            None => job.h.extend((0..rows).flat_map(|r| {
+                (0..d).map(move |i| {
+                    let t = a[r * d + i];
+                    0.0 + ga_at(r, i) * (-2.0 * t * (1.0 - t * t))
+                })
+            })),
+            Some(ha) => {
+                job.h.resize(rows * d * d, 0.0);
+                for r in 0..rows {
+                    let ar = &a[r * d..(r + 1) * d];
+                    for i in 0..d {
+                        let tpi = 1.0 - ar[i] * ar[i];
+                        for j in 0..d {
+                            let tpj = 1.0 - ar[j] * ar[j];
+                            let mut h = tpi * ha[(i * d + j) * rows + r].to_f64() * tpj;
+                            if i == j {
+                                h += ga_at(r, i) * (-2.0 * ar[i] * tpi);
+                            }
+                            job.h[r * d * d + i * d + j] = h;
+                        }
                     }
-                    job.h[r * d * d + i * d + j] = h;
                 }
             }
         }
@@ -370,7 +513,7 @@ fn critic_row_dispatch<T: Real, U: Real>(
     isa: Isa,
     q: &Mlp<T>,
     obs: MatRef<'_, U>,
-    u: MatRef<'_, f64>,
+    a: &[f64],
     hessian: bool,
     job: &mut Job<T>,
 ) {
@@ -381,33 +524,33 @@ fn critic_row_dispatch<T: Real, U: Real>(
             isa: Isa,
             q: &Mlp<T>,
             obs: MatRef<'_, U>,
-            u: MatRef<'_, f64>,
+            a: &[f64],
             hessian: bool,
             job: &mut Job<T>,
         ) {
-            critic_row(isa, q, obs, u, hessian, job)
+            critic_row(isa, q, obs, a, hessian, job)
         }
         #[target_feature(enable = "avx2,avx")]
         fn avx2<T: Real, U: Real>(
             isa: Isa,
             q: &Mlp<T>,
             obs: MatRef<'_, U>,
-            u: MatRef<'_, f64>,
+            a: &[f64],
             hessian: bool,
             job: &mut Job<T>,
         ) {
-            critic_row(isa, q, obs, u, hessian, job)
+            critic_row(isa, q, obs, a, hessian, job)
         }
         match isa {
             // SAFETY: `matvec::detect` found AVX-512F on this CPU (the other features it
             // enables are implied by it).
-            Isa::Avx512 => return unsafe { avx512(isa, q, obs, u, hessian, job) },
+            Isa::Avx512 => return unsafe { avx512(isa, q, obs, a, hessian, job) },
             // SAFETY: `matvec::detect` found AVX2 on this CPU.
-            Isa::Avx2 => return unsafe { avx2(isa, q, obs, u, hessian, job) },
+            Isa::Avx2 => return unsafe { avx2(isa, q, obs, a, hessian, job) },
             Isa::Baseline => {}
         }
     }
-    critic_row(isa, q, obs, u, hessian, job)
+    critic_row(isa, q, obs, a, hessian, job)
 }
 
 /// One critic on one row (ReLU / identity activations), by matrix–vector products: the same
@@ -423,17 +566,15 @@ fn critic_row<T: Real, U: Real>(
     isa: Isa,
     q: &Mlp<T>,
     obs: MatRef<'_, U>,
-    u: MatRef<'_, f64>,
+    a: &[f64],
     hessian: bool,
     job: &mut Job<T>,
 ) {
-    let (obs_dim, d) = (obs.ncols(), u.ncols());
-    job.a.clear();
-    job.a.extend((0..d).map(|i| u.get(0, i).tanh()));
+    let (obs_dim, d) = (obs.ncols(), a.len());
     let sc = &mut job.row;
     sc.x.clear();
     sc.x.extend((0..obs_dim).map(|i| T::from_f64(obs.get(0, i).to_f64())));
-    sc.x.extend(job.a.iter().map(|&a| T::from_f64(a)));
+    sc.x.extend(a.iter().map(|&a| T::from_f64(a)));
     let layers = q.layers();
     let acts = q.activations();
     if sc.z.len() < layers.len() {
@@ -509,18 +650,17 @@ fn critic_row<T: Real, U: Real>(
     // `cur` = ā = ∂Q/∂a; chain rule through tanh in f64.
     job.g.clear();
     job.g.extend(
-        job.a
-            .iter()
+        a.iter()
             .zip(cur.iter())
             .map(|(&t, &ga)| ga.to_f64() * (1.0 - t * t)),
     );
     if hessian {
         job.h_diagonal = true;
         job.h.clear();
-        job.h.resize(d * d, 0.0);
-        for i in 0..d {
-            let t = job.a[i];
-            job.h[i * d + i] = cur[i].to_f64() * (-2.0 * t * (1.0 - t * t));
-        }
+        job.h.extend(
+            a.iter()
+                .zip(cur.iter())
+                .map(|(&t, &ga)| ga.to_f64() * (-2.0 * t * (1.0 - t * t))),
+        );
     }
 }
