@@ -5,11 +5,19 @@ fn main() {
     let args: Vec<String> = std::env::args().collect();
     let hessian = args.get(1).is_some_and(|a| a == "H");
     let iters: usize = args.get(2).map_or(3000, |a| a.parse().unwrap());
-    let (obs_dim, d, b) = (17, 6, 256);
+    let b: usize = args.get(3).map_or(256, |a| a.parse().unwrap());
+    let (obs_dim, d) = (17, 6);
     let sizes = [obs_dim + d, 256, 256, 1];
     let net = |i| {
         let mut g = rng::stream(7, Purpose::NetworkInit, i);
-        Mlp::<f32>::new(&sizes, Activation::Relu, Activation::Identity, Init::TorchDefault, &mut g).unwrap()
+        Mlp::<f32>::new(
+            &sizes,
+            Activation::Relu,
+            Activation::Identity,
+            Init::TorchDefault,
+            &mut g,
+        )
+        .unwrap()
     };
     let (q1, q2) = (net(1), net(2));
     let mut g = rng::stream(3, Purpose::Testing, 0);
@@ -21,7 +29,8 @@ fn main() {
     let mut total = 0.0;
     for _ in 0..iters {
         let t = std::time::Instant::now();
-        ev.evaluate(&q1, &q2, obs.as_ref(), u.as_ref(), 4.66, hessian, &mut out).unwrap();
+        ev.evaluate(&q1, &q2, obs.as_ref(), u.as_ref(), 4.66, hessian, &mut out)
+            .unwrap();
         let e = t.elapsed().as_secs_f64();
         best = best.min(e);
         total += e;
@@ -31,5 +40,9 @@ fn main() {
         hash = (hash ^ v.to_bits()).wrapping_mul(0x100000001b3);
     }
     println!("bits {hash:016x}");
-    println!("min {:.1} us, mean {:.1} us", best * 1e6, total * 1e6 / iters as f64);
+    println!(
+        "min {:.1} us, mean {:.1} us",
+        best * 1e6,
+        total * 1e6 / iters as f64
+    );
 }

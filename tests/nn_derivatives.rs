@@ -188,9 +188,15 @@ fn a_relu_critic_paired_with_a_smooth_one_matches_finite_differences() {
     let smooth = mlp(&[obs_dim + d, 8, 6, 1], Activation::Tanh, 111);
     let obs = random_mat(112, b, obs_dim, -1.0, 1.0);
     let u = random_mat(113, b, d, -1.5, 1.5);
-    for (label, q1, q2) in [("relu, tanh", &relu, &smooth), ("tanh, relu", &smooth, &relu)] {
+    for (label, q1, q2) in [
+        ("relu, tanh", &relu, &smooth),
+        ("tanh, relu", &smooth, &relu),
+    ] {
         let max_off = assert_qub_matches_fd(label, q1, q2, obs.as_ref(), &u, 0.7);
-        assert!(max_off > 1e-4, "{label}: off-diagonal curvature ({max_off})");
+        assert!(
+            max_off > 1e-4,
+            "{label}: off-diagonal curvature ({max_off})"
+        );
     }
 }
 

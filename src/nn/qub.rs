@@ -38,6 +38,7 @@
 
 use super::matvec::{self, Isa};
 use super::partner;
+use super::tanh::tanh_in_place;
 use super::{Activation, Mlp, NnError, check_finite, check_finite_slice, mat_entries};
 use crate::autodiff::{Real, Seed, Tape, Workspace};
 use faer::MatRef;
@@ -270,16 +271,30 @@ impl<T: Real> QubEvaluator<T> {
             // than the critic itself, so critic 2 goes to the partner thread (a spin
             // hand-off) while critic 1 runs here, each on its own core and L2.
             let one_thread = self.one_thread;
-            blocks[0].run(&call, 0, &mut out.value, &mut out.grad, &mut out.hessian, |c1, c2| {
-                if one_thread {
-                    c1();
-                    c2();
-                } else {
-                    partner::join(c2, c1);
-                }
-            });
+            blocks[0].run(
+                &call,
+                0,
+                &mut out.value,
+                &mut out.grad,
+                &mut out.hessian,
+                |c1, c2| {
+                    if one_thread {
+                        c1();
+                        c2();
+                    } else {
+                        partner::join(c2, c1);
+                    }
+                },
+            );
         } else {
-            run_blocks(&call, blocks, 0, &mut out.value, &mut out.grad, &mut out.hessian);
+            run_blocks(
+                &call,
+                blocks,
+                0,
+                &mut out.value,
+                &mut out.grad,
+                &mut out.hessian,
+            );
         }
         // The fast per-block checks only say whether something is not finite; the full
         // checks name the first offending entry.
@@ -354,7 +369,8 @@ impl<T: Real> Block<T> {
         }
         self.a.clear();
         self.a
-            .extend((0..rows).flat_map(|r| (0..d).map(move |i| u.get(r, i).tanh())));
+            .extend((0..rows).flat_map(|r| (0..d).map(move |i| *u.get(r, i))));
+        tanh_in_place(&mut self.a);
         let a = &self.a[..];
         let [j1, j2] = &mut self.jobs;
         let one = |q: &Mlp<T>, job: &mut Job<T>| {
