@@ -1,3 +1,9 @@
+//! A steady loop of `QubEvaluator::evaluate` for profilers (`perf record`), at HalfCheetah dims
+//! with [256, 256] ReLU critics: `cargo run --profile bench --example qub_profile -- [h|H]
+//! [calls] [batch]` (defaults `h`, 3000, 256). Prints a hash of the last output's bits (for
+//! checking a change keeps them) and the per-call minimum and mean. The benchmarks with
+//! baselines are `benches/tape.rs`.
+
 use faer::Mat;
 use oac2::nn::{Activation, Init, Mlp, QubEvaluator, QubOutput};
 use oac2::rng::{self, Purpose};

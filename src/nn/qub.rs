@@ -18,10 +18,14 @@
 //! critics (tanh, ELU, SiLU, softplus) give full Hessians. At a kink of `|Q1−Q2|` (`Q1 = Q2`)
 //! the derivative of `|·|` is taken as 0.
 //!
-//! Work is split into fixed jobs — one per (block of [`QUB_BLOCK_ROWS`] rows, critic) — run in
-//! parallel (rayon). Each job gives one critic's value, gradient and Hessian w.r.t. `u`; they are
-//! combined in f64 by `h = ½(g₁+g₂) + β_UB·½·sign(Q1−Q2)(g₁−g₂)` and likewise for `H` (`|·|''` is
-//! zero). Jobs are independent, so results are bit-identical for any thread count.
+//! Work is split into fixed blocks of [`QUB_BLOCK_ROWS`] rows, run in parallel (rayon, by
+//! halving the list of blocks). A block squashes its actions once ([`super::tanh`]), runs the
+//! two critics as two rayon tasks (each gives one critic's value, gradient and Hessian w.r.t.
+//! `u`), combines them in f64 into its own rows of the output by
+//! `h = ½(g₁+g₂) + β_UB·½·sign(Q1−Q2)(g₁−g₂)` and likewise for `H` (`|·|''` is zero), and
+//! checks its inputs and outputs are finite; so nothing but the final verdict runs on one
+//! thread. Blocks and critics are independent, so results are bit-identical for any thread
+//! count.
 //!
 //! Small batches (`B ≤` [`QUB_ROW_PATH_MAX_ROWS`]) of critics whose activations are all ReLU or
 //! identity take a lean path instead: one job per (row, critic) runs the layers as
@@ -30,7 +34,7 @@
 //! backward products. Called from outside the rayon pool it runs the first critic on the
 //! calling thread and the second on a persistent partner thread ([`super::partner`]: a spin
 //! hand-off of well under a microsecond, where a hand-off to the pool costs tens), or both
-//! on the caller if the partner is taken; inside the pool its two jobs go to rayon. Where a
+//! on the caller if the partner is taken; inside the pool its two critics go to rayon. Where a
 //! critic runs changes no bits. It computes the same
 //! derivatives (ReLU critics: `H_a = 0`, so `H = diag(g ⊙ tanh''(u))`), but its f32 sums run
 //! in a different order than faer's matmuls: the two paths agree to rounding, not to the bit
@@ -200,7 +204,8 @@ impl<T: Real> QubEvaluator<T> {
     ///   actions (f64).
     /// - `beta_ub`: the optimism `β_UB` (paper: 4.66).
     ///
-    /// Errors: shape mismatches, non-finite inputs or a non-finite result.
+    /// Errors: shape mismatches, non-finite inputs or a non-finite result (naming the first
+    /// offending entry). After an error the contents of `out` are unspecified.
     #[allow(clippy::too_many_arguments)]
     pub fn evaluate<U: Real>(
         &mut self,
