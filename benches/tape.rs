@@ -345,7 +345,7 @@ fn qub_benches(c: &mut Criterion) {
                 c.bench_function(&id, |bch| bch.iter(&mut call));
                 // Bare matmuls of a gradient through both critics (ReLU: the Hessian adds no
                 // matmul).
-                // One job per (block, critic), as the evaluator splits the work.
+                // One task per (block, critic), as the evaluator runs them.
                 let mut plans: Vec<Plan> = blocks_of(b, |rows| {
                     let mut v = mlp_fwd(rows, &sizes);
                     v.extend(mlp_bwd(rows, &sizes, false, true));
