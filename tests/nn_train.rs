@@ -242,6 +242,61 @@ fn torch_default_init_is_uniform_within_one_over_sqrt_fan_in() {
 }
 
 #[test]
+fn a_non_finite_entry_in_any_row_block_is_named_by_its_first_index() {
+    // The evaluator checks each 64-row block in parallel, then names the first offending entry
+    // of the whole input (row-major) or output; 150 rows = three blocks, and B = 1 (row path).
+    let (obs_dim, d) = (3, 2);
+    let q = f32_mlp(&[obs_dim + d, 8, 1], 1);
+    let mut ev = QubEvaluator::new();
+    let mut out = QubOutput::default();
+    for b in [1usize, 150] {
+        let last = b - 1;
+        let mut obs = f32_mat(2, b, obs_dim);
+        obs[(last, 1)] = f32::NAN;
+        if b > 1 {
+            obs[(last - 1, 2)] = f32::INFINITY; // earlier in row-major order: reported
+        }
+        let u = Mat::<f64>::zeros(b, d);
+        let want = if b > 1 { (last - 1) * obs_dim + 2 } else { 1 };
+        match ev.evaluate(&q, &q, obs.as_ref(), u.as_ref(), 1.0, true, &mut out) {
+            Err(NnError::NonFinite {
+                what: "obs", index, ..
+            }) => assert_eq!(index, want, "B = {b}"),
+            other => panic!("B = {b}: {other:?}"),
+        }
+        let obs = f32_mat(2, b, obs_dim);
+        let mut u = Mat::<f64>::zeros(b, d);
+        u[(last, 0)] = f64::NEG_INFINITY;
+        match ev.evaluate(&q, &q, obs.as_ref(), u.as_ref(), 1.0, true, &mut out) {
+            Err(NnError::NonFinite {
+                what: "u", index, ..
+            }) => assert_eq!(index, last * d, "B = {b}"),
+            other => panic!("B = {b}: {other:?}"),
+        }
+        // Finite inputs, an overflowing critic: the result is reported, not returned.
+        let mut huge = q.clone();
+        for p in huge.params_mut() {
+            p.fill(1e30);
+        }
+        let big = Mat::<f32>::from_fn(b, obs_dim, |_, _| 1e30);
+        let zeros = Mat::<f64>::zeros(b, d);
+        match ev.evaluate(&huge, &q, big.as_ref(), zeros.as_ref(), 1.0, true, &mut out) {
+            Err(NnError::NonFinite {
+                what: "Q_UB",
+                index: 0,
+                ..
+            }) => {}
+            other => panic!("B = {b}: {other:?}"),
+        }
+        // And the evaluator still works afterwards.
+        let obs = f32_mat(2, b, obs_dim);
+        ev.evaluate(&q, &q, obs.as_ref(), zeros.as_ref(), 1.0, true, &mut out)
+            .unwrap();
+        assert!(out.value.iter().all(|v| v.is_finite()));
+    }
+}
+
+#[test]
 fn bad_inputs_are_typed_errors() {
     let q = f32_mlp(&[5, 4, 1], 1);
     let mut ev = QubEvaluator::new();
