@@ -288,6 +288,38 @@ fn symeig_stays_orthogonal_with_tiny_couplings() {
         }
         cases.push(b);
     }
+    // Found by fuzzing (session 4): a whitened OAC2 Hessian whose only large entries are one
+    // coupling (≈ 1e176) in the trailing 2×2 block, every other entry ≈ 1e14 (≈ 1e-162 after
+    // scaling) — a block of uniformly tiny entries the relative deflation test kept, so QL
+    // rotated with subnormal squares (‖VᵀV − I‖ was 0.9 and the solver's answer broke its KL
+    // bound).
+    cases.push(vec![
+        166396608375853.28,
+        166380731538577.9,
+        166396608671867.75,
+        166396608308795.38,
+        166396608671867.75,
+        166380731538577.9,
+        166364856216200.97,
+        166380731834564.13,
+        166380731471526.4,
+        166380731834564.13,
+        166396608671867.72,
+        166380731834564.13,
+        166396608967882.2,
+        166396608604809.84,
+        -579079107913.7947,
+        166396608308795.38,
+        166380731471526.4,
+        166396608604809.84,
+        166396608241737.47,
+        -1.2474461502960609e176,
+        166396608671867.72,
+        166380731834564.13,
+        -579079107913.7947,
+        -1.2474461502960609e176,
+        1.5830066501756046e-296,
+    ]);
     for a in cases {
         let d = (a.len() as f64).sqrt() as usize;
         let (eta, v) = decompose(d, &a);
@@ -296,10 +328,12 @@ fn symeig_stays_orthogonal_with_tiny_couplings() {
                 let g: f64 = (0..d).map(|l| v[l * d + i] * v[l * d + j]).sum();
                 let want = if i == j { 1.0 } else { 0.0 };
                 assert!((g - want).abs() <= tol(d), "d {d} (VᵀV)[{i}][{j}] = {g}");
-                let av: f64 = (0..d).map(|l| a[i * d + l] * v[l * d + j]).sum();
+                // Only the lower triangle is read: residual of the symmetric matrix it defines.
+                let at = |p: usize, q: usize| a[p.max(q) * d + p.min(q)];
+                let av: f64 = (0..d).map(|l| at(i, l) * v[l * d + j]).sum();
                 let r = av - v[i * d + j] * eta[j];
                 assert!(
-                    r.abs() <= tol(d) * d as f64,
+                    r.abs() <= tol(d) * d as f64 * max_abs(&a),
                     "d {d} residual [{i}][{j}] {r:e}"
                 );
             }

@@ -7,7 +7,8 @@
 //!    `P A₂₂ P = A₂₂ − 2(uwᵀ + wuᵀ)`. Accumulating `Q = P₀P₁⋯` gives `A = Q T Qᵀ`.
 //! 2. **QL.** On `T` (diagonal `d`, off-diagonal `e`), each sweep over the unreduced block
 //!    `l … m` is a chain of Givens rotations from the bottom, started from the shift of the top
-//!    2×2 block nearest `d_l` (Wilkinson's choice); it deflates when `|e_m| ≤ ε (|d_m| + |d_{m+1}|)`.
+//!    2×2 block nearest `d_l` (Wilkinson's choice); it deflates when `|e_m| ≤ ε (|d_m| + |d_{m+1}|)`
+//!    or `|e_m|` is below [`NEGLIGIBLE`] (of the scaled matrix).
 //!    The rotations are applied to the columns of `Q`, which become the eigenvectors.
 //! 3. **Sort** ascending (as faer does), moving the eigenvectors along.
 //!
@@ -18,6 +19,14 @@
 
 /// Largest dimension solved here; above it the solver uses faer's eigendecomposition.
 pub const SMALL_MAX_DIM: usize = 8;
+
+/// Entries of the scaled matrix (largest entry in `[1, 4)`) below this are dropped, both in
+/// the tridiagonalisation and as off-diagonals in QL: a backward error ≪ ε‖A‖, whereas
+/// reflectors and rotations built from numbers whose squares are subnormal lose orthogonality
+/// (a block of entries ≈ 10⁻¹⁶² next to entries ≈ 1 gave ‖VᵀV − I‖ = 0.9 before QL deflated
+/// such off-diagonals; the relative test `|e_m| ≤ ε(|d_m| + |d_{m+1}|)` alone keeps a block of
+/// uniformly tiny entries).
+const NEGLIGIBLE: f64 = 1e-100;
 
 /// Sweeps allowed per eigenvalue before giving up (QL usually needs 1–3).
 const MAX_ITER_PER_EIGENVALUE: usize = 30;
@@ -336,8 +345,8 @@ fn reflect<const N: usize>(
     for i in k + 2..N {
         tail += a[i][k] * a[i][k];
     }
-    if x0 * x0 + tail < 1e-200 {
-        // Already reduced in this column, up to entries below 1e-100 (≪ ε max |A|, since
+    if x0 * x0 + tail < NEGLIGIBLE * NEGLIGIBLE {
+        // Already reduced in this column, up to entries below NEGLIGIBLE (≪ ε max |A|, since
         // max |A| ≥ 1 here): dropping them is a backward error far below rounding, whereas
         // a reflector built from subnormal squares would not be orthogonal.
         d[k] = a[k][k];
@@ -407,7 +416,7 @@ fn first_negligible<const N: usize>(d: &[f64; N], e: &[f64; N], l: usize) -> usi
     let mut m = l;
     while m + 1 < N {
         let dd = d[m].abs() + d[m + 1].abs();
-        if e[m].abs() <= f64::EPSILON * dd || e[m].abs() < f64::MIN_POSITIVE {
+        if e[m].abs() <= f64::EPSILON * dd || e[m].abs() < NEGLIGIBLE {
             break;
         }
         m += 1;
