@@ -96,9 +96,11 @@ fn negligible(apq: f64, app: f64, aqq: f64) -> bool {
     apq == 0.0 || (app.abs() + g == app.abs() && aqq.abs() + g == aqq.abs())
 }
 
-/// `(c, s, t)` of the rotation zeroing `a_pq`.
-#[inline]
-fn rotation(apq: f64, app: f64, aqq: f64) -> (f64, f64, f64) {
+/// `(c, s, t)` of the rotation zeroing `a_pq`: `t = tan φ = sgn θ / (|θ| + sqrt(θ² + 1))`,
+/// `θ = (a_qq − a_pp) / (2 a_pq)` (`t = 1/(2θ)` where `θ²` would overflow), `c = 1/sqrt(t² + 1)`,
+/// `s = t c`. Also the 2×2 step of [`super::symeig`].
+#[inline(always)]
+pub(crate) fn rotation(apq: f64, app: f64, aqq: f64) -> (f64, f64, f64) {
     let theta = (aqq - app) / (2.0 * apq);
     let t = if theta.abs() > 1e150 {
         0.5 / theta
@@ -139,15 +141,7 @@ fn dynamic(d: usize, a: &mut [f64], v: &mut [f64]) -> bool {
                 }
                 let app = a[p * d + p];
                 let aqq = a[q * d + q];
-                let theta = (aqq - app) / (2.0 * apq);
-                let t = if theta.abs() > 1e150 {
-                    0.5 / theta
-                } else {
-                    let t = 1.0 / (theta.abs() + (theta * theta + 1.0).sqrt());
-                    if theta < 0.0 { -t } else { t }
-                };
-                let c = 1.0 / (t * t + 1.0).sqrt();
-                let s = t * c;
+                let (c, s, t) = rotation(apq, app, aqq);
                 for k in 0..d {
                     if k == p || k == q {
                         continue;

@@ -428,15 +428,7 @@ fn first_negligible<const N: usize>(d: &[f64; N], e: &[f64; N], l: usize) -> usi
 /// `t = tan φ = sgn θ / (|θ| + sqrt(θ² + 1))`, `θ = (d_{l+1} − d_l) / (2 e_l)`.
 #[inline(always)]
 fn jacobi_2x2<const N: usize>(d: &mut [f64; N], e: &mut [f64; N], q: &mut [[f64; N]; N], l: usize) {
-    let theta = (d[l + 1] - d[l]) / (2.0 * e[l]);
-    let t = if theta.abs() > 1e150 {
-        0.5 / theta
-    } else {
-        let t = 1.0 / (theta.abs() + (theta * theta + 1.0).sqrt());
-        if theta < 0.0 { -t } else { t }
-    };
-    let c = 1.0 / (t * t + 1.0).sqrt();
-    let s = t * c;
+    let (c, s, t) = super::jacobi::rotation(e[l], d[l], d[l + 1]);
     d[l] -= t * e[l];
     d[l + 1] += t * e[l];
     e[l] = 0.0;
