@@ -1,6 +1,7 @@
 //! Tape benchmarks (issue 3): `h` and `h + H` of the critics' upper bound for 1 and 256 states
 //! at HalfCheetah (obs 17, act 6) and Ant (obs 105, act 8) dims with [256, 256] ReLU critics,
-//! and one SAC update's worth of forward + backward + Adam at batch 256 (HalfCheetah dims).
+//! and one SAC update's worth of forward + backward + Adam at batch 256 (HalfCheetah dims); and
+//! the vectorised `tanh` of one batch's actions against the C library's.
 //!
 //! Each is also printed as a ratio to the bare faer matmuls of the same shapes, run the same way
 //! (f32, `Par::Seq` kernels, the same fixed 64-row blocks in parallel on the rayon pool),
@@ -17,6 +18,7 @@
 use criterion::{Criterion, criterion_group, criterion_main};
 use faer::{Accum, Mat, MatMut, MatRef, Par};
 use oac2::nn::sac_loss::{self, SacLosses};
+use oac2::nn::tanh::tanh_in_place;
 use oac2::nn::{Activation, Adam, AdamConfig, Init, Mlp, QubEvaluator, QubOutput};
 use oac2::rng::{self, Purpose};
 use rayon::prelude::*;
@@ -565,5 +567,37 @@ fn sac_bench(c: &mut Criterion) {
     );
 }
 
-criterion_group!(benches, qub_benches, sac_bench);
+/// The squashing of one HalfCheetah batch (256 × 6 actions): `nn::tanh` against the C
+/// library's `tanh`, in the same run.
+fn tanh_bench(c: &mut Criterion) {
+    if cases() != Cases::All {
+        return;
+    }
+    let u = mat_f64(256, 6, 5);
+    let xs: Vec<f64> = (0..256 * 6).map(|k| 1.5 * u[(k / 6, k % 6)]).collect();
+    let mut ours = xs.clone();
+    let mut lib = xs.clone();
+    let mut run_ours = || {
+        ours.copy_from_slice(&xs);
+        tanh_in_place(&mut ours);
+        black_box(&ours);
+    };
+    let mut run_lib = || {
+        for (o, &x) in lib.iter_mut().zip(&xs) {
+            *o = x.tanh();
+        }
+        black_box(&lib);
+    };
+    c.bench_function("tanh/1536", |b| b.iter(&mut run_ours));
+    c.bench_function("tanh/1536/c_library", |b| b.iter(&mut run_lib));
+    compare_on(
+        "tanh/1536",
+        ("nn::tanh", "C library tanh"),
+        20_000,
+        &mut run_ours,
+        &mut run_lib,
+    );
+}
+
+criterion_group!(benches, qub_benches, sac_bench, tanh_bench);
 criterion_main!(benches);

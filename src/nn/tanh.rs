@@ -1,8 +1,8 @@
 //! `tanh` for slices of f64, written so the compiler vectorises it (no branches, no calls):
 //! the squashing `a = tanh u` of every action the critics' derivatives are taken at
 //! ([`super::qub`]). Over 1 536 entries (one HalfCheetah batch of 256) the C library's scalar
-//! `tanh` takes ≈ 10.5 ns per entry here and this ≈ 1.6 ns under [`super::wide`], within 6 ulp
-//! of it (tested against it in `tests/nn_tanh.rs`).
+//! `tanh` takes ≈ 9.8 ns per entry here and this ≈ 1.5 ns under [`super::wide`] (`tanh/1536`
+//! in `benches/tape.rs`), within 6 ulp of it (tested against it in `tests/nn_tanh.rs`).
 //!
 //! For `x ≥ 0` (odd symmetry gives the rest):
 //!
