@@ -99,21 +99,40 @@ pub struct ExploreTotals {
     pub lambda_sum: f64,
     pub omega_sum: f64,
     pub kl_sum: f64,
+    /// States whose OAC2 problem had no feasible point: they acted with eq. 10
+    /// ([`explore::Fallback::EntropyInfeasible`]).
+    pub entropy_infeasible: u64,
+    /// States the solver could not answer for a numerical reason (e.g. critics so large that
+    /// `σ·h` overflows): they acted with `π_T`, as SAC does (λ = ω = KL = 0).
+    pub unsolved: u64,
+}
+
+/// Per-epoch means of [`ExploreTotals`].
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct ExploreMeans {
+    pub concave_fraction: f64,
+    pub lambda: f64,
+    pub omega: f64,
+    pub kl: f64,
+    pub entropy_infeasible_fraction: f64,
+    pub unsolved_fraction: f64,
 }
 
 impl ExploreTotals {
-    /// `(concave fraction, mean λ, mean ω, mean KL)`, `None` without solved states (SAC).
-    pub fn means(&self) -> Option<(f64, f64, f64, f64)> {
+    /// The means over the explored states, `None` without solved states (SAC).
+    pub fn means(&self) -> Option<ExploreMeans> {
         if self.states == 0 {
             return None;
         }
         let n = self.states as f64;
-        Some((
-            self.concave as f64 / n,
-            self.lambda_sum / n,
-            self.omega_sum / n,
-            self.kl_sum / n,
-        ))
+        Some(ExploreMeans {
+            concave_fraction: self.concave as f64 / n,
+            lambda: self.lambda_sum / n,
+            omega: self.omega_sum / n,
+            kl: self.kl_sum / n,
+            entropy_infeasible_fraction: self.entropy_infeasible as f64 / n,
+            unsolved_fraction: self.unsolved as f64 / n,
+        })
     }
 }
 
@@ -130,6 +149,56 @@ pub struct Explorer {
     log_std: Vec<f64>,
     z: Vec<f64>,
     u: Vec<f64>,
+    /// Per state of the last step: the solver gave no answer, `π_T` was used.
+    unsolved: Vec<bool>,
+}
+
+/// Solves `batch` state by state into `out`; a state without an answer gets `π_T` itself
+/// (`μ_E = μ_T`, `L = diag σ`, zero multipliers and KL) and `unsolved[k] = true`.
+fn solve_states_or_target(
+    batch: &explore::Batch<'_>,
+    method: Method,
+    out: &mut BatchSolution,
+    unsolved: &mut Vec<bool>,
+) {
+    let (n, d) = (batch.len(), batch.dim);
+    out.dim = d;
+    out.mean.resize(n * d, 0.0);
+    out.factor.resize(n * d * d, 0.0);
+    unsolved.clear();
+    unsolved.resize(n, false);
+    let mut ws = explore::Workspace::new(d);
+    let mut stats = Vec::with_capacity(n);
+    for k in 0..n {
+        let p = batch.state(k);
+        let (mean, factor) = (
+            &mut out.mean[k * d..(k + 1) * d],
+            &mut out.factor[k * d * d..(k + 1) * d * d],
+        );
+        match explore::solve_into(&p, method, &mut ws, mean, factor) {
+            Ok(s) => stats.push(s),
+            Err(_) => {
+                unsolved[k] = true;
+                mean.copy_from_slice(p.mean);
+                factor.fill(0.0);
+                for i in 0..d {
+                    factor[i * d + i] = p.std[i];
+                }
+                stats.push(explore::Stats {
+                    method_used: explore::MethodUsed::Oac,
+                    concave: false,
+                    lambda: 0.0,
+                    omega: 0.0,
+                    kl: 0.0,
+                    entropy: d as f64 * explore::gaussian::HALF_LN_2PI_E
+                        + p.std.iter().map(|s| s.ln()).sum::<f64>(),
+                    objective: 0.0,
+                    fallback: None,
+                });
+            }
+        }
+    }
+    out.stats = stats;
 }
 
 impl std::fmt::Debug for Explorer {
@@ -155,6 +224,7 @@ impl Explorer {
             log_std: Vec::new(),
             z: Vec::new(),
             u: Vec::new(),
+            unsolved: Vec::new(),
         }
     }
 
@@ -241,7 +311,15 @@ impl Explorer {
                     delta: self.config.delta,
                     min_entropy: self.config.min_entropy,
                 };
-                explore::solve_batch_into(&batch, method, &mut self.solution)?;
+                if explore::solve_batch_into(&batch, method, &mut self.solution).is_err() {
+                    // Rare: some state has no answer. Our own inputs are valid by construction
+                    // (finite σ > 0 from the clamped log σ, finite h and H from the tape's
+                    // checks), so it is an unlucky state, never a reason to end the run.
+                    solve_states_or_target(&batch, method, &mut self.solution, &mut self.unsolved);
+                } else {
+                    self.unsolved.clear();
+                    self.unsolved.resize(n, false);
+                }
                 for i in 0..n {
                     let (mu, l) = (self.solution.mean_of(i), self.solution.factor_of(i));
                     for r in 0..d {
@@ -254,6 +332,9 @@ impl Explorer {
                     totals.lambda_sum += s.lambda;
                     totals.omega_sum += s.omega;
                     totals.kl_sum += s.kl;
+                    totals.entropy_infeasible +=
+                        (s.fallback == Some(explore::Fallback::EntropyInfeasible)) as u64;
+                    totals.unsolved += self.unsolved[i] as u64;
                 }
             }
         }
@@ -346,7 +427,8 @@ mod tests {
         let mut totals = ExploreTotals::default();
         ex.act(&sac, &obs, &mut rngs(3), &mut actions, &mut totals)
             .unwrap();
-        let (concave, _, omega, kl) = totals.means().unwrap();
+        let m = totals.means().unwrap();
+        let (concave, omega, kl) = (m.concave_fraction, m.omega, m.kl);
         assert_eq!(totals.states, 3);
         assert_eq!((concave, omega), (0.0, 0.0));
         assert!((kl - 23.53).abs() < 1e-6, "{kl}");
@@ -372,7 +454,8 @@ mod tests {
             let mut totals = ExploreTotals::default();
             ex.act(&sac, &obs, &mut rngs(2), &mut actions, &mut totals)
                 .unwrap();
-            let (concave, lambda, omega, kl) = totals.means().unwrap();
+            let m = totals.means().unwrap();
+            let (concave, lambda, omega, kl) = (m.concave_fraction, m.lambda, m.omega, m.kl);
             assert!((0.0..=1.0).contains(&concave));
             assert!(lambda >= 0.0 && omega >= 0.0);
             assert!(kl <= 23.53 * (1.0 + 1e-9), "{algo:?}: {kl}");

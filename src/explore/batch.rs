@@ -230,5 +230,6 @@ fn placeholder() -> Stats {
         kl: 0.0,
         entropy: 0.0,
         objective: 0.0,
+        fallback: None,
     }
 }

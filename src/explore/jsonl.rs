@@ -4,10 +4,12 @@
 //! Input line:
 //! `{"mean":[..],"std":[..],"grad":[..],"hess":[[..],..],"delta":23.53,"min_entropy":-6.0,"method":"oac"|"oac2"|"oac2-trust-region"}`
 //! (`hess` optional — the linear model without it; `min_entropy` required for the OAC2 methods
-//! only; `"oac2"` is [`Oac2Mode::Paper`]).
+//! only; `"oac2"` is [`Oac2Mode::Paper`]; optional `"entropy_bound":"fallback"|"strict"`, default
+//! `"fallback"`: whether a state whose entropy bound cannot be met within `δ` gets eq. 10's
+//! answer, flagged, or an error — see [`Method::Oac2Strict`]).
 //!
 //! Output line:
-//! `{"mean":[..],"cov":[[..],..],"method_used":"oac"|"oac2","concave":bool,"lambda":x,"omega":x,"kl":x,"entropy":x,"objective":x}`
+//! `{"mean":[..],"cov":[[..],..],"method_used":"oac"|"oac2","concave":bool,"lambda":x,"omega":x,"kl":x,"entropy":x,"objective":x,"fallback":null|"entropy-infeasible"}`
 //! or `{"error":"..."}` for a bad line (the next line is still processed).
 
 use super::{Method, MethodUsed, Oac2Mode, Problem, Solution, solve};
@@ -26,6 +28,18 @@ struct Input {
     #[serde(default)]
     min_entropy: Option<f64>,
     method: MethodName,
+    #[serde(default)]
+    entropy_bound: EntropyBound,
+}
+
+/// What to do with a state whose entropy bound is infeasible.
+#[derive(Deserialize, Clone, Copy, Default)]
+enum EntropyBound {
+    #[default]
+    #[serde(rename = "fallback")]
+    Fallback,
+    #[serde(rename = "strict")]
+    Strict,
 }
 
 #[derive(Deserialize, Clone, Copy)]
@@ -49,6 +63,7 @@ struct Output<'a> {
     kl: f64,
     entropy: f64,
     objective: f64,
+    fallback: Option<&'static str>,
 }
 
 #[derive(Serialize)]
@@ -75,15 +90,20 @@ pub fn solve_line(line: &str) -> Result<Solution, String> {
             Some(rows.concat())
         }
     };
-    let method = match input.method {
-        MethodName::Oac => Method::Oac,
-        MethodName::Oac2 => Method::Oac2(Oac2Mode::Paper),
-        MethodName::Oac2TrustRegion => Method::Oac2(Oac2Mode::TrustRegion),
+    let mode = match input.method {
+        MethodName::Oac => None,
+        MethodName::Oac2 => Some(Oac2Mode::Paper),
+        MethodName::Oac2TrustRegion => Some(Oac2Mode::TrustRegion),
     };
-    let min_entropy = match (method, input.min_entropy) {
+    let method = match (mode, input.entropy_bound) {
+        (None, _) => Method::Oac,
+        (Some(mode), EntropyBound::Fallback) => Method::Oac2(mode),
+        (Some(mode), EntropyBound::Strict) => Method::Oac2Strict(mode),
+    };
+    let min_entropy = match (mode, input.min_entropy) {
         (_, Some(e)) => e,
-        (Method::Oac, None) => f64::NEG_INFINITY,
-        (Method::Oac2(_), None) => return Err("min_entropy is required for oac2".into()),
+        (None, None) => f64::NEG_INFINITY,
+        (Some(_), None) => return Err("min_entropy is required for oac2".into()),
     };
     let problem = Problem {
         mean: &input.mean,
@@ -115,6 +135,7 @@ pub fn answer_line(line: &str) -> String {
                 kl: sol.stats.kl,
                 entropy: sol.stats.entropy,
                 objective: sol.stats.objective,
+                fallback: sol.stats.fallback.map(|f| f.name()),
             };
             serde_json::to_string(&out).expect("finite numbers always serialise")
         }

@@ -85,8 +85,42 @@ pub struct Problem<'a> {
 pub enum Method {
     /// OAC, eq. 10.
     Oac,
-    /// OAC2, eq. 14, in the given mode.
+    /// OAC2, eq. 14, in the given mode. A state whose second-order problem has no feasible
+    /// point (no Gaussian within KL `δ` of `π_T` has entropy `≥ ε`) gets eq. 10's answer
+    /// (`Σ_E = Σ_T`), flagged [`Fallback::EntropyInfeasible`] in its [`Stats`]: an unlucky
+    /// state is never an error. This is what training uses.
     Oac2(Oac2Mode),
+    /// OAC2 as [`Method::Oac2`], but such a state is [`ExploreError::InfeasibleEntropyBound`]
+    /// (for callers who want to know rather than be given eq. 10).
+    Oac2Strict(Oac2Mode),
+}
+
+impl Method {
+    /// `(mode, strict)` for the OAC2 methods, `None` for OAC.
+    pub fn oac2(self) -> Option<(Oac2Mode, bool)> {
+        match self {
+            Method::Oac => None,
+            Method::Oac2(mode) => Some((mode, false)),
+            Method::Oac2Strict(mode) => Some((mode, true)),
+        }
+    }
+}
+
+/// Why a state's answer is not the one its method asked for.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub enum Fallback {
+    /// OAC2's second-order problem had no feasible point (the least KL at entropy `≥ ε` exceeds
+    /// `δ`, DESIGN step 6), so the answer is eq. 10's with `Σ_E = Σ_T`.
+    EntropyInfeasible,
+}
+
+impl Fallback {
+    /// The name used in JSON answers and logs (`"entropy-infeasible"`).
+    pub fn name(self) -> &'static str {
+        match self {
+            Fallback::EntropyInfeasible => "entropy-infeasible",
+        }
+    }
 }
 
 /// Which formula produced the answer.
@@ -116,6 +150,9 @@ pub struct Stats {
     /// `E_{π_E}[q̄] − q0`: the expected gain over `μ_T` under the quadratic model when a Hessian
     /// is given, under the linear model otherwise.
     pub objective: f64,
+    /// `Some` when the answer is a fallback (see [`Method::Oac2`]); then `method_used` is
+    /// [`MethodUsed::Oac`].
+    pub fallback: Option<Fallback>,
 }
 
 /// The exploration policy `π_E = N(mean, L Lᵀ)` of one state.
@@ -352,7 +389,7 @@ fn valid_fast(p: &Problem<'_>, method: Method) -> bool {
         && all_finite(p.grad)
         && p.delta.is_finite()
         && p.delta > 0.0
-        && (p.min_entropy.is_finite() || !matches!(method, Method::Oac2(_)))
+        && (p.min_entropy.is_finite() || method.oac2().is_none())
         && p.hess.is_none_or(all_finite)
 }
 
@@ -386,7 +423,7 @@ fn validate(p: &Problem<'_>, method: Method) -> Result<usize, ExploreError> {
     if p.delta <= 0.0 {
         return Err(ExploreError::NonPositiveDelta { value: p.delta });
     }
-    if matches!(method, Method::Oac2(_)) {
+    if method.oac2().is_some() {
         check_finite(Field::MinEntropy, &[p.min_entropy])?;
     }
     if let Some(h) = p.hess {
@@ -439,9 +476,9 @@ pub fn solve_into(
     factor_out: &mut [f64],
 ) -> Result<Stats, ExploreError> {
     let prep = prepare(problem, method, ws, mean_out, factor_out)?;
-    let w = match method {
-        Method::Oac => oac_whitened(problem, ws, prep.d),
-        Method::Oac2(mode) => oac2::solve_whitened(ws, &prep.oac2(problem, mode))?,
+    let w = match method.oac2() {
+        None => oac_whitened(problem, ws, prep.d),
+        Some((mode, strict)) => oac2::solve_whitened(ws, &prep.oac2(problem, mode, strict))?,
     };
     conclude(problem, &prep, &w, ws, mean_out, factor_out)
 }
@@ -460,7 +497,7 @@ struct Prep {
 impl Prep {
     /// The whitened OAC2 problem of `problem` after this preparation.
     #[inline]
-    fn oac2(&self, problem: &Problem<'_>, mode: Oac2Mode) -> oac2::Oac2Setup {
+    fn oac2(&self, problem: &Problem<'_>, mode: Oac2Mode, strict: bool) -> oac2::Oac2Setup {
         oac2::Oac2Setup::new(
             self.d,
             self.diagonal,
@@ -468,6 +505,7 @@ impl Prep {
             problem.min_entropy,
             self.target_entropy,
             mode,
+            strict,
         )
     }
 }
@@ -593,7 +631,7 @@ pub fn solve_pair_into(
     let [ws0, ws1] = ws;
     let [m0, m1] = means;
     let [f0, f1] = factors;
-    let Method::Oac2(mode) = method else {
+    let Some((mode, strict)) = method.oac2() else {
         return [
             solve_into(problems[0], method, ws0, m0, f0),
             solve_into(problems[1], method, ws1, m1, f1),
@@ -611,8 +649,8 @@ pub fn solve_pair_into(
         let [a, b] = oac::negative_definite_pair([ws0, ws1], p0.d);
         nd = [Some(a), Some(b)];
     }
-    let s0 = pair_begin(problems[0], mode, r0, nd[0], ws0);
-    let s1 = pair_begin(problems[1], mode, r1, nd[1], ws1);
+    let s0 = pair_begin(problems[0], (mode, strict), r0, nd[0], ws0);
+    let s1 = pair_begin(problems[1], (mode, strict), r1, nd[1], ws1);
     let mut small = [None, None];
     if let (Ok((p0, _, None)), Ok((p1, _, None))) = (&s0, &s1) {
         let d = p0.d;
@@ -661,13 +699,13 @@ type Middle = Result<(Prep, oac2::Oac2Setup, Result<oac2::RootPlan, Whitened>), 
 #[inline(always)]
 fn pair_begin(
     problem: &Problem<'_>,
-    mode: Oac2Mode,
+    (mode, strict): (Oac2Mode, bool),
     prepared: Result<Prep, ExploreError>,
     negative_definite: Option<bool>,
     ws: &mut Workspace,
 ) -> Begun {
     let prep = prepared?;
-    let setup = prep.oac2(problem, mode);
+    let setup = prep.oac2(problem, mode, strict);
     let w = oac2::begin(ws, &setup, negative_definite)?;
     Ok((prep, setup, w))
 }
@@ -732,6 +770,7 @@ fn conclude(
         kl: w.kl,
         entropy: target_entropy + w.half_ln_det,
         objective: w.objective * scale,
+        fallback: w.fallback,
     };
     let finite = all_finite(mean_out)
         && all_finite(factor_out)
@@ -781,4 +820,5 @@ pub(crate) struct Whitened {
     /// `½ ln det Σ̂`.
     pub half_ln_det: f64,
     pub objective: f64,
+    pub fallback: Option<Fallback>,
 }

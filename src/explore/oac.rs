@@ -55,6 +55,7 @@ pub(crate) fn closed_form(ws: &mut Workspace, d: usize, delta: f64, concave: boo
         kl,
         half_ln_det: 0.0,
         objective,
+        fallback: None,
     }
 }
 

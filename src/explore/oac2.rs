@@ -24,8 +24,11 @@
 //!    concave and `KL(0) ≤ δ`). We solve it by safeguarded Newton on `ln KL` against `ln τ`,
 //!    `τ = λ − max(η_max, 0)` (nearly linear at both ends: `KL ~ τ⁻²`), inside a bracket.
 //! 6. As `λ → ∞`, `ν → 0` and `Σ̂ → t I`, `t = max(1, e^{2ε̂/d})`: the least KL compatible with
-//!    the entropy bound is `½ d (t − 1 − ln t)`. If it exceeds `δ`, the problem is infeasible
-//!    ([`ExploreError::InfeasibleEntropyBound`]).
+//!    the entropy bound is `½ d (t − 1 − ln t)`. If it exceeds `δ`, the problem is infeasible:
+//!    the answer is then eq. 10's (`Σ_E = Σ_T`, flagged [`Fallback::EntropyInfeasible`]), or
+//!    [`ExploreError::InfeasibleEntropyBound`] under [`super::Method::Oac2Strict`]. In `Paper`
+//!    mode the test comes after Algorithm 1's concavity test, so a non-concave state never
+//!    looks at `ε`.
 //! 7. Sampling needs no Cholesky: `L = S V diag(√s)` gives `Σ = L Lᵀ`.
 //!
 //! Typos in the paper's printed equations that this derivation corrects: eq. 12 has the wrong
@@ -38,7 +41,7 @@
 
 use super::jacobi::{JACOBI_MAX_DIM, jacobi_eigen};
 use super::symeig::{SMALL_MAX_DIM, sym_eigen_unsorted};
-use super::{EigenSolver, ExploreError, MethodUsed, Whitened, Workspace, oac};
+use super::{EigenSolver, ExploreError, Fallback, MethodUsed, Whitened, Workspace, oac};
 use faer::Par;
 use faer::dyn_stack::{MemStack, StackReq};
 use faer::linalg::evd::{ComputeEigenvectors, self_adjoint_evd, self_adjoint_evd_scratch};
@@ -241,6 +244,8 @@ pub(crate) struct Oac2Setup {
     /// `entropy(π_T)`.
     pub target_entropy: f64,
     pub mode: Oac2Mode,
+    /// An infeasible problem is an error rather than eq. 10's answer (step 6).
+    pub strict: bool,
     /// `2ε̂/d`, `ε̂ = ε − entropy(π_T)` (step 4).
     x: f64,
     /// The least KL at entropy ≥ ε (step 6).
@@ -255,6 +260,7 @@ impl Oac2Setup {
         min_entropy: f64,
         target_entropy: f64,
         mode: Oac2Mode,
+        strict: bool,
     ) -> Self {
         let x = 2.0 * (min_entropy - target_entropy) / d as f64;
         let min_kl = if x > 0.0 {
@@ -269,18 +275,33 @@ impl Oac2Setup {
             min_entropy,
             target_entropy,
             mode,
+            strict,
             x,
             min_kl,
         }
     }
 
-    fn infeasible(&self) -> ExploreError {
-        ExploreError::InfeasibleEntropyBound {
-            min_entropy: self.min_entropy,
-            target_entropy: self.target_entropy,
-            min_kl: self.min_kl,
-            delta: self.delta,
+    /// Whether step 6 already shows the second-order problem infeasible.
+    fn entropy_infeasible(&self) -> bool {
+        self.min_kl.is_nan() || self.min_kl > self.delta
+    }
+
+    /// The answer for a state whose second-order problem has no feasible point (step 6): the
+    /// error under `strict`, else eq. 10 (`Σ_E = Σ_T`) flagged. `concave`: Algorithm 1's verdict
+    /// on `Ĥ`, if known (else decided here by a Cholesky of `−Ĥ`; `ws.hh`, `ws.hmat` are intact).
+    fn infeasible(&self, ws: &mut Workspace, concave: Option<bool>) -> Result<Whitened, ExploreError> {
+        if self.strict {
+            return Err(ExploreError::InfeasibleEntropyBound {
+                min_entropy: self.min_entropy,
+                target_entropy: self.target_entropy,
+                min_kl: self.min_kl,
+                delta: self.delta,
+            });
         }
+        let concave = concave.unwrap_or_else(|| oac::negative_definite(ws, self.d));
+        let mut w = oac::closed_form(ws, self.d, self.delta, concave);
+        w.fallback = Some(Fallback::EntropyInfeasible);
+        Ok(w)
     }
 }
 
@@ -294,24 +315,34 @@ pub(crate) fn solve_whitened(ws: &mut Workspace, p: &Oac2Setup) -> Result<Whiten
     after_eigen(ws, p)
 }
 
-/// The part of [`solve_whitened`] before the eigendecomposition: the feasibility check and,
-/// in `Paper` mode, the concavity test (`negative_definite`: its outcome if already known).
-/// `Some` if that already decides the answer.
+/// The part of [`solve_whitened`] before the eigendecomposition: in `Paper` mode Algorithm 1's
+/// concavity test (`negative_definite`: its outcome if already known), then the feasibility
+/// check of step 6. `Some` if that already decides the answer.
 pub(crate) fn begin(
     ws: &mut Workspace,
     p: &Oac2Setup,
     negative_definite: Option<bool>,
 ) -> Result<Option<Whitened>, ExploreError> {
-    if p.min_kl.is_nan() || p.min_kl > p.delta {
-        return Err(p.infeasible());
+    // Paper mode needs the eigendecomposition only for concave models: a Cholesky of −Ĥ decides
+    // (a diagonal Ĥ is decided by its signs after `eigen`, which costs nothing).
+    let mut concave = None;
+    if p.mode == Oac2Mode::Paper && !p.diagonal {
+        let nd = negative_definite.unwrap_or_else(|| oac::negative_definite(ws, p.d));
+        if !nd {
+            return Ok(Some(oac::closed_form(ws, p.d, p.delta, false)));
+        }
+        concave = Some(true);
     }
-
-    // Paper mode needs the eigendecomposition only for concave models: a Cholesky of −Ĥ decides.
-    if p.mode == Oac2Mode::Paper
-        && !p.diagonal
-        && !negative_definite.unwrap_or_else(|| oac::negative_definite(ws, p.d))
-    {
-        return Ok(Some(oac::closed_form(ws, p.d, p.delta, false)));
+    if p.entropy_infeasible() {
+        if p.mode == Oac2Mode::Paper && p.diagonal {
+            // Algorithm 1 on a diagonal Ĥ: non-concave states are OAC's whatever ε is.
+            let d = p.d;
+            if !(0..d).all(|i| ws.hmat[i * d + i] < 0.0) {
+                return Ok(Some(oac::closed_form(ws, d, p.delta, false)));
+            }
+            concave = Some(true);
+        }
+        return p.infeasible(ws, concave).map(Some);
     }
     Ok(None)
 }
@@ -524,7 +555,7 @@ pub(crate) fn at_root(
 ) -> Result<Whitened, ExploreError> {
     let (d, diagonal, x) = (p.d, p.diagonal, p.x);
     let Some((tau, e)) = found else {
-        return Err(p.infeasible());
+        return p.infeasible(ws, Some(plan.concave));
     };
     let (concave, lam_min, omega, m) = (plan.concave, plan.lam_min, e.omega, e.m);
     let eta = &ws.eta[..];
@@ -579,6 +610,7 @@ pub(crate) fn at_root(
         kl: 0.5 * kl,
         half_ln_det: 0.5 * sum_ln_s,
         objective,
+        fallback: None,
     })
 }
 

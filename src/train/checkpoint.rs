@@ -28,8 +28,9 @@ use crate::rng::StreamState;
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 
-/// Payload schema of run checkpoints: `"RC"` and the payload version (1).
-pub const RUN_SCHEMA: u32 = 0x5243_0001;
+/// Payload schema of run checkpoints: `"RC"` and the payload version (2: the epoch's
+/// entropy-infeasible and unsolved state counts).
+pub const RUN_SCHEMA: u32 = 0x5243_0002;
 
 /// The environment variable of the test hook (see the module docs).
 pub const PAUSE_ENV: &str = "OAC2_TEST_PAUSE_BEFORE_RENAME";
@@ -99,8 +100,9 @@ pub struct EpochAccum {
     /// Critic, actor and α losses summed over the epoch's updates.
     pub loss_sums: [f64; 3],
     pub epoch_updates: u64,
-    /// [`ExploreTotals`] fields: states, concave, λ sum, ω sum, KL sum.
-    pub explore: (u64, u64, f64, f64, f64),
+    /// [`ExploreTotals`] fields: states, concave, λ sum, ω sum, KL sum, entropy-infeasible,
+    /// unsolved.
+    pub explore: (u64, u64, f64, f64, f64, u64, u64),
     /// Wall-clock seconds spent acting + stepping, updating, and in total (timing.csv only).
     pub t_act: f64,
     pub t_update: f64,
@@ -109,18 +111,29 @@ pub struct EpochAccum {
 
 impl EpochAccum {
     pub fn totals(&self) -> ExploreTotals {
-        let (states, concave, lambda_sum, omega_sum, kl_sum) = self.explore;
+        let (states, concave, lambda_sum, omega_sum, kl_sum, entropy_infeasible, unsolved) =
+            self.explore;
         ExploreTotals {
             states,
             concave,
             lambda_sum,
             omega_sum,
             kl_sum,
+            entropy_infeasible,
+            unsolved,
         }
     }
 
     pub fn set_totals(&mut self, t: &ExploreTotals) {
-        self.explore = (t.states, t.concave, t.lambda_sum, t.omega_sum, t.kl_sum);
+        self.explore = (
+            t.states,
+            t.concave,
+            t.lambda_sum,
+            t.omega_sum,
+            t.kl_sum,
+            t.entropy_infeasible,
+            t.unsolved,
+        );
     }
 }
 

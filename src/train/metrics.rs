@@ -30,6 +30,8 @@ pub const METRICS_COLUMNS: &[&str] = &[
     "lambda_mean",
     "omega_mean",
     "kl_mean",
+    "entropy_infeasible_fraction",
+    "unsolved_fraction",
 ];
 
 /// The columns of `timing.csv`, in order.
@@ -73,25 +75,32 @@ pub struct EpochRow {
 }
 
 /// The exploration columns of one epoch. OAC models the critic linearly, so it has neither a
-/// concavity verdict nor an entropy multiplier: those cells stay empty for it (not 0).
+/// concavity verdict, nor an entropy multiplier, nor an entropy bound: those cells stay empty
+/// for it (not 0).
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct ExploreRow {
     pub concave_fraction: Option<f64>,
     pub lambda: f64,
     pub omega: Option<f64>,
     pub kl: f64,
+    /// States whose OAC2 problem was infeasible and acted with eq. 10.
+    pub entropy_infeasible_fraction: Option<f64>,
+    /// States the solver could not answer, which acted with `π_T`.
+    pub unsolved_fraction: f64,
 }
 
 impl ExploreRow {
     /// The row for `algo` from the epoch's sums; `None` without solved states (SAC).
     pub fn from_totals(totals: &ExploreTotals, algo: Algo) -> Option<ExploreRow> {
-        let (concave, lambda, omega, kl) = totals.means()?;
+        let m = totals.means()?;
         let second_order = !matches!(algo, Algo::Oac);
         Some(ExploreRow {
-            concave_fraction: second_order.then_some(concave),
-            lambda,
-            omega: second_order.then_some(omega),
-            kl,
+            concave_fraction: second_order.then_some(m.concave_fraction),
+            lambda: m.lambda,
+            omega: second_order.then_some(m.omega),
+            kl: m.kl,
+            entropy_infeasible_fraction: second_order.then_some(m.entropy_infeasible_fraction),
+            unsolved_fraction: m.unsolved_fraction,
         })
     }
 }
@@ -179,7 +188,7 @@ impl EpochRow {
         let train_mean = (n > 0).then(|| self.train_returns.iter().sum::<f64>() / n as f64);
         let e = self.explore;
         format!(
-            "{},{},{},{},{},{},{},{},{},{},{},{},{},{},{}\n",
+            "{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{}\n",
             self.epoch,
             self.env_steps,
             self.eval_return_mean,
@@ -195,6 +204,8 @@ impl EpochRow {
             opt(e.map(|e| e.lambda)),
             opt(e.and_then(|e| e.omega)),
             opt(e.map(|e| e.kl)),
+            opt(e.and_then(|e| e.entropy_infeasible_fraction)),
+            opt(e.map(|e| e.unsolved_fraction)),
         )
     }
 }
@@ -407,13 +418,17 @@ mod tests {
             lambda_sum: 2.0,
             omega_sum: 6.0,
             kl_sum: 8.0,
+            entropy_infeasible: 2,
+            unsolved: 0,
         };
         let oac = ExploreRow::from_totals(&totals, Algo::Oac).unwrap();
         assert_eq!((oac.concave_fraction, oac.omega), (None, None));
+        assert_eq!(oac.entropy_infeasible_fraction, None);
         assert_eq!((oac.lambda, oac.kl), (0.5, 2.0));
         for algo in [Algo::Oac2, Algo::Oac2TrustRegion] {
             let r = ExploreRow::from_totals(&totals, algo).unwrap();
             assert_eq!((r.concave_fraction, r.omega), (Some(0.25), Some(1.5)));
+            assert_eq!(r.entropy_infeasible_fraction, Some(0.5));
         }
         assert_eq!(
             ExploreRow::from_totals(&ExploreTotals::default(), Algo::Sac),
@@ -432,10 +447,10 @@ mod tests {
             alpha: 1.0,
             explore: Some(oac),
         };
-        assert!(row.to_csv().ends_with(",,0.5,,2\n"), "{}", row.to_csv());
+        assert!(row.to_csv().ends_with(",,0.5,,2,,0\n"), "{}", row.to_csv());
         row.explore = ExploreRow::from_totals(&totals, Algo::Oac2);
         assert!(
-            row.to_csv().ends_with(",0.25,0.5,1.5,2\n"),
+            row.to_csv().ends_with(",0.25,0.5,1.5,2,0.5,0\n"),
             "{}",
             row.to_csv()
         );

@@ -1,0 +1,146 @@
+#!/usr/bin/env bash
+# The long runs behind docs/reproduction.md: sac, oac, oac2 on Hopper-v5, HalfCheetah-v5, Ant-v5,
+# seeds 0-2, 100 000 environment steps each, and Stable-Baselines3's SAC on Hopper-v5 beside them.
+#
+#   scripts/reproduce.sh run [RUNS]      run (or continue) every cell, JOBS at a time (default 2)
+#   scripts/reproduce.sh status [RUNS]   one line per cell: done / partial (steps) / not started
+#   scripts/reproduce.sh collect [RUNS]  copy the small outputs into docs/reproduction/
+#
+# RUNS defaults to $HOME/oac2-runs/reproduction: run folders live outside the checkout (it may be
+# laid anew), and every run of ours resumes exactly from its newest checkpoint, so `run` can be
+# stopped (Ctrl-C, SIGTERM, a lost machine) and called again: finished cells are skipped,
+# interrupted ones resume, nothing is redone. An SB3 run cannot resume; an unfinished one starts
+# over. Each run is one thread (RAYON_NUM_THREADS=1, torch/XLA one thread).
+#
+# The oac2 binary and libmujoco are copied once into RUNS/bin/<commit>/ and every later call uses
+# that copy, so a run that spans sessions is finished by the code that started it (the commit is
+# recorded in RUNS/bin/current).
+set -euo pipefail
+cd "$(dirname "$0")/.."
+ROOT=$PWD
+cmd=${1:-status}
+RUNS=${2:-$HOME/oac2-runs/reproduction}
+JOBS=${JOBS:-2}
+STEPS=${STEPS:-100000}
+SEEDS=${SEEDS:-"0 1 2"}
+# Checkpoint every 5 epochs (5 000 steps) instead of 10: a killed run loses less. Checkpointing
+# never changes a number of the run.
+CKPT_EVERY=${CKPT_EVERY:-5}
+
+# The cells in the order they are started: the SB3 comparison on Hopper first, then the rest.
+cells() {
+    for s in $SEEDS; do
+        echo "sb3 Hopper-v5 sb3-sac $s"
+        echo "oac2 Hopper-v5 sac $s"
+        echo "oac2 Hopper-v5 oac2 $s"
+    done
+    for s in $SEEDS; do echo "oac2 Hopper-v5 oac $s"; done
+    for env in HalfCheetah-v5 Ant-v5; do
+        for s in $SEEDS; do
+            for algo in sac oac2 oac; do echo "oac2 $env $algo $s"; done
+        done
+    done
+}
+
+freeze_binary() {
+    mkdir -p "$RUNS/bin"
+    if [[ -f $RUNS/bin/current ]]; then
+        BIN=$RUNS/bin/$(cat "$RUNS/bin/current")
+        [[ -x $BIN/oac2 ]] && return
+    fi
+    cargo xtask provision >&2
+    cargo build --release --bin oac2 >&2
+    local commit
+    commit=$(git rev-parse --short=12 HEAD)$(git diff --quiet HEAD -- src Cargo.toml Cargo.lock || echo "-dirty")
+    BIN=$RUNS/bin/$commit
+    mkdir -p "$BIN"
+    cp target/release/oac2 "$BIN/oac2"
+    cp .mujoco/mujoco-3.17.0/lib/libmujoco.so.3.17.0 "$BIN/"
+    echo "$commit" >"$RUNS/bin/current"
+    echo "froze oac2 $commit into $BIN" >&2
+}
+
+# The steps a run folder has reached (from metrics.csv), or 0.
+steps_of() {
+    local f=$1/metrics.csv
+    [[ -f $f ]] || { echo 0; return; }
+    tail -n +2 "$f" | tail -n 1 | cut -d, -f2 | grep -E '^[0-9]+$' || echo 0
+}
+
+# Runs one cell: `kind env algo seed` (called by xargs).
+run_cell() {
+    local kind=$1 env=$2 algo=$3 seed=$4
+    local dir=$RUNS/${env}_${algo}_s${seed}
+    local log=$RUNS/logs/${env}_${algo}_s${seed}.log
+    mkdir -p "$RUNS/logs"
+    export RAYON_NUM_THREADS=1
+    if [[ $kind == sb3 ]]; then
+        local csv=$dir/metrics.csv
+        if [[ -f $csv ]] && [[ $(steps_of "$dir") -ge $STEPS ]]; then return 0; fi
+        mkdir -p "$dir"
+        printf '{"env": "%s", "algo": "sb3-sac", "seed": %s}\n' "$env" "$seed" >"$dir/run.json"
+        local py
+        # Another caller's first set-up may still be installing into the same venv: wait for it.
+        while pgrep -f "peers/setup.sh" >/dev/null; do sleep 20; done
+        py=$(bash "$ROOT/../shared/peers/setup.sh" 2>>"$log")
+        echo "$(date -u +%FT%TZ) start sb3 $env s$seed" >>"$log"
+        "$py" "$ROOT/../shared/peers/sac_train.py" sb3 "$env" "$seed" "$STEPS" "$csv.part" \
+            --threads 1 >>"$log" 2>&1 && mv "$csv.part" "$csv"
+        echo "$(date -u +%FT%TZ) end sb3 $env s$seed rc=$?" >>"$log"
+        return 0
+    fi
+    if [[ -f $dir/summary.json ]]; then return 0; fi
+    echo "$(date -u +%FT%TZ) start $env $algo s$seed" >>"$log"
+    if compgen -G "$dir/checkpoint/step-*.ckpt" >/dev/null; then
+        LD_LIBRARY_PATH=$BIN "$BIN/oac2" resume "$dir" >>"$log" 2>&1 || true
+    else
+        LD_LIBRARY_PATH=$BIN "$BIN/oac2" train --env "$env" --algo "$algo" --seed "$seed" \
+            --total-steps "$STEPS" --warmup 10000 --checkpoint-every "$CKPT_EVERY" \
+            --out "$dir" --force >>"$log" 2>&1 || true
+    fi
+    echo "$(date -u +%FT%TZ) end $env $algo s$seed" >>"$log"
+}
+
+case $cmd in
+run)
+    freeze_binary
+    export -f run_cell steps_of
+    export RUNS BIN STEPS CKPT_EVERY ROOT
+    cells | xargs -P "$JOBS" -L 1 bash -c 'run_cell "$@"' _
+    ;;
+status)
+    cells | while read -r kind env algo seed; do
+        dir=$RUNS/${env}_${algo}_s${seed}
+        if [[ -f $dir/summary.json ]] || { [[ $kind == sb3 ]] && [[ -f $dir/metrics.csv ]]; }; then
+            state=done
+        elif [[ -d $dir ]]; then
+            state="partial ($(steps_of "$dir") steps)"
+        else
+            state="not started"
+        fi
+        printf '%-28s %s\n' "${env}_${algo}_s${seed}" "$state"
+    done
+    ;;
+collect)
+    out=$ROOT/docs/reproduction
+    mkdir -p "$out"
+    cells | while read -r kind env algo seed; do
+        name=${env}_${algo}_s${seed}
+        dir=$RUNS/$name
+        [[ -d $dir ]] || continue
+        mkdir -p "$out/$name"
+        for f in metrics.csv config.toml summary.json timing.csv run.json; do
+            if [[ -f $dir/$f ]]; then cp "$dir/$f" "$out/$name/$f"; fi
+        done
+        # An SB3 run in progress writes metrics.csv.part.
+        if [[ $kind == sb3 && ! -f $dir/metrics.csv && -f $dir/metrics.csv.part ]]; then
+            cp "$dir/metrics.csv.part" "$out/$name/metrics.csv"
+        fi
+    done
+    echo "copied into $out" >&2
+    ;;
+*)
+    echo "usage: $0 run|status|collect [RUNS]" >&2
+    exit 2
+    ;;
+esac
