@@ -117,3 +117,60 @@ fn explore_answers_every_line_and_reports_bad_lines() {
     assert_eq!(out[3]["concave"], false);
     assert_eq!(out[4]["method_used"], "oac");
 }
+
+/// The reproduction (d = 8, σ = 0.0369, δ = 23.53, ε = −6): the least KL at entropy
+/// ≥ ε exceeds δ. A concave state gets eq. 10's answer flagged `entropy-infeasible`, or an error
+/// with `"entropy_bound":"strict"`; a non-concave one is OAC's in paper mode, unflagged; and a
+/// feasible σ (0.0498) answers with the second-order solution.
+#[test]
+fn infeasible_entropy_bound_falls_back_to_eq_10_unless_strict() {
+    let line = |std: f64, h00: f64, method: &str, bound: &str| {
+        let d = 8;
+        let hess: Vec<Vec<f64>> = (0..d)
+            .map(|i| {
+                (0..d)
+                    .map(|j| match (i == j, i) {
+                        (true, 0) => h00,
+                        (true, _) => -1.0,
+                        _ => 0.0,
+                    })
+                    .collect()
+            })
+            .collect();
+        let mut v = serde_json::json!({
+            "mean": vec![0.0; d], "std": vec![std; d], "grad": vec![1.0; d], "hess": hess,
+            "delta": 23.53, "min_entropy": -6.0, "method": method,
+        });
+        if !bound.is_empty() {
+            v["entropy_bound"] = bound.into();
+        }
+        format!("{v}\n")
+    };
+    let input = [
+        line(0.0369, -1.0, "oac2", ""),
+        line(0.0369, -1.0, "oac2", "strict"),
+        line(0.0369, 1.0, "oac2", "strict"),
+        line(0.0369, 1.0, "oac2-trust-region", ""),
+        line(0.0498, -1.0, "oac2", ""),
+        line(0.0369, -1.0, "oac2", "lenient"),
+    ]
+    .concat();
+    let out = run(&input);
+    assert_eq!(out.len(), 6);
+    assert_eq!(out[0]["fallback"], "entropy-infeasible");
+    assert_eq!(out[0]["method_used"], "oac");
+    assert_eq!(out[0]["concave"], true);
+    let kl = out[0]["kl"].as_f64().unwrap();
+    assert!((kl - 23.53).abs() < 1e-9, "{kl}");
+    let cov = out[0]["cov"][3][3].as_f64().unwrap();
+    assert_eq!(cov, 0.0369 * 0.0369);
+    let err = out[1]["error"].as_str().unwrap();
+    assert!(err.contains("infeasible entropy bound"), "{err}");
+    assert_eq!(out[2]["method_used"], "oac");
+    assert!(out[2]["fallback"].is_null());
+    assert_eq!(out[3]["fallback"], "entropy-infeasible");
+    assert_eq!(out[3]["concave"], false);
+    assert_eq!(out[4]["method_used"], "oac2");
+    assert!(out[4]["fallback"].is_null());
+    assert!(out[5]["error"].as_str().unwrap().contains("lenient"));
+}

@@ -6,7 +6,9 @@ mod explore_common;
 
 use explore_common::*;
 use oac2::explore::gaussian::{entropy_diag, entropy_full, kl_diag, kl_full};
-use oac2::explore::{ExploreError, Method, MethodUsed, Oac2Mode, Problem, Solution, solve};
+use oac2::explore::{
+    ExploreError, Fallback, Method, MethodUsed, Oac2Mode, Problem, Solution, solve,
+};
 use oac2::rng::{self, Purpose};
 use proptest::prelude::*;
 
@@ -386,13 +388,62 @@ proptest! {
         }
     }
 
+    /// Strict OAC2 reports an infeasible entropy bound as an error, wherever the second-order
+    /// problem is posed: every trust-region state and every concave paper-mode state. A
+    /// non-concave paper-mode state is OAC's (Algorithm 1) and never looks at ε.
     #[test]
-    fn oac2_infeasible_entropy_bound_is_an_error(d in 1usize..=17, seed in any::<u64>(), trust in any::<bool>(), k in 0usize..5) {
+    fn strict_oac2_infeasible_entropy_bound_is_an_error(d in 1usize..=17, seed in any::<u64>(), trust in any::<bool>(), k in 0usize..5) {
         let mut case = gen_case(d, seed, KINDS[k]);
         case.min_entropy = case.target_entropy() + eps_hat_max(d, case.delta) * 1.01 + 1e-9;
-        let err = solve(&case.problem(), Method::Oac2(mode_of(trust))).unwrap_err();
-        let is_infeasible = matches!(err, ExploreError::InfeasibleEntropyBound { .. });
-        prop_assert!(is_infeasible, "{err}");
+        let mode = mode_of(trust);
+        match solve(&case.problem(), Method::Oac2Strict(mode)) {
+            Err(err) => {
+                let is_infeasible = matches!(err, ExploreError::InfeasibleEntropyBound { .. });
+                prop_assert!(is_infeasible, "{err}");
+            }
+            Ok(sol) => {
+                prop_assert!(mode == Oac2Mode::Paper && !sol.stats.concave, "{:?}", sol.stats);
+                prop_assert_eq!(sol, solve(&case.problem(), Method::Oac).unwrap());
+            }
+        }
+    }
+
+    /// Across the feasibility boundary of the entropy bound (ε̂ from well inside to far beyond
+    /// the largest feasible one), OAC2 always answers: finite, within KL δ, and, exactly where it
+    /// says it fell back, bit for bit eq. 10's answer (`Σ_E = Σ_T`); where it did not, the answer
+    /// is the strict solver's.
+    #[test]
+    fn oac2_answers_every_state_and_falls_back_to_eq_10_exactly_where_flagged(
+        d in 1usize..=17, seed in any::<u64>(), trust in any::<bool>(), k in 0usize..5, t in -0.5f64..3.0,
+    ) {
+        let mut case = gen_case(d, seed, KINDS[k]);
+        case.min_entropy = case.target_entropy() + eps_hat_max(d, case.delta) * t;
+        let mode = mode_of(trust);
+        let sol = solve(&case.problem(), Method::Oac2(mode)).unwrap();
+        let st = sol.stats;
+        prop_assert!(sol.mean.iter().chain(&sol.factor).all(|x| x.is_finite()));
+        prop_assert!([st.lambda, st.omega, st.kl, st.entropy, st.objective].iter().all(|x| x.is_finite()));
+        prop_assert!(st.kl <= case.delta * (1.0 + 1e-9), "kl {} > delta {}", st.kl, case.delta);
+        let strict = solve(&case.problem(), Method::Oac2Strict(mode));
+        match st.fallback {
+            Some(Fallback::EntropyInfeasible) => {
+                let oac = solve(&case.problem(), Method::Oac).unwrap();
+                prop_assert_eq!(&sol.mean, &oac.mean);
+                prop_assert_eq!(&sol.factor, &oac.factor);
+                prop_assert_eq!(st.method_used, MethodUsed::Oac);
+                prop_assert_eq!((st.kl, st.lambda, st.omega), (oac.stats.kl, oac.stats.lambda, 0.0));
+                let strict_failed = matches!(strict, Err(ExploreError::InfeasibleEntropyBound { .. }));
+                prop_assert!(strict_failed, "{:?}", strict);
+                // Only beyond the boundary: below it the problem is feasible.
+                prop_assert!(t > 0.99, "fell back at t = {t}");
+            }
+            None => {
+                prop_assert_eq!(strict.unwrap(), sol);
+                if t > 1.01 && (trust || st.concave) {
+                    prop_assert!(false, "no fallback beyond the boundary (t = {t}): {st:?}");
+                }
+            }
+        }
     }
 
     #[test]

@@ -394,3 +394,47 @@ fn cli_train_writes_the_run_folder_and_refuses_to_overwrite_it() {
     assert!(stderr.contains("--force"), "{stderr}");
     std::fs::remove_dir_all(&dir).unwrap();
 }
+
+/// States whose entropy bound is infeasible never end an OAC2 run: with ε = 3 on Pendulum
+/// (d = 1; infeasible once σ < e^{-0.88} ≈ 0.41, and σ shrinks as the policy learns), both modes
+/// run to the end, count the states that acted with eq. 10 in `entropy_infeasible_fraction`
+/// (some epoch > 0), and the column is empty for SAC and OAC.
+#[test]
+fn oac2_runs_to_the_end_through_infeasible_entropy_bounds() {
+    for algo in [Algo::Oac2, Algo::Oac2TrustRegion, Algo::Oac, Algo::Sac] {
+        let mut config = TrainConfig {
+            total_steps: 500 + 3 * 300,
+            warmup: 500,
+            epoch_steps: 300,
+            ..short(algo, 0, 1)
+        };
+        config.explore.min_entropy = 3.0;
+        let dir = tmp(&format!("infeasible-{}", algo.name()));
+        let summary = train::run(&config, &dir, RunOptions::default(), &mut keep_going).unwrap();
+        assert_eq!(summary.env_steps, config.total_steps, "{}", algo.name());
+        let metrics = std::fs::read_to_string(dir.join("metrics.csv")).unwrap();
+        let header: Vec<&str> = metrics.lines().next().unwrap().split(',').collect();
+        let col = header
+            .iter()
+            .position(|h| *h == "entropy_infeasible_fraction")
+            .unwrap();
+        let cells: Vec<&str> = metrics
+            .lines()
+            .skip(1)
+            .map(|l| l.split(',').nth(col).unwrap())
+            .collect();
+        assert_eq!(cells.len(), 3, "{metrics}");
+        match algo {
+            Algo::Sac | Algo::Oac => assert!(cells.iter().all(|c| c.is_empty()), "{metrics}"),
+            _ => {
+                let fractions: Vec<f64> = cells.iter().map(|c| c.parse().unwrap()).collect();
+                assert!(
+                    fractions.iter().all(|f| (0.0..=1.0).contains(f)),
+                    "{metrics}"
+                );
+                assert!(fractions.iter().any(|&f| f > 0.0), "{metrics}");
+            }
+        }
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+}

@@ -289,7 +289,11 @@ impl Oac2Setup {
     /// The answer for a state whose second-order problem has no feasible point (step 6): the
     /// error under `strict`, else eq. 10 (`Σ_E = Σ_T`) flagged. `concave`: Algorithm 1's verdict
     /// on `Ĥ`, if known (else decided here by a Cholesky of `−Ĥ`; `ws.hh`, `ws.hmat` are intact).
-    fn infeasible(&self, ws: &mut Workspace, concave: Option<bool>) -> Result<Whitened, ExploreError> {
+    fn infeasible(
+        &self,
+        ws: &mut Workspace,
+        concave: Option<bool>,
+    ) -> Result<Whitened, ExploreError> {
         if self.strict {
             return Err(ExploreError::InfeasibleEntropyBound {
                 min_entropy: self.min_entropy,
