@@ -31,6 +31,8 @@ pub enum Purpose {
     Exploration = 6,
     /// Policy samples inside the SAC update (reparameterisation noise).
     UpdateNoise = 7,
+    /// Resampling indices of a bootstrap confidence interval (reports, not training).
+    Bootstrap = 8,
     /// Tests, benchmarks and examples.
     Testing = 99,
 }
@@ -48,6 +50,12 @@ pub fn stream(seed: u64, purpose: Purpose, index: u64) -> ChaCha8Rng {
 /// Uniform in `[0, 1)` with 53 random bits.
 pub fn uniform01(rng: &mut impl Rng) -> f64 {
     (rng.next_u64() >> 11) as f64 * (1.0 / (1u64 << 53) as f64)
+}
+
+/// A uniform index in `0..n` from 64 random bits (multiply-shift; bias below 2⁻⁴⁴ for
+/// `n ≤ 10⁶`), consuming one word.
+pub fn index_below(rng: &mut impl Rng, n: usize) -> usize {
+    ((rng.next_u64() as u128 * n as u128) >> 64) as usize
 }
 
 /// Uniform in `[low, high)`.

@@ -6,8 +6,8 @@ use std::path::{Path, PathBuf};
 
 use oac2::rng::{Purpose, standard_normal, stream};
 use oac2::train::plot::{
-    MetaSource, PlotError, PlotOptions, aggregate, concave_table, interpolate, load_run, mean_std,
-    parse_run_name, plot_runs,
+    Aggregate, MetaSource, PlotError, PlotOptions, aggregate, aggregate_with, concave_table,
+    interpolate, load_run, mean_std, parse_run_name, plot_runs,
 };
 
 const HEADER: &str = "epoch,env_steps,eval_return_mean,eval_return_std";
@@ -90,6 +90,60 @@ fn band_is_mean_and_std_of_seeds_interpolated_onto_a_common_grid() {
     // A = (0, 10, 20), B = (10, 20, 30): mean (5, 15, 25), population std 5 everywhere.
     assert_eq!(c.mean, vec![5.0, 15.0, 25.0]);
     assert_eq!(c.std, vec![5.0, 5.0, 5.0]);
+}
+
+/// The IQM aggregate, by hand: four seeds with returns 0, 10, 20, 1000 at step 0 and 10, 30,
+/// 50, 70 at step 10. The IQM of four values keeps the middle two: (10 + 20)/2 = 15 and
+/// (30 + 50)/2 = 40, while the mean is 257.5 and 40. A resample's IQM is the largest value
+/// whenever three or four of its four draws are the largest (probability 4·3/4⁴ + 1/4⁴ = 13/256
+/// ≈ 5.1 % > 2.5 %), so the 95 % interval is exactly [smallest, largest]: [0, 1000] and
+/// [10, 70]. The draws are the same on every call, and a bad level is refused.
+#[test]
+fn iqm_band_is_the_interquartile_mean_with_a_bootstrap_interval() {
+    let dir = tempfile::tempdir().unwrap();
+    let runs: Vec<_> = [(0.0, 10.0), (10.0, 30.0), (20.0, 50.0), (1000.0, 70.0)]
+        .iter()
+        .enumerate()
+        .map(|(k, &(r0, r1))| {
+            let name = format!("Ant-v5_sac_s{k}");
+            load_run(&write_run(
+                dir.path(),
+                &name,
+                &[(0.0, r0), (10.0, r1)],
+                None,
+                None,
+            ))
+            .unwrap()
+        })
+        .collect();
+    let curves = aggregate_with(&runs, 2, Aggregate::IQM_95).unwrap();
+    let c = &curves[0];
+    assert_eq!(c.center, vec![15.0, 40.0]);
+    assert_eq!(c.mean, vec![257.5, 40.0]);
+    assert_eq!(
+        (c.lower.clone(), c.upper.clone()),
+        (vec![0.0, 10.0], vec![1000.0, 70.0])
+    );
+    // At 80 %, the 10 % quantile is above the 5.1 % mass at the smallest value.
+    let narrow = Aggregate::Iqm {
+        confidence: 0.8,
+        resamples: 20_000,
+        seed: 3,
+    };
+    let n = &aggregate_with(&runs, 2, narrow).unwrap()[0];
+    assert!(n.lower[1] > 10.0 && n.upper[1] < 70.0, "{n:?}");
+    assert!(n.lower[1] <= 40.0 && 40.0 <= n.upper[1], "{n:?}");
+    let again = aggregate_with(&runs, 2, Aggregate::IQM_95).unwrap();
+    assert_eq!((&again[0].lower, &again[0].upper), (&c.lower, &c.upper));
+    let bad = Aggregate::Iqm {
+        confidence: 1.5,
+        resamples: 2000,
+        seed: 0,
+    };
+    assert!(matches!(
+        aggregate_with(&runs, 2, bad),
+        Err(PlotError::BadInterval { .. })
+    ));
 }
 
 #[test]

@@ -191,10 +191,8 @@ impl Replay {
         Ok(())
     }
 
-    /// A uniform index in `0..n` from 64 random bits (multiply-shift; bias below 2⁻⁴⁴ for
-    /// `n ≤ 10⁶`).
     fn index(rng: &mut impl Rng, n: usize) -> usize {
-        ((rng.next_u64() as u128 * n as u128) >> 64) as usize
+        crate::rng::index_below(rng, n)
     }
 
     /// Draws `batch_size` transitions uniformly with replacement into `out`, consuming

@@ -144,29 +144,63 @@ struct PlotArgs {
     /// Title above the panels.
     #[arg(long)]
     title: Option<String>,
+    /// Line and band per algorithm: mean ± std over seeds, or the interquartile mean with a
+    /// stratified-bootstrap confidence interval (Agarwal et al. 2021).
+    #[arg(long, value_enum, default_value = "mean-std")]
+    aggregate: AggregateArg,
+    /// Confidence level of the IQM interval.
+    #[arg(long, default_value_t = 0.95)]
+    confidence: f64,
+    /// Bootstrap resamples of the IQM interval (100 to 1 000 000).
+    #[arg(long, default_value_t = 2000)]
+    resamples: usize,
+}
+
+/// What `oac2 plot` draws per algorithm.
+#[derive(Clone, Copy, ValueEnum)]
+enum AggregateArg {
+    /// Mean ± one standard deviation over seeds (the paper's Figure 5).
+    MeanStd,
+    /// Interquartile mean over seeds with a stratified-bootstrap confidence interval.
+    Iqm,
 }
 
 fn plot(args: PlotArgs) -> Result<(), oac2::train::plot::PlotError> {
-    use oac2::train::plot::{PlotOptions, plot_runs};
+    use oac2::train::plot::{Aggregate, PlotOptions, plot_runs};
+    let aggregate = match args.aggregate {
+        AggregateArg::MeanStd => Aggregate::MeanStd,
+        AggregateArg::Iqm => Aggregate::Iqm {
+            confidence: args.confidence,
+            resamples: args.resamples,
+            seed: 0,
+        },
+    };
     let opts = PlotOptions {
         width: args.width,
         height: args.height,
         title: args.title,
+        aggregate,
         ..PlotOptions::default()
     };
     let report = plot_runs(&args.runs, &args.out, &opts)?;
+    println!("{}", aggregate.describe());
     for c in &report.curves {
         let last = c.mean.len() - 1;
+        let fin = match aggregate {
+            Aggregate::MeanStd => format!("{:.1} ± {:.1}", c.mean[last], c.std[last]),
+            Aggregate::Iqm { .. } => format!(
+                "IQM {:.1} [{:.1}, {:.1}]",
+                c.center[last], c.lower[last], c.upper[last]
+            ),
+        };
         println!(
-            "{} {}: {} seed{}, env steps {:.0}–{:.0}, final eval return {:.1} ± {:.1}",
+            "{} {}: {} seed{}, env steps {:.0}–{:.0}, final eval return {fin}",
             c.env,
             c.algo,
             c.seeds,
             if c.seeds == 1 { "" } else { "s" },
             c.steps[0],
             c.steps[last],
-            c.mean[last],
-            c.std[last]
         );
     }
     if report.concave_table.is_empty() {

@@ -42,6 +42,8 @@ pub struct PlotOptions {
     pub grid_points: usize,
     /// Optional overall title above the panels.
     pub title: Option<String>,
+    /// What the line and the band of each (env, algo) group show.
+    pub aggregate: Aggregate,
 }
 
 impl Default for PlotOptions {
@@ -51,6 +53,46 @@ impl Default for PlotOptions {
             height: 800,
             grid_points: 200,
             title: None,
+            aggregate: Aggregate::MeanStd,
+        }
+    }
+}
+
+/// How the seeds of a group are summarised at each point of its step grid.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum Aggregate {
+    /// Mean ± one population standard deviation (the paper's Figure 5).
+    MeanStd,
+    /// The interquartile mean over seeds with a percentile confidence interval from a
+    /// stratified bootstrap over seeds (Agarwal et al. 2021; [`super::stats`]); the draws are
+    /// the same at every grid point and come from the stream of `seed`.
+    Iqm {
+        confidence: f64,
+        resamples: usize,
+        seed: u64,
+    },
+}
+
+impl Aggregate {
+    /// IQM with a 95 % interval from 2 000 resamples (seed 0).
+    pub const IQM_95: Aggregate = Aggregate::Iqm {
+        confidence: 0.95,
+        resamples: 2000,
+        seed: 0,
+    };
+
+    /// A short description for legends and reports.
+    pub fn describe(&self) -> String {
+        match self {
+            Aggregate::MeanStd => "mean ± std over seeds".into(),
+            Aggregate::Iqm {
+                confidence,
+                resamples,
+                ..
+            } => format!(
+                "IQM over seeds, {:.0} % stratified-bootstrap CI ({resamples} resamples)",
+                100.0 * confidence
+            ),
         }
     }
 }
@@ -135,6 +177,11 @@ pub enum PlotError {
     },
     #[error("grid_points is {value}, need at least 2")]
     GridTooSmall { value: usize },
+    #[error(
+        "confidence level {confidence} must lie strictly between 0 and 1, and resamples \
+         {resamples} between 100 and 1000000"
+    )]
+    BadInterval { confidence: f64, resamples: usize },
     #[error("image size {width}×{height} is too small (need at least 200×150)")]
     ImageTooSmall { width: u32, height: u32 },
     #[error("{}: unsupported output format `{extension}` (use .png or .svg)", path.display())]
@@ -175,15 +222,20 @@ pub struct RunData {
     pub concave_fraction: Option<Vec<f64>>,
 }
 
-/// The mean ± std band of one (env, algo) group on its common step grid.
+/// The summary of one (env, algo) group on its common step grid.
 #[derive(Clone, Debug)]
 pub struct Curve {
     pub env: String,
     pub algo: String,
     pub seeds: usize,
     pub steps: Vec<f64>,
+    /// Mean and population std over seeds (whatever the aggregate drawn).
     pub mean: Vec<f64>,
     pub std: Vec<f64>,
+    /// The drawn line and band: mean and mean ± std, or IQM and its confidence interval.
+    pub center: Vec<f64>,
+    pub lower: Vec<f64>,
+    pub upper: Vec<f64>,
 }
 
 /// One line of the concave-fraction table.
@@ -249,7 +301,7 @@ pub fn plot_runs(
         .iter()
         .map(|r| load_run(r))
         .collect::<Result<Vec<_>, _>>()?;
-    let mut curves = aggregate(&data, opts.grid_points)?;
+    let mut curves = aggregate_with(&data, opts.grid_points, opts.aggregate)?;
     let mut concave = concave_table(&data);
     // Report in the paper's order per environment: SAC, OAC, OAC2, then others by name.
     curves.sort_by(|a, b| {
@@ -497,8 +549,29 @@ pub fn mean_std(series: &[Vec<f64>]) -> (Vec<f64>, Vec<f64>) {
 /// Groups runs by (env, algo) (sorted by name) and computes each group's mean ± std band on a
 /// grid of `grid_points` evenly spaced steps over the range every run of the group covers.
 pub fn aggregate(runs: &[RunData], grid_points: usize) -> Result<Vec<Curve>, PlotError> {
+    aggregate_with(runs, grid_points, Aggregate::MeanStd)
+}
+
+/// [`aggregate`] with the line and band of `how`.
+pub fn aggregate_with(
+    runs: &[RunData],
+    grid_points: usize,
+    how: Aggregate,
+) -> Result<Vec<Curve>, PlotError> {
     if grid_points < 2 {
         return Err(PlotError::GridTooSmall { value: grid_points });
+    }
+    if let Aggregate::Iqm {
+        confidence,
+        resamples,
+        ..
+    } = how
+        && !(confidence > 0.0 && confidence < 1.0 && (100..=1_000_000).contains(&resamples))
+    {
+        return Err(PlotError::BadInterval {
+            confidence,
+            resamples,
+        });
     }
     let mut groups: BTreeMap<(String, String), Vec<&RunData>> = BTreeMap::new();
     for r in runs {
@@ -532,6 +605,18 @@ pub fn aggregate(runs: &[RunData], grid_points: usize) -> Result<Vec<Curve>, Plo
             .map(|r| interpolate(&r.env_steps, &r.eval_return_mean, &grid))
             .collect();
         let (mean, std) = mean_std(&series);
+        let (center, lower, upper) = match how {
+            Aggregate::MeanStd => (
+                mean.clone(),
+                mean.iter().zip(&std).map(|(m, s)| m - s).collect(),
+                mean.iter().zip(&std).map(|(m, s)| m + s).collect(),
+            ),
+            Aggregate::Iqm {
+                confidence,
+                resamples,
+                seed,
+            } => iqm_band(&series, confidence, resamples, seed),
+        };
         curves.push(Curve {
             env,
             algo,
@@ -539,9 +624,38 @@ pub fn aggregate(runs: &[RunData], grid_points: usize) -> Result<Vec<Curve>, Plo
             steps: grid,
             mean,
             std,
+            center,
+            lower,
+            upper,
         });
     }
     Ok(curves)
+}
+
+/// The IQM over seeds (`series[k][i]`: seed `k`, point `i`) at each point, and its bootstrap
+/// interval: one stratum (this task's seeds), the same resamples at every point.
+fn iqm_band(
+    series: &[Vec<f64>],
+    confidence: f64,
+    resamples: usize,
+    seed: u64,
+) -> (Vec<f64>, Vec<f64>, Vec<f64>) {
+    let boot = super::stats::StratifiedBootstrap::new(&[series.len()], resamples, seed);
+    let len = series.first().map_or(0, Vec::len);
+    let (mut center, mut lower, mut upper) = (vec![0.0; len], vec![0.0; len], vec![0.0; len]);
+    let mut column = vec![0.0; series.len()];
+    for i in 0..len {
+        for (c, s) in column.iter_mut().zip(series) {
+            *c = s[i];
+        }
+        center[i] = super::stats::iqm(&column);
+        let (lo, hi) = boot
+            .interval(&[&column], super::stats::iqm, confidence)
+            .expect("one stratum of the series' size");
+        lower[i] = lo;
+        upper[i] = hi;
+    }
+    (center, lower, upper)
 }
 
 /// Per (env, algo): the mean over runs of each run's mean `concave_fraction` (runs without
@@ -752,9 +866,9 @@ fn draw_on<DB: DrawingBackend>(
         for c in &group {
             x0 = x0.min(c.steps[0]);
             x1 = x1.max(c.steps[c.steps.len() - 1]);
-            for (m, s) in c.mean.iter().zip(&c.std) {
-                y0 = y0.min(m - s);
-                y1 = y1.max(m + s);
+            for (lo, hi) in c.lower.iter().zip(&c.upper) {
+                y0 = y0.min(*lo);
+                y1 = y1.max(*hi);
             }
         }
         // Start the axis at 0 (as the paper's figures) unless the first evaluation comes late
@@ -796,10 +910,13 @@ fn draw_on<DB: DrawingBackend>(
             })
             .collect();
         for &(c, color) in &styled {
-            let upper = c.steps.iter().zip(c.mean.iter().zip(&c.std));
-            let mut band: Vec<(f64, f64)> =
-                upper.clone().map(|(&x, (&m, &s))| (x, m + s)).collect();
-            band.extend(upper.rev().map(|(&x, (&m, &s))| (x, m - s)));
+            let mut band: Vec<(f64, f64)> = c
+                .steps
+                .iter()
+                .zip(&c.upper)
+                .map(|(&x, &y)| (x, y))
+                .collect();
+            band.extend(c.steps.iter().zip(&c.lower).rev().map(|(&x, &y)| (x, y)));
             chart
                 .draw_series(std::iter::once(Polygon::new(band, color.mix(0.2).filled())))
                 .map_err(e)?;
@@ -813,7 +930,7 @@ fn draw_on<DB: DrawingBackend>(
             );
             chart
                 .draw_series(LineSeries::new(
-                    corners(&c.steps, &c.mean, x1 - x0, y1 - y0),
+                    corners(&c.steps, &c.center, x1 - x0, y1 - y0),
                     color.stroke_width(3),
                 ))
                 .map_err(e)?
