@@ -5,6 +5,8 @@
 #   scripts/reproduce.sh run [RUNS]      run (or continue) every cell, JOBS at a time (default 2)
 #   scripts/reproduce.sh status [RUNS]   one line per cell: done / partial (steps) / not started
 #   scripts/reproduce.sh collect [RUNS]  copy the small outputs into docs/reproduction/
+#   scripts/reproduce.sh report          regenerate the plots and the tables of
+#                                        docs/reproduction.md from the committed CSVs alone
 #
 # RUNS defaults to $HOME/oac2-runs/reproduction: run folders live outside the checkout (it may be
 # laid anew), and every run of ours resumes exactly from its newest checkpoint, so `run` can be
@@ -60,11 +62,13 @@ freeze_binary() {
     echo "froze oac2 $commit into $BIN" >&2
 }
 
-# The steps a run folder has reached (from metrics.csv), or 0.
+# The steps a run folder has reached (from metrics.csv, or an SB3 run's metrics.csv.part), or 0.
 steps_of() {
     local f=$1/metrics.csv
+    [[ -f $f ]] || f=$1/metrics.csv.part
     [[ -f $f ]] || { echo 0; return; }
-    tail -n +2 "$f" | tail -n 1 | cut -d, -f2 | grep -E '^[0-9]+$' || echo 0
+    awk -F, 'NR == 1 { for (i = 1; i <= NF; i++) if ($i == "env_steps") c = i; next }
+             c { s = $c } END { print (s ~ /^[0-9]+$/) ? s : 0 }' "$f"
 }
 
 # Runs one cell: `kind env algo seed` (called by xargs).
@@ -139,8 +143,23 @@ collect)
     done
     echo "copied into $out" >&2
     ;;
+report)
+    out=docs/reproduction
+    oac2() { cargo xtask run -- "$@"; }
+    shopt -s nullglob
+    ours=("$out"/*_sac_s* "$out"/*_oac_s* "$out"/*_oac2_s*)
+    [[ ${#ours[@]} -gt 0 ]] || { echo "no runs in $out yet" >&2; exit 1; }
+    oac2 plot "${ours[@]}" -o "$out/curves.png" --width 1800 --height 600 \
+        --title "SAC, OAC, OAC2 on MuJoCo v5, 100k steps: mean ± std over seeds"
+    oac2 plot "${ours[@]}" -o "$out/curves-iqm.png" --width 1800 --height 600 --aggregate iqm \
+        --title "IQM over seeds with 95 % stratified-bootstrap CI"
+    sac=("$out"/Hopper-v5_sac_s* "$out"/Hopper-v5_sb3-sac_s*)
+    oac2 plot "${sac[@]}" -o "$out/hopper-sac-vs-sb3.png" --width 1000 --height 700 \
+        --title "Hopper-v5: oac2's SAC against Stable-Baselines3's SAC"
+    oac2 report "$out"/*/ --update docs/reproduction.md
+    ;;
 *)
-    echo "usage: $0 run|status|collect [RUNS]" >&2
+    echo "usage: $0 run|status|collect|report [RUNS]" >&2
     exit 2
     ;;
 esac

@@ -613,3 +613,81 @@ fn cli_plot_fails_clearly_on_a_missing_or_empty_run() {
     assert!(stderr.contains("no data rows"), "{stderr}");
     assert!(!out.exists(), "no image on error");
 }
+
+/// `oac2 report`'s tables on synthetic runs: returns at 25k/50k by hand (mean ± sample std),
+/// the Welch test between `sac` and `sb3-sac` (t by hand), OAC2's concave fraction in %, and
+/// steps per second from ours (timing.csv, seconds per epoch) and a peer's cumulative `wall_s`.
+#[test]
+fn report_tables_from_csvs() {
+    use oac2::train::report::{ReportOptions, load, tables};
+    let dir = tempfile::tempdir().unwrap();
+    let ours = |name: &str, r: [f64; 2], concave: &str| {
+        let d = dir.path().join(name);
+        fs::create_dir_all(&d).unwrap();
+        fs::write(
+            d.join("metrics.csv"),
+            format!(
+                "epoch,env_steps,eval_return_mean,concave_fraction\n1,11000,1,{concave}\n\
+                 2,25000,{},{concave}\n3,50000,{},{concave}\n",
+                r[0], r[1]
+            ),
+        )
+        .unwrap();
+        fs::write(
+            d.join("timing.csv"),
+            "epoch,env_steps,wall_s\n1,11000,5\n2,25000,100\n3,50000,150\n",
+        )
+        .unwrap();
+        d
+    };
+    let peer = |name: &str, r: [f64; 2]| {
+        let d = dir.path().join(name);
+        fs::create_dir_all(&d).unwrap();
+        fs::write(
+            d.join("metrics.csv"),
+            format!(
+                "env_steps,eval_return_mean,eval_return_std,wall_s\n11000,1,0,50\n\
+                 25000,{},0,750\n50000,{},0,2050\n",
+                r[0], r[1]
+            ),
+        )
+        .unwrap();
+        fs::write(
+            d.join("run.json"),
+            r#"{"env": "Hopper-v5", "algo": "sb3-sac"}"#,
+        )
+        .unwrap();
+        d
+    };
+    let runs = [
+        ours("Hopper-v5_sac_s0", [100.0, 1000.0], ""),
+        ours("Hopper-v5_sac_s1", [300.0, 2000.0], ""),
+        ours("Hopper-v5_oac2_s0", [200.0, 1500.0], "0.1"),
+        ours("Hopper-v5_oac2_s1", [200.0, 1500.0], "0.3"),
+        peer("sb3_a", [150.0, 900.0]),
+        peer("sb3_b", [250.0, 1100.0]),
+    ];
+    let loaded: Vec<_> = runs.iter().map(|d| load(d).unwrap()).collect();
+    let md = tables(&loaded, &ReportOptions::default());
+    // sac at 25k: 100, 300 → 200 ± 141 (sample std 100·√2); at 50k 1500 ± 707.
+    assert!(
+        md.contains("| Hopper-v5 | sac | 200 ± 141 (2) | 1500 ± 707 (2) | — |"),
+        "{md}"
+    );
+    // Welch at 50k: t = (1500 − 1000)/√(707.1²/2 + 141.4²/2) = 500/509.9 = 0.98.
+    assert!(
+        md.contains("| Hopper-v5 | 50k | sac | 1500 ± 707 (2) | sb3-sac | 1000 ± 141 (2) | 0.98 |"),
+        "{md}"
+    );
+    // OAC2 concave: runs 10 % and 30 % → 20.00 ± 14.14; the paper's Hopper figure beside it.
+    assert!(
+        md.contains("| Hopper-v5 | oac2 | 20.00 ± 14.14 (2) | 15.11 ± 0.33 |"),
+        "{md}"
+    );
+    // Ours: (50000 − 11000)/(100 + 150) = 156.0 steps/s; the peer's (50000 − 11000)/2000 = 19.5.
+    assert!(
+        md.contains("| Hopper-v5_sac_s0 | 50000 | no (50 %) | 156.0 |"),
+        "{md}"
+    );
+    assert!(md.contains("| sb3_a | 50000 | no (50 %) | 19.5 |"), "{md}");
+}

@@ -36,6 +36,10 @@ enum Command {
     /// across seeds per algorithm (like the paper's Figure 5); prints the concave-fraction
     /// table (like its Table 1).
     Plot(PlotArgs),
+    /// The reproduction report's tables from run folders' CSVs: evaluation return at given
+    /// steps, Welch's t-tests between algorithms, OAC2's concave / entropy-infeasible fractions
+    /// beside the paper's Table 1, and steps per second (Markdown).
+    Report(ReportArgs),
     /// Export a run's policy network (hierarchical names, PyTorch shapes, metadata).
     Export(ExportArgs),
     /// Continue an interrupted run exactly where its newest checkpoint left it.
@@ -154,6 +158,58 @@ struct PlotArgs {
     /// Bootstrap resamples of the IQM interval (100 to 1 000 000).
     #[arg(long, default_value_t = 2000)]
     resamples: usize,
+}
+
+#[derive(clap::Args)]
+struct ReportArgs {
+    /// Run folders (ours, or a peer's with `run.json` and a metrics.csv with `env_steps`,
+    /// `eval_return_mean` and a cumulative `wall_s`).
+    #[arg(required = true, value_name = "RUN")]
+    runs: Vec<PathBuf>,
+    /// Write the tables into FILE between its `<!-- report:begin … -->` and
+    /// `<!-- report:end -->` lines instead of printing them.
+    #[arg(long, value_name = "FILE")]
+    update: Option<PathBuf>,
+    /// The budget every run should reach.
+    #[arg(long, default_value_t = 100_000)]
+    total_steps: u64,
+}
+
+fn report(args: ReportArgs) -> Result<(), oac2::train::plot::PlotError> {
+    use oac2::train::plot::PlotError;
+    use oac2::train::report::{self, ReportOptions};
+    let runs = args
+        .runs
+        .iter()
+        .map(|r| report::load(r))
+        .collect::<Result<Vec<_>, _>>()?;
+    let opts = ReportOptions {
+        total_steps: args.total_steps,
+        ..ReportOptions::default()
+    };
+    let tables = report::tables(&runs, &opts);
+    let Some(path) = args.update else {
+        print!("{tables}");
+        return Ok(());
+    };
+    let io = |source| PlotError::Io {
+        path: path.clone(),
+        source,
+    };
+    let text = std::fs::read_to_string(&path).map_err(io)?;
+    let Some(new) = report::splice(&text, &tables) else {
+        return Err(PlotError::Io {
+            path: path.clone(),
+            source: std::io::Error::other(format!(
+                "no `{}` … `{}` lines to write between",
+                report::BEGIN_MARKER,
+                report::END_MARKER
+            )),
+        });
+    };
+    std::fs::write(&path, new).map_err(io)?;
+    eprintln!("updated {} ({} runs)", path.display(), runs.len());
+    Ok(())
 }
 
 /// What `oac2 plot` draws per algorithm.
@@ -462,6 +518,7 @@ fn main() -> ExitCode {
         Command::Resume(args) => resume(args),
         Command::Eval(args) => eval(args),
         Command::Plot(args) => return report_error(plot(args).map(|()| ExitCode::SUCCESS)),
+        Command::Report(args) => return report_error(report(args).map(|()| ExitCode::SUCCESS)),
         Command::Export(args) => return report_error(export(args).map(|()| ExitCode::SUCCESS)),
         #[cfg(feature = "mujoco")]
         Command::VerifyGolden { files, tol } => return verify_golden(&files, tol),

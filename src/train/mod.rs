@@ -31,6 +31,7 @@ pub mod checkpoint_file;
 pub mod config;
 pub mod metrics;
 pub mod plot;
+pub mod report;
 pub mod stats;
 
 pub use config::TrainConfig;

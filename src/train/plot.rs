@@ -357,7 +357,8 @@ fn read_optional(dir: &Path, name: &str) -> Result<Option<(PathBuf, String)>, Pl
     }
 }
 
-fn run_meta(dir: &Path) -> Result<RunMeta, PlotError> {
+/// Which env, algorithm and seed the run folder `dir` belongs to (see the module docs).
+pub fn run_meta(dir: &Path) -> Result<RunMeta, PlotError> {
     let from_json = |j: RunJson, source| RunMeta {
         env: j.env,
         algo: j.algo,

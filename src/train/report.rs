@@ -1,0 +1,426 @@
+//! The reproduction report's tables (docs/reproduction.md), computed from run folders' CSVs
+//! alone so the report regenerates from what is committed.
+//!
+//! From each run folder: its identity (as [`super::plot`] reads it), `metrics.csv` (any columns;
+//! an empty cell is "does not apply"), and its wall clock — `timing.csv` (ours, seconds per
+//! epoch) or a cumulative `wall_s` column in `metrics.csv` (the SB3 peer script's). Tables:
+//! evaluation return at given steps (mean ± std over seeds), Welch's t-test between pairs of
+//! algorithms, OAC2's concave and entropy-infeasible fractions beside the paper's Table 1, and
+//! environment steps per second after the warm-up.
+
+use super::plot::{PlotError, RunMeta, run_meta};
+use super::stats::welch_t_test;
+use std::collections::BTreeMap;
+use std::fmt::Write as _;
+use std::fs;
+use std::path::{Path, PathBuf};
+
+/// The paper's Table 1: OAC2's concave fraction (%), mean ± std, per task (v2 tasks, 1M steps).
+pub const PAPER_CONCAVE_PERCENT: &[(&str, f64, f64)] = &[
+    ("HalfCheetah", 5.95, 0.49),
+    ("Hopper", 15.11, 0.33),
+    ("Ant", 0.21, 0.20),
+];
+
+/// What the tables show.
+#[derive(Clone, Debug)]
+pub struct ReportOptions {
+    /// Environment steps at which evaluation returns are tabulated.
+    pub at_steps: Vec<u64>,
+    /// Pairs `(a, b)` of algorithms compared per env by Welch's t-test at each of `at_steps`.
+    pub compare: Vec<(String, String)>,
+    /// Steps per second are measured from the evaluation row at this step to the last.
+    pub speed_from: u64,
+    /// The budget every run should reach (a run that stops short is flagged).
+    pub total_steps: u64,
+}
+
+impl Default for ReportOptions {
+    fn default() -> Self {
+        ReportOptions {
+            at_steps: vec![25_000, 50_000, 100_000],
+            compare: vec![
+                ("sac".into(), "sb3-sac".into()),
+                ("oac2".into(), "sac".into()),
+                ("oac".into(), "sac".into()),
+            ],
+            speed_from: 11_000,
+            total_steps: 100_000,
+        }
+    }
+}
+
+/// One run folder's numbers.
+#[derive(Clone, Debug)]
+pub struct RunCsv {
+    pub dir: PathBuf,
+    pub meta: RunMeta,
+    /// `metrics.csv` by column; `None` for an empty cell.
+    pub columns: BTreeMap<String, Vec<Option<f64>>>,
+    /// Cumulative wall-clock seconds at each metrics row, when known.
+    pub wall: Option<Vec<f64>>,
+    /// Whether the run wrote `summary.json` (it finished).
+    pub finished: bool,
+}
+
+impl RunCsv {
+    fn steps(&self) -> &[Option<f64>] {
+        self.columns.get("env_steps").map_or(&[], Vec::as_slice)
+    }
+
+    /// The value of `column` in the row at `step`, if the run has that row and cell.
+    pub fn at(&self, column: &str, step: u64) -> Option<f64> {
+        let row = self.steps().iter().position(|s| *s == Some(step as f64))?;
+        self.columns.get(column)?.get(row).copied().flatten()
+    }
+
+    /// The mean over rows of `column`'s non-empty cells.
+    pub fn column_mean(&self, column: &str) -> Option<f64> {
+        let vals: Vec<f64> = self
+            .columns
+            .get(column)?
+            .iter()
+            .flatten()
+            .copied()
+            .collect();
+        (!vals.is_empty()).then(|| vals.iter().sum::<f64>() / vals.len() as f64)
+    }
+
+    /// The last row's environment steps.
+    pub fn last_step(&self) -> Option<f64> {
+        self.steps().last().copied().flatten()
+    }
+
+    /// Environment steps per second from the row at `from` to the last row (wall clock,
+    /// evaluation included); `None` without timing or such a row.
+    pub fn steps_per_s(&self, from: u64) -> Option<f64> {
+        let wall = self.wall.as_ref()?;
+        let steps = self.steps();
+        let i = steps.iter().position(|s| *s == Some(from as f64))?;
+        let j = steps.len() - 1;
+        let (s0, s1) = (steps[i]?, steps[j]?);
+        let dt = wall[j] - wall[i];
+        (j > i && dt > 0.0).then(|| (s1 - s0) / dt)
+    }
+}
+
+/// Reads a CSV file into columns (cells that are empty become `None`).
+fn read_columns(path: &Path) -> Result<BTreeMap<String, Vec<Option<f64>>>, PlotError> {
+    let text = fs::read_to_string(path).map_err(|source| match source.kind() {
+        std::io::ErrorKind::NotFound => PlotError::NoMetrics {
+            path: path.parent().unwrap_or(path).to_path_buf(),
+        },
+        _ => PlotError::Io {
+            path: path.to_path_buf(),
+            source,
+        },
+    })?;
+    let mut lines = text
+        .lines()
+        .enumerate()
+        .filter(|(_, l)| !l.trim().is_empty());
+    let header: Vec<String> = match lines.next() {
+        Some((_, h)) => h.split(',').map(|s| s.trim().to_string()).collect(),
+        None => {
+            return Err(PlotError::NoRows {
+                path: path.to_path_buf(),
+            });
+        }
+    };
+    let mut cols: Vec<Vec<Option<f64>>> = vec![Vec::new(); header.len()];
+    for (i, line) in lines {
+        let fields: Vec<&str> = line.split(',').map(str::trim).collect();
+        if fields.len() != header.len() {
+            return Err(PlotError::RowLength {
+                path: path.to_path_buf(),
+                line: i + 1,
+                expected: header.len(),
+                found: fields.len(),
+            });
+        }
+        for (k, f) in fields.iter().enumerate() {
+            let v = if f.is_empty() {
+                None
+            } else {
+                Some(
+                    f.parse::<f64>()
+                        .ok()
+                        .filter(|v| v.is_finite())
+                        .ok_or_else(|| PlotError::BadNumber {
+                            path: path.to_path_buf(),
+                            line: i + 1,
+                            column: header[k].clone(),
+                            value: f.to_string(),
+                        })?,
+                )
+            };
+            cols[k].push(v);
+        }
+    }
+    Ok(header.into_iter().zip(cols).collect())
+}
+
+/// Loads one run folder.
+pub fn load(dir: &Path) -> Result<RunCsv, PlotError> {
+    if !dir.is_dir() {
+        return Err(PlotError::RunNotFound {
+            path: dir.to_path_buf(),
+        });
+    }
+    let meta = run_meta(dir)?;
+    let columns = read_columns(&dir.join("metrics.csv"))?;
+    if !columns.contains_key("env_steps") {
+        return Err(PlotError::MissingColumn {
+            path: dir.join("metrics.csv"),
+            column: "env_steps",
+        });
+    }
+    let rows = columns["env_steps"].len();
+    let timing_path = dir.join("timing.csv");
+    let wall = if timing_path.is_file() {
+        // Ours: seconds per epoch, one row per metrics row.
+        let t = read_columns(&timing_path)?;
+        t.get("wall_s").filter(|w| w.len() == rows).map(|w| {
+            w.iter()
+                .scan(0.0, |acc, x| {
+                    *acc += x.unwrap_or(0.0);
+                    Some(*acc)
+                })
+                .collect()
+        })
+    } else {
+        columns
+            .get("wall_s")
+            .map(|w| w.iter().map(|x| x.unwrap_or(f64::NAN)).collect())
+    };
+    Ok(RunCsv {
+        dir: dir.to_path_buf(),
+        meta,
+        columns,
+        wall,
+        finished: dir.join("summary.json").is_file(),
+    })
+}
+
+/// Mean and sample standard deviation (`ddof = 1`, as the t-test uses; 0 for one value).
+fn mean_sd(xs: &[f64]) -> (f64, f64) {
+    let n = xs.len() as f64;
+    let m = xs.iter().sum::<f64>() / n;
+    let v = if xs.len() > 1 {
+        xs.iter().map(|x| (x - m) * (x - m)).sum::<f64>() / (n - 1.0)
+    } else {
+        0.0
+    };
+    (m, v.sqrt())
+}
+
+fn fmt_mean_sd(xs: &[f64], digits: usize) -> String {
+    if xs.is_empty() {
+        return "—".into();
+    }
+    let (m, s) = mean_sd(xs);
+    format!("{m:.digits$} ± {s:.digits$} ({})", xs.len())
+}
+
+fn steps_label(s: u64) -> String {
+    if s % 1000 == 0 {
+        format!("{}k", s / 1000)
+    } else {
+        s.to_string()
+    }
+}
+
+/// The paper's order: SAC, OAC, OAC2, then others by name.
+fn algo_key(algo: &str) -> (usize, String) {
+    let rank = ["sac", "oac", "oac2"]
+        .iter()
+        .position(|a| *a == algo)
+        .unwrap_or(3);
+    (rank, algo.to_string())
+}
+
+/// The report's tables as Markdown.
+pub fn tables(runs: &[RunCsv], opts: &ReportOptions) -> String {
+    let mut groups: BTreeMap<(String, (usize, String)), Vec<&RunCsv>> = BTreeMap::new();
+    for r in runs {
+        groups
+            .entry((r.meta.env.clone(), algo_key(&r.meta.algo)))
+            .or_default()
+            .push(r);
+    }
+    let values = |env: &str, algo: &str, step: u64| -> Vec<f64> {
+        groups
+            .get(&(env.to_string(), algo_key(algo)))
+            .map(|g| {
+                g.iter()
+                    .filter_map(|r| r.at("eval_return_mean", step))
+                    .collect()
+            })
+            .unwrap_or_default()
+    };
+    let mut s = String::new();
+
+    let _ = writeln!(
+        s,
+        "### Evaluation return\n\nMean ± sample std over seeds (number of seeds), 10 deterministic \
+         episodes per evaluation.\n"
+    );
+    let _ = write!(s, "| env | algo |");
+    for &st in &opts.at_steps {
+        let _ = write!(s, " {} |", steps_label(st));
+    }
+    let _ = writeln!(s, "\n|---|---|{}", "---:|".repeat(opts.at_steps.len()));
+    for (env, (_, algo)) in groups.keys() {
+        let _ = write!(s, "| {env} | {algo} |");
+        for &st in &opts.at_steps {
+            let _ = write!(s, " {} |", fmt_mean_sd(&values(env, algo, st), 0));
+        }
+        let _ = writeln!(s);
+    }
+
+    let _ = writeln!(
+        s,
+        "\n### Comparisons\n\nWelch's two-sample t-test (unequal variances, two-sided) of the \
+         evaluation return over seeds; a p-value above 0.05 means the two are statistically \
+         indistinguishable at that sample size.\n\n\
+         | env | step | a | mean ± std | b | mean ± std | t | df | p |\n\
+         |---|---:|---|---:|---|---:|---:|---:|---:|"
+    );
+    let envs: Vec<&String> = {
+        let mut e: Vec<&String> = groups.keys().map(|(e, _)| e).collect();
+        e.dedup();
+        e
+    };
+    for env in &envs {
+        for (a, b) in &opts.compare {
+            for &st in &opts.at_steps {
+                let (va, vb) = (values(env, a, st), values(env, b, st));
+                if va.is_empty() || vb.is_empty() {
+                    continue;
+                }
+                let test = welch_t_test(&va, &vb);
+                let cell = |f: &dyn Fn(&super::stats::WelchTest) -> String| {
+                    test.as_ref().map_or("—".to_string(), f)
+                };
+                let _ = writeln!(
+                    s,
+                    "| {env} | {} | {a} | {} | {b} | {} | {} | {} | {} |",
+                    steps_label(st),
+                    fmt_mean_sd(&va, 0),
+                    fmt_mean_sd(&vb, 0),
+                    cell(&|w| format!("{:.2}", w.t)),
+                    cell(&|w| format!("{:.1}", w.df)),
+                    cell(&|w| format!("{:.3}", w.p_two_sided)),
+                );
+            }
+        }
+    }
+
+    let _ = writeln!(
+        s,
+        "\n### OAC2's states\n\nPer run, the mean over epochs of the fraction of explored states \
+         whose model was concave (`concave_fraction`), whose entropy bound was infeasible \
+         (`entropy_infeasible_fraction`: they acted with eq. 10) and that the solver could not \
+         answer (`unsolved_fraction`: they acted with π_T); then mean ± std over seeds, in %. \
+         The paper's Table 1 is for its v2 tasks at 1M steps.\n\n\
+         | env | algo | concave | paper (Table 1) | entropy-infeasible | unsolved |\n\
+         |---|---|---:|---:|---:|---:|"
+    );
+    for ((env, (_, algo)), g) in &groups {
+        let frac = |col: &str| -> Vec<f64> {
+            g.iter()
+                .filter_map(|r| r.column_mean(col))
+                .map(|x| 100.0 * x)
+                .collect()
+        };
+        let concave = frac("concave_fraction");
+        if concave.is_empty() {
+            continue;
+        }
+        let paper = PAPER_CONCAVE_PERCENT
+            .iter()
+            .find(|(task, _, _)| env.starts_with(task))
+            .filter(|_| algo == "oac2")
+            .map_or("—".to_string(), |(_, m, sd)| format!("{m:.2} ± {sd:.2}"));
+        let _ = writeln!(
+            s,
+            "| {env} | {algo} | {} | {paper} | {} | {} |",
+            fmt_mean_sd(&concave, 2),
+            fmt_mean_sd(&frac("entropy_infeasible_fraction"), 3),
+            fmt_mean_sd(&frac("unsolved_fraction"), 3),
+        );
+    }
+
+    let _ = writeln!(
+        s,
+        "\n### Runs and speed\n\nEnvironment steps per second from the evaluation at {} steps to \
+         the last row (acting, physics, updates and evaluation), one thread per run.\n\n\
+         | run | last step | finished | steps/s |\n|---|---:|---|---:|",
+        opts.speed_from
+    );
+    for ((_, _), g) in &groups {
+        for r in g {
+            let name = r.dir.file_name().map_or_else(
+                || r.dir.display().to_string(),
+                |n| n.to_string_lossy().into(),
+            );
+            let last = r.last_step().unwrap_or(0.0);
+            let finished = if r.finished {
+                "yes".to_string()
+            } else if last >= opts.total_steps as f64 {
+                "yes (no summary)".to_string()
+            } else {
+                format!("no ({:.0} %)", 100.0 * last / opts.total_steps as f64)
+            };
+            let speed = r
+                .steps_per_s(opts.speed_from)
+                .map_or("—".to_string(), |v| format!("{v:.1}"));
+            let _ = writeln!(s, "| {name} | {last:.0} | {finished} | {speed} |");
+        }
+    }
+    s
+}
+
+/// The markers between which [`update_file`] writes the tables.
+pub const BEGIN_MARKER: &str =
+    "<!-- report:begin (generated by `oac2 report`; edits here are lost) -->";
+pub const END_MARKER: &str = "<!-- report:end -->";
+
+/// Replaces the text between [`BEGIN_MARKER`] and [`END_MARKER`] in `text` by `tables`; `None`
+/// if the markers are missing or out of order.
+pub fn splice(text: &str, tables: &str) -> Option<String> {
+    let b = text.find(BEGIN_MARKER)? + BEGIN_MARKER.len();
+    let e = b + text[b..].find(END_MARKER)?;
+    Some(format!(
+        "{}\n\n{}\n{}",
+        &text[..b],
+        tables.trim_end(),
+        &text[e..]
+    ))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn splice_replaces_only_between_the_markers() {
+        let doc = format!("intro\n{BEGIN_MARKER}\nold\n{END_MARKER}\noutro\n");
+        let out = splice(&doc, "new table\n").unwrap();
+        assert_eq!(
+            out,
+            format!("intro\n{BEGIN_MARKER}\n\nnew table\n{END_MARKER}\noutro\n")
+        );
+        assert_eq!(splice(&out, "new table\n").unwrap(), out);
+        assert_eq!(splice("no markers", "x"), None);
+    }
+
+    #[test]
+    fn sample_std_and_labels() {
+        let (m, s) = mean_sd(&[1.0, 2.0, 3.0]);
+        assert_eq!((m, s), (2.0, 1.0));
+        assert_eq!(fmt_mean_sd(&[], 0), "—");
+        assert_eq!(fmt_mean_sd(&[10.0, 20.0], 1), "15.0 ± 7.1 (2)");
+        assert_eq!(steps_label(25_000), "25k");
+    }
+}
