@@ -15,4 +15,5 @@ pub mod explore;
 pub mod export;
 pub mod nn;
 pub mod rng;
+pub mod sweep;
 pub mod train;

@@ -3,6 +3,9 @@
 //! Exit codes: 0 success, 1 a failed run or check, 2 bad usage (clap), 128 + signal number
 //! when a run was stopped by SIGINT (130) or SIGTERM (143) after writing its checkpoint.
 
+#[path = "oac2_cli/sweep.rs"]
+mod sweep_cmd;
+
 use clap::{Parser, Subcommand, ValueEnum};
 use indicatif::{ProgressBar, ProgressStyle};
 use oac2::agent::explore::Algo;
@@ -40,6 +43,10 @@ enum Command {
     /// steps, Welch's t-tests between algorithms, OAC2's concave / entropy-infeasible fractions
     /// beside the paper's Table 1, and steps per second (Markdown).
     Report(ReportArgs),
+    /// Many runs from one spec (envs × algos × seeds × grid), here or on a Slurm cluster;
+    /// preemption-safe (every cell resumes exactly).
+    #[command(subcommand)]
+    Sweep(sweep_cmd::SweepCommand),
     /// Export a run's policy network (hierarchical names, PyTorch shapes, metadata).
     Export(ExportArgs),
     /// Continue an interrupted run exactly where its newest checkpoint left it.
@@ -519,6 +526,7 @@ fn main() -> ExitCode {
         Command::Eval(args) => eval(args),
         Command::Plot(args) => return report_error(plot(args).map(|()| ExitCode::SUCCESS)),
         Command::Report(args) => return report_error(report(args).map(|()| ExitCode::SUCCESS)),
+        Command::Sweep(cmd) => return sweep_cmd::main(cmd),
         Command::Export(args) => return report_error(export(args).map(|()| ExitCode::SUCCESS)),
         #[cfg(feature = "mujoco")]
         Command::VerifyGolden { files, tol } => return verify_golden(&files, tol),
@@ -526,17 +534,23 @@ fn main() -> ExitCode {
     report_error(result)
 }
 
+/// An error and its causes, one per line.
+fn error_chain(e: &dyn std::error::Error) -> String {
+    let mut s = e.to_string();
+    let mut source = e.source();
+    while let Some(c) = source {
+        s.push_str(&format!("\n  caused by: {c}"));
+        source = c.source();
+    }
+    s
+}
+
 /// Prints an error with its cause chain; the exit code.
 fn report_error<E: std::error::Error>(result: Result<ExitCode, E>) -> ExitCode {
     match result {
         Ok(code) => code,
         Err(e) => {
-            eprintln!("error: {e}");
-            let mut source = e.source();
-            while let Some(s) = source {
-                eprintln!("  caused by: {s}");
-                source = s.source();
-            }
+            eprintln!("error: {}", error_chain(&e));
             ExitCode::FAILURE
         }
     }

@@ -223,7 +223,7 @@ fn fmt_mean_sd(xs: &[f64], digits: usize) -> String {
 }
 
 fn steps_label(s: u64) -> String {
-    if s % 1000 == 0 {
+    if s.is_multiple_of(1000) {
         format!("{}k", s / 1000)
     } else {
         s.to_string()

@@ -256,8 +256,8 @@ mod tests {
     /// A small case whose bootstrap distribution is known exactly: stratum A = {0, 10, 20},
     /// stratum B = {5, 5}, pooled. Each A-resample is one of 27 equally likely triples; B's is
     /// always {5, 5}. The IQM of five pooled values keeps the middle three. The smallest IQM
-    /// comes from A = {0, 0, 0} (0, 0, 0, 5, 5 → 0, 0, 5 → 5/3) with probability 1/27 ≈ 3.7 %
-    /// > 2.5 %, so the 2.5 % quantile is exactly 5/3; the largest from A = {20, 20, 20}
+    /// comes from A = {0, 0, 0} (0, 0, 0, 5, 5 → 0, 0, 5 → 5/3) with probability 1/27 ≈ 3.7 %,
+    /// above 2.5 %, so the 2.5 % quantile is exactly 5/3; the largest from A = {20, 20, 20}
     /// (5, 5, 20, 20, 20 → 5, 20, 20 → 15), also 1/27, so the 97.5 % quantile is exactly 15.
     /// A bootstrap that ignored the strata would mix B's values into A's draws and reach below.
     #[test]
@@ -282,7 +282,8 @@ mod tests {
     #[test]
     fn welch_t_test_matches_scipy() {
         // Reference: scipy 1.x `ttest_ind(a, b, equal_var=False)` (statistic, pvalue, df).
-        let cases: [(&[f64], &[f64], f64, f64, f64); 2] = [
+        type Case<'a> = (&'a [f64], &'a [f64], f64, f64, f64);
+        let cases: [Case; 2] = [
             (
                 &[1.0, 2.0, 3.0, 4.0],
                 &[2.0, 4.0, 6.0, 8.0, 10.0],

@@ -1,0 +1,559 @@
+//! Sweeps: many training runs (cells) from one spec, run on this machine ([`local`]) or as a
+//! Slurm job array ([`slurm`]), each cell in its own run folder so it resumes exactly.
+//!
+//! # The spec (TOML)
+//!
+//! ```toml
+//! envs = ["Hopper-v5", "HalfCheetah-v5"]
+//! algos = ["sac", "oac2"]
+//! seeds = [0, 1, 2]          # or a count: seeds = 25 means 0..=24
+//! total_steps = 1000000
+//!
+//! [base]                     # any TrainConfig key, as `oac2 train --print-config` shows it
+//! warmup = 10000
+//! [base.sac]
+//! batch_size = 256
+//!
+//! [grid]                     # optional: one cell per combination of values
+//! "sac.beta_lb" = [-1, -2, -3]
+//!
+//! [slurm]                    # optional: for --backend slurm
+//! partition = "cpu"
+//! cpus_per_task = 1
+//! time = "48:00:00"
+//! mem = "8G"
+//! account = "my-lab"
+//! grace = 120                # seconds between SIGTERM and the kill (checkpoint time)
+//! extra = ["--qos=normal"]
+//! ```
+//!
+//! Cells are the product envs × algos × grid × seeds, in that order (seeds innermost, so the
+//! seeds of a configuration are neighbours). Cell `i`'s run folder is `DIR/{env}_{algo}_s{seed}`
+//! with `_{key}={value}` appended per grid key; it also holds a `run.json` labelling the run for
+//! `oac2 plot` (the grid values join the algorithm's label, so each grid point is its own curve).
+//! Every cell's configuration is built and validated before anything is created.
+
+pub mod local;
+pub mod slurm;
+pub mod status;
+
+use crate::train::TrainConfig;
+use std::fmt;
+use std::path::{Path, PathBuf};
+
+/// Errors of the sweep room; each names the key, value, file or cell concerned.
+#[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
+pub enum SweepError {
+    #[error("{}: {message}", path.display())]
+    Spec { path: PathBuf, message: String },
+    #[error("{}: cell {name}: {source}", path.display())]
+    Cell {
+        path: PathBuf,
+        name: String,
+        #[source]
+        source: Box<crate::train::TrainError>,
+    },
+    #[error(
+        "{} holds a different sweep (its sweep.toml differs from {}); use another folder, or \
+         --force to replace the spec (run folders are kept)",
+        dir.display(), spec.display()
+    )]
+    DifferentSweep { dir: PathBuf, spec: PathBuf },
+    #[error("{}: not a sweep folder (no sweep.toml); create it with `oac2 sweep run SPEC --out DIR`", dir.display())]
+    NotASweep { dir: PathBuf },
+    #[error("cell index {index} is out of range: the sweep has {cells} cells (0..={})", cells.saturating_sub(1))]
+    NoSuchCell { index: usize, cells: usize },
+    #[error("{}", path.display())]
+    Io {
+        path: PathBuf,
+        #[source]
+        source: std::io::Error,
+    },
+    #[error("`{program}` could not be run ({message}); is Slurm's client installed and on PATH?")]
+    SlurmMissing { program: String, message: String },
+    #[error("`{command}` failed: {message}")]
+    Slurm { command: String, message: String },
+}
+
+pub(crate) fn io_err(path: &Path) -> impl FnOnce(std::io::Error) -> SweepError + '_ {
+    move |source| SweepError::Io {
+        path: path.to_path_buf(),
+        source,
+    }
+}
+
+/// Slurm settings of a spec (`[slurm]`).
+#[derive(Clone, Debug, Default, PartialEq, serde::Deserialize, serde::Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct SlurmSpec {
+    /// `--partition`.
+    pub partition: Option<String>,
+    /// `--cpus-per-task`, also each task's rayon threads (default 1).
+    pub cpus_per_task: Option<u32>,
+    /// `--time`, e.g. `48:00:00`.
+    pub time: Option<String>,
+    /// `--mem`, e.g. `8G`.
+    pub mem: Option<String>,
+    /// `--account`.
+    pub account: Option<String>,
+    /// Seconds before the kill at which Slurm sends SIGTERM (`--signal=B:TERM@grace`; default 120).
+    pub grace: Option<u32>,
+    /// Further sbatch flags, one per entry, e.g. `"--qos=normal"`.
+    #[serde(default)]
+    pub extra: Vec<String>,
+}
+
+/// A parsed, validated sweep spec.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Spec {
+    pub envs: Vec<String>,
+    pub algos: Vec<String>,
+    pub seeds: Vec<u64>,
+    pub total_steps: u64,
+    /// `[base]`: TrainConfig keys shared by every cell.
+    pub base: toml::Table,
+    /// `[grid]`: dotted TrainConfig keys and their values, in the spec's order.
+    pub grid: Vec<(String, Vec<toml::Value>)>,
+    pub slurm: SlurmSpec,
+}
+
+/// One run of a sweep.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Cell {
+    pub index: usize,
+    pub env: String,
+    pub algo: String,
+    pub seed: u64,
+    /// The grid point: `(dotted key, value)` per grid key.
+    pub grid: Vec<(String, toml::Value)>,
+    pub config: TrainConfig,
+}
+
+impl Cell {
+    /// The run folder's name: `{env}_{algo}_s{seed}` and `_{key}={value}` per grid key.
+    pub fn name(&self) -> String {
+        let mut n = format!("{}_{}_s{}", self.env, self.algo, self.seed);
+        for (k, v) in &self.grid {
+            n.push_str(&format!("_{k}={}", value_text(v)));
+        }
+        n
+    }
+
+    /// The label `oac2 plot` groups by: the algorithm, with the grid point when there is one.
+    pub fn label(&self) -> String {
+        let mut l = self.algo.clone();
+        for (k, v) in &self.grid {
+            l.push_str(&format!(" {k}={}", value_text(v)));
+        }
+        l
+    }
+
+    /// The `run.json` text that labels the run folder for `oac2 plot`.
+    pub fn run_json(&self) -> String {
+        serde_json::json!({"env": self.env, "algo": self.label(), "seed": self.seed}).to_string()
+            + "\n"
+    }
+}
+
+/// A TOML value as it appears in a folder name (strings without quotes).
+fn value_text(v: &toml::Value) -> String {
+    match v {
+        toml::Value::String(s) => s.clone(),
+        other => other.to_string(),
+    }
+}
+
+impl fmt::Display for Cell {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        write!(f, "{} {}", self.index, self.name())
+    }
+}
+
+const TOP_KEYS: &[&str] = &[
+    "envs",
+    "algos",
+    "seeds",
+    "total_steps",
+    "base",
+    "grid",
+    "slurm",
+];
+
+impl Spec {
+    /// Parses and validates a spec; `origin` names it in errors. Every cell's configuration is
+    /// built and checked here (unknown keys, bad values), but not the tasks (see
+    /// [`Spec::check_envs`]).
+    pub fn parse(text: &str, origin: &Path) -> Result<Spec, SweepError> {
+        let err = |message: String| SweepError::Spec {
+            path: origin.to_path_buf(),
+            message,
+        };
+        let table: toml::Table = text
+            .parse()
+            .map_err(|e| err(format!("invalid TOML: {e}")))?;
+        if let Some(k) = table.keys().find(|k| !TOP_KEYS.contains(&k.as_str())) {
+            return Err(err(format!(
+                "unknown key `{k}`; expected one of {}",
+                TOP_KEYS.join(", ")
+            )));
+        }
+        let strings = |key: &str| -> Result<Vec<String>, SweepError> {
+            let v = table
+                .get(key)
+                .ok_or_else(|| err(format!("missing `{key}` (a list of names)")))?;
+            let list = v
+                .as_array()
+                .filter(|a| !a.is_empty())
+                .ok_or_else(|| err(format!("`{key}` = {v}: expected a non-empty list of names")))?;
+            list.iter()
+                .map(|x| {
+                    x.as_str()
+                        .map(str::to_string)
+                        .ok_or_else(|| err(format!("`{key}`: {x} is not a name (a string)")))
+                })
+                .collect()
+        };
+        let envs = strings("envs")?;
+        let algos = strings("algos")?;
+        for a in &algos {
+            if crate::agent::explore::Algo::from_name(a).is_none() {
+                return Err(err(format!(
+                    "`algos`: unknown algorithm `{a}`; expected one of sac, oac, oac2, oac2-trust-region"
+                )));
+            }
+        }
+        let seeds = match table.get("seeds") {
+            Some(toml::Value::Integer(n)) if *n > 0 => (0..*n as u64).collect(),
+            Some(toml::Value::Array(a)) if !a.is_empty() => a
+                .iter()
+                .map(|x| {
+                    x.as_integer()
+                        .and_then(|i| u64::try_from(i).ok())
+                        .ok_or_else(|| err(format!("`seeds`: {x} is not a non-negative integer")))
+                })
+                .collect::<Result<Vec<_>, _>>()?,
+            Some(v) => {
+                return Err(err(format!(
+                    "`seeds` = {v}: expected a count (e.g. 25) or a non-empty list of seeds"
+                )));
+            }
+            None => return Err(err("missing `seeds` (a count or a list)".into())),
+        };
+        let mut sorted = seeds.clone();
+        sorted.sort_unstable();
+        sorted.dedup();
+        if sorted.len() != seeds.len() {
+            return Err(err(format!("`seeds` = {seeds:?} lists a seed twice")));
+        }
+        let total_steps = match table.get("total_steps") {
+            Some(toml::Value::Integer(n)) if *n > 0 => *n as u64,
+            Some(v) => {
+                return Err(err(format!(
+                    "`total_steps` = {v}: expected a positive integer"
+                )));
+            }
+            None => return Err(err("missing `total_steps`".into())),
+        };
+        let base = match table.get("base") {
+            None => toml::Table::new(),
+            Some(toml::Value::Table(t)) => t.clone(),
+            Some(v) => return Err(err(format!("`base` = {v}: expected a table"))),
+        };
+        for k in ["env", "algo", "seed", "total_steps"] {
+            if base.contains_key(k) {
+                return Err(err(format!(
+                    "`base.{k}` is set by the sweep itself (use the top-level `{}`)",
+                    if k == "total_steps" {
+                        k.to_string()
+                    } else {
+                        format!("{k}s")
+                    }
+                )));
+            }
+        }
+        let grid = match table.get("grid") {
+            None => Vec::new(),
+            Some(toml::Value::Table(t)) => t
+                .iter()
+                .map(|(k, v)| match v.as_array() {
+                    Some(a) if !a.is_empty() => Ok((k.clone(), a.clone())),
+                    _ => Err(err(format!(
+                        "`grid.\"{k}\"` = {v}: expected a non-empty list of values"
+                    ))),
+                })
+                .collect::<Result<Vec<_>, _>>()?,
+            Some(v) => return Err(err(format!("`grid` = {v}: expected a table"))),
+        };
+        let slurm = match table.get("slurm") {
+            None => SlurmSpec::default(),
+            Some(v) => v
+                .clone()
+                .try_into()
+                .map_err(|e| err(format!("`slurm`: {e}")))?,
+        };
+        if slurm.cpus_per_task == Some(0) {
+            return Err(err("`slurm.cpus_per_task` = 0: expected at least 1".into()));
+        }
+        let spec = Spec {
+            envs,
+            algos,
+            seeds,
+            total_steps,
+            base,
+            grid,
+            slurm,
+        };
+        spec.cells(origin)?;
+        Ok(spec)
+    }
+
+    /// Reads and parses the spec file at `path`.
+    pub fn load(path: &Path) -> Result<Spec, SweepError> {
+        let text = std::fs::read_to_string(path).map_err(io_err(path))?;
+        Spec::parse(&text, path)
+    }
+
+    /// Every cell with its validated configuration, in order.
+    pub fn cells(&self, origin: &Path) -> Result<Vec<Cell>, SweepError> {
+        let mut points: Vec<Vec<(String, toml::Value)>> = vec![Vec::new()];
+        for (key, values) in &self.grid {
+            points = points
+                .into_iter()
+                .flat_map(|p| {
+                    values.iter().map(move |v| {
+                        let mut q = p.clone();
+                        q.push((key.clone(), v.clone()));
+                        q
+                    })
+                })
+                .collect();
+        }
+        let mut cells = Vec::new();
+        for env in &self.envs {
+            for algo in &self.algos {
+                for point in &points {
+                    for &seed in &self.seeds {
+                        let mut cell = Cell {
+                            index: cells.len(),
+                            env: env.clone(),
+                            algo: algo.clone(),
+                            seed,
+                            grid: point.clone(),
+                            config: TrainConfig::default(),
+                        };
+                        cell.config = self.cell_config(&cell, origin)?;
+                        cells.push(cell);
+                    }
+                }
+            }
+        }
+        Ok(cells)
+    }
+
+    /// `[base]` with the cell's env, algo, seed, total steps and grid values, as a TrainConfig.
+    fn cell_config(&self, cell: &Cell, origin: &Path) -> Result<TrainConfig, SweepError> {
+        let spec_err = |message: String| SweepError::Spec {
+            path: origin.to_path_buf(),
+            message,
+        };
+        let mut t = self.base.clone();
+        t.insert("env".into(), cell.env.clone().into());
+        t.insert("algo".into(), cell.algo.clone().into());
+        t.insert("seed".into(), toml::Value::Integer(cell.seed as i64));
+        t.insert(
+            "total_steps".into(),
+            toml::Value::Integer(self.total_steps as i64),
+        );
+        for (key, value) in &cell.grid {
+            let parts: Vec<&str> = key.split('.').collect();
+            let mut at = &mut t;
+            for p in &parts[..parts.len() - 1] {
+                let entry = at
+                    .entry(p.to_string())
+                    .or_insert_with(|| toml::Value::Table(toml::Table::new()));
+                at = entry.as_table_mut().ok_or_else(|| {
+                    spec_err(format!(
+                        "`grid.\"{key}\"`: `{p}` is not a table of the configuration"
+                    ))
+                })?;
+            }
+            at.insert(parts[parts.len() - 1].to_string(), value.clone());
+        }
+        let text = toml::to_string(&t).map_err(|e| spec_err(e.to_string()))?;
+        TrainConfig::from_toml(&text, origin).map_err(|source| SweepError::Cell {
+            path: origin.to_path_buf(),
+            name: cell.name(),
+            source: Box::new(source),
+        })
+    }
+
+    /// Builds one instance of every task the spec names (unknown tasks or options are errors).
+    pub fn check_envs(&self, cells: &[Cell], origin: &Path) -> Result<(), SweepError> {
+        let mut seen = std::collections::BTreeSet::new();
+        for c in cells {
+            let key = (c.config.env.clone(), c.config.env_options.clone());
+            if seen.insert(key) {
+                c.config.check_env().map_err(|source| SweepError::Cell {
+                    path: origin.to_path_buf(),
+                    name: c.name(),
+                    source: Box::new(source),
+                })?;
+            }
+        }
+        Ok(())
+    }
+}
+
+/// The sweep folder's spec file.
+pub const SPEC_FILE: &str = "sweep.toml";
+
+/// Reads `DIR/sweep.toml` and its cells.
+pub fn open(dir: &Path) -> Result<(Spec, Vec<Cell>), SweepError> {
+    let path = dir.join(SPEC_FILE);
+    if !path.is_file() {
+        return Err(SweepError::NotASweep {
+            dir: dir.to_path_buf(),
+        });
+    }
+    let spec = Spec::load(&path)?;
+    let cells = spec.cells(&path)?;
+    Ok((spec, cells))
+}
+
+/// Creates `dir` (if needed) holding `spec_text` as `sweep.toml`: refused when `dir` already
+/// holds a different spec, unless `force`.
+pub fn create(
+    dir: &Path,
+    spec_path: &Path,
+    spec_text: &str,
+    force: bool,
+) -> Result<(), SweepError> {
+    let path = dir.join(SPEC_FILE);
+    match std::fs::read_to_string(&path) {
+        Ok(old) if old == spec_text => return Ok(()),
+        Ok(_) if !force => {
+            return Err(SweepError::DifferentSweep {
+                dir: dir.to_path_buf(),
+                spec: spec_path.to_path_buf(),
+            });
+        }
+        Ok(_) => {}
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => {}
+        Err(e) => return Err(io_err(&path)(e)),
+    }
+    std::fs::create_dir_all(dir).map_err(io_err(dir))?;
+    let tmp = dir.join(".sweep.toml.tmp");
+    std::fs::write(&tmp, spec_text).map_err(io_err(&tmp))?;
+    std::fs::rename(&tmp, &path).map_err(io_err(&path))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn parse(text: &str) -> Result<Spec, SweepError> {
+        Spec::parse(text, Path::new("spec.toml"))
+    }
+
+    #[test]
+    fn cells_are_the_product_with_seeds_innermost() {
+        let spec = parse(
+            r#"
+            envs = ["Pendulum-v1", "Hopper-v5"]
+            algos = ["sac", "oac"]
+            seeds = 2
+            total_steps = 5000
+            [base]
+            warmup = 500
+            [base.sac]
+            batch_size = 64
+            [grid]
+            "sac.beta_lb" = [-1.0, -2.5]
+            "#,
+        )
+        .unwrap();
+        let cells = spec.cells(Path::new("spec.toml")).unwrap();
+        assert_eq!(cells.len(), 2 * 2 * 2 * 2);
+        let names: Vec<String> = cells.iter().take(5).map(Cell::name).collect();
+        assert_eq!(
+            names,
+            [
+                "Pendulum-v1_sac_s0_sac.beta_lb=-1.0",
+                "Pendulum-v1_sac_s1_sac.beta_lb=-1.0",
+                "Pendulum-v1_sac_s0_sac.beta_lb=-2.5",
+                "Pendulum-v1_sac_s1_sac.beta_lb=-2.5",
+                "Pendulum-v1_oac_s0_sac.beta_lb=-1.0",
+            ]
+        );
+        let c = &cells[3];
+        assert_eq!((c.index, c.seed, c.config.seed), (3, 1, 1));
+        assert_eq!(c.config.sac.beta_lb, -2.5);
+        assert_eq!(c.config.sac.batch_size, 64);
+        assert_eq!((c.config.warmup, c.config.total_steps), (500, 5000));
+        assert_eq!(c.label(), "sac sac.beta_lb=-2.5");
+        assert!(c.run_json().contains(r#""algo":"sac sac.beta_lb=-2.5""#));
+        assert_eq!(cells[8].env, "Hopper-v5");
+    }
+
+    #[test]
+    fn a_sweep_without_grid_names_cells_like_plain_runs() {
+        let spec = parse(
+            "envs = [\"Pendulum-v1\"]\nalgos = [\"oac2\"]\nseeds = [3, 7]\ntotal_steps = 20000\n",
+        )
+        .unwrap();
+        let cells = spec.cells(Path::new("s")).unwrap();
+        let names: Vec<String> = cells.iter().map(Cell::name).collect();
+        assert_eq!(names, ["Pendulum-v1_oac2_s3", "Pendulum-v1_oac2_s7"]);
+        assert_eq!(cells[1].label(), "oac2");
+    }
+
+    #[test]
+    fn spec_errors_name_the_key_and_value() {
+        let ok = "envs = [\"Pendulum-v1\"]\nalgos = [\"sac\"]\nseeds = 1\ntotal_steps = 20000\n";
+        let cases: &[(&str, &str)] = &[
+            ("typo = 1\n", "unknown key `typo`"),
+            ("[base]\nwarmpu = 5\n", "warmpu"),
+            ("[base.sac]\nbatch_size = 0\n", "batch_size"),
+            ("[grid]\n\"sac.nope\" = [1]\n", "nope"),
+            ("[grid]\n\"sac.beta_lb\" = []\n", "non-empty list"),
+            ("[grid]\n\"seed.x\" = [1]\n", "`seed` is not a table"),
+            ("[slurm]\npartiton = \"x\"\n", "partiton"),
+            ("[base]\nseed = 4\n", "`base.seed` is set by the sweep"),
+        ];
+        for (extra, want) in cases {
+            let e = parse(&format!("{ok}{extra}")).unwrap_err().to_string();
+            assert!(e.contains(want), "{extra:?}: {e}");
+        }
+        let algo =
+            parse("envs = [\"Pendulum-v1\"]\nalgos = [\"ppo\"]\nseeds = 1\ntotal_steps = 20000\n");
+        assert!(
+            algo.unwrap_err()
+                .to_string()
+                .contains("unknown algorithm `ppo`")
+        );
+        let seeds = parse(
+            "envs = [\"Pendulum-v1\"]\nalgos = [\"sac\"]\nseeds = [1, 1]\ntotal_steps = 20000\n",
+        );
+        assert!(seeds.unwrap_err().to_string().contains("twice"));
+        let missing = parse("envs = [\"Pendulum-v1\"]\nalgos = [\"sac\"]\nseeds = 1\n");
+        assert!(
+            missing
+                .unwrap_err()
+                .to_string()
+                .contains("missing `total_steps`")
+        );
+    }
+
+    #[test]
+    fn create_refuses_a_different_spec_unless_forced() {
+        let dir = tempfile::tempdir().unwrap();
+        let d = dir.path().join("sw");
+        create(&d, Path::new("a.toml"), "A", false).unwrap();
+        create(&d, Path::new("a.toml"), "A", false).unwrap();
+        let e = create(&d, Path::new("b.toml"), "B", false).unwrap_err();
+        assert!(matches!(e, SweepError::DifferentSweep { .. }), "{e}");
+        create(&d, Path::new("b.toml"), "B", true).unwrap();
+        assert_eq!(std::fs::read_to_string(d.join(SPEC_FILE)).unwrap(), "B");
+    }
+}

@@ -1,0 +1,267 @@
+//! `oac2 sweep` end to end with the local backend (Pendulum, tiny budgets): every cell finishes,
+//! a second call does no work, each cell's metrics.csv equals a plain `oac2 train` of the same
+//! cell byte for byte, SIGINT then a second `sweep run` gives the same bytes, and bad input is
+//! refused with errors naming it.
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output, Stdio};
+use std::time::{Duration, Instant};
+
+fn oac2() -> Command {
+    Command::new(env!("CARGO_BIN_EXE_oac2"))
+}
+
+fn spec_text(total_steps: u64) -> String {
+    format!(
+        "envs = [\"Pendulum-v1\"]\nalgos = [\"sac\", \"oac2\"]\nseeds = 2\ntotal_steps = {total_steps}\n\
+         [base]\nwarmup = 300\nepoch_steps = 200\neval_episodes = 2\ncheckpoint_every = 1\n\
+         [base.sac]\nhidden = [32, 32]\n"
+    )
+}
+
+const CELLS: [&str; 4] = [
+    "Pendulum-v1_sac_s0",
+    "Pendulum-v1_sac_s1",
+    "Pendulum-v1_oac2_s0",
+    "Pendulum-v1_oac2_s1",
+];
+
+fn write_spec(dir: &Path, name: &str, text: &str) -> PathBuf {
+    let p = dir.join(name);
+    std::fs::write(&p, text).unwrap();
+    p
+}
+
+fn sweep_run(spec: &Path, out: &Path, extra: &[&str]) -> Output {
+    oac2()
+        .args(["sweep", "run"])
+        .arg(spec)
+        .arg("--out")
+        .arg(out)
+        .args(extra)
+        .output()
+        .unwrap()
+}
+
+fn text(o: &Output) -> String {
+    format!(
+        "{}{}",
+        String::from_utf8_lossy(&o.stdout),
+        String::from_utf8_lossy(&o.stderr)
+    )
+}
+
+fn read(p: &Path) -> String {
+    std::fs::read_to_string(p).unwrap_or_else(|e| panic!("{}: {e}", p.display()))
+}
+
+#[test]
+fn local_sweep_finishes_every_cell_once_and_matches_plain_train() {
+    let tmp = tempfile::tempdir().unwrap();
+    let spec = write_spec(tmp.path(), "spec.toml", &spec_text(700));
+    let out = tmp.path().join("sweep");
+    let first = sweep_run(&spec, &out, &["--jobs", "2"]);
+    assert!(first.status.success(), "{}", text(&first));
+    for c in CELLS {
+        assert!(
+            out.join(c).join("summary.json").is_file(),
+            "{c}: {}",
+            text(&first)
+        );
+        assert!(read(&out.join(c).join("run.json")).contains("\"env\":\"Pendulum-v1\""));
+    }
+    assert_eq!(read(&out.join("sweep.toml")), read(&spec));
+    let before: Vec<String> = CELLS
+        .iter()
+        .map(|c| read(&out.join(c).join("metrics.csv")))
+        .collect();
+    let mtime = |c: &str| {
+        std::fs::metadata(out.join(c).join("summary.json"))
+            .unwrap()
+            .modified()
+            .unwrap()
+    };
+    let stamps: Vec<_> = CELLS.iter().map(|c| mtime(c)).collect();
+    // A second call does no work.
+    let second = sweep_run(&spec, &out, &["--jobs", "2"]);
+    assert!(second.status.success(), "{}", text(&second));
+    assert!(text(&second).contains("0 to run"), "{}", text(&second));
+    assert_eq!(stamps, CELLS.iter().map(|c| mtime(c)).collect::<Vec<_>>());
+    // Each cell equals a plain `oac2 train` of its configuration, byte for byte.
+    for (c, metrics) in CELLS.iter().zip(&before) {
+        let plain = tmp.path().join(format!("plain-{c}"));
+        let o = oac2()
+            .arg("train")
+            .arg("--config")
+            .arg(out.join(c).join("config.toml"))
+            .arg("--out")
+            .arg(&plain)
+            .env("RAYON_NUM_THREADS", "2")
+            .output()
+            .unwrap();
+        assert!(o.status.success(), "{}", text(&o));
+        assert_eq!(&read(&plain.join("metrics.csv")), metrics, "{c}");
+        assert_eq!(
+            read(&plain.join("summary.json")),
+            read(&out.join(c).join("summary.json"))
+        );
+    }
+    // The status table shows every cell done.
+    let st = oac2().args(["sweep", "status"]).arg(&out).output().unwrap();
+    assert!(st.status.success());
+    assert!(
+        text(&st).contains("4 cells: 4 done, 0 running"),
+        "{}",
+        text(&st)
+    );
+
+    // SIGINT during a sweep of the same cells with a longer budget, then the same command again:
+    // every cell ends with the bytes of an uninterrupted sweep.
+    let long = write_spec(tmp.path(), "long.toml", &spec_text(1900));
+    let whole = tmp.path().join("whole");
+    let o = sweep_run(&long, &whole, &["--jobs", "2"]);
+    assert!(o.status.success(), "{}", text(&o));
+    let cut = tmp.path().join("cut");
+    let child = oac2()
+        .args(["sweep", "run"])
+        .arg(&long)
+        .arg("--out")
+        .arg(&cut)
+        .args(["--jobs", "2"])
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    // Wait until some cell has a checkpoint, then interrupt the sweep (not its children).
+    let t0 = Instant::now();
+    while !CELLS.iter().any(|c| {
+        std::fs::read_dir(cut.join(c).join("checkpoint")).is_ok_and(|mut d| d.next().is_some())
+    }) {
+        assert!(
+            t0.elapsed() < Duration::from_secs(120),
+            "no checkpoint appeared"
+        );
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    let pid = rustix::process::Pid::from_raw(child.id() as i32).unwrap();
+    rustix::process::kill_process(pid, rustix::process::Signal::INT).unwrap();
+    let stopped = child.wait_with_output().unwrap();
+    let stopped_text = text(&stopped);
+    let unfinished = CELLS
+        .iter()
+        .filter(|c| !cut.join(c).join("summary.json").is_file())
+        .count();
+    if unfinished > 0 {
+        assert_eq!(stopped.status.code(), Some(130), "{stopped_text}");
+        assert!(
+            stopped_text.contains("stopping: signal 2"),
+            "{stopped_text}"
+        );
+    }
+    let again = sweep_run(&long, &cut, &["--jobs", "2"]);
+    assert!(again.status.success(), "{}", text(&again));
+    for c in CELLS {
+        assert_eq!(
+            read(&cut.join(c).join("metrics.csv")),
+            read(&whole.join(c).join("metrics.csv")),
+            "{c} after SIGINT + resume ({stopped_text})"
+        );
+        assert_eq!(
+            read(&cut.join(c).join("summary.json")),
+            read(&whole.join(c).join("summary.json"))
+        );
+    }
+}
+
+#[test]
+fn bad_specs_and_folders_are_refused_naming_what_is_wrong() {
+    let tmp = tempfile::tempdir().unwrap();
+    let cases = [
+        (
+            spec_text(700).replace("Pendulum-v1", "Pendulum-v9"),
+            "Pendulum-v9",
+        ),
+        (spec_text(700).replace("\"oac2\"", "\"ppo\""), "ppo"),
+        (spec_text(700) + "[grid]\n\"sac.nope\" = [1]\n", "nope"),
+        (
+            spec_text(700).replace("seeds = 2", "seeds = \"two\""),
+            "seeds",
+        ),
+    ];
+    for (i, (s, want)) in cases.iter().enumerate() {
+        let p = write_spec(tmp.path(), &format!("bad{i}.toml"), s);
+        let out = tmp.path().join(format!("bad{i}"));
+        let o = sweep_run(&p, &out, &[]);
+        assert_eq!(o.status.code(), Some(1), "{}", text(&o));
+        assert!(text(&o).contains(want), "{want}: {}", text(&o));
+        assert!(!out.exists(), "a bad spec created {}", out.display());
+    }
+    // A folder holding a different sweep is refused unless --force.
+    let a = write_spec(tmp.path(), "a.toml", &spec_text(500));
+    let b = write_spec(tmp.path(), "b.toml", &spec_text(700));
+    let out = tmp.path().join("sw");
+    assert!(sweep_run(&a, &out, &[]).status.success());
+    let o = sweep_run(&b, &out, &[]);
+    assert_eq!(o.status.code(), Some(1));
+    assert!(text(&o).contains("holds a different sweep"), "{}", text(&o));
+    assert_eq!(read(&out.join("sweep.toml")), read(&a));
+    // sbatch missing: a clear error naming it.
+    let o = oac2()
+        .args(["sweep", "run"])
+        .arg(&a)
+        .arg("--out")
+        .arg(tmp.path().join("slurm-sweep"))
+        .args(["--backend", "slurm"])
+        .env("PATH", "/nonexistent")
+        .output()
+        .unwrap();
+    assert_eq!(o.status.code(), Some(1), "{}", text(&o));
+    assert!(
+        text(&o).contains("`sbatch` could not be run"),
+        "{}",
+        text(&o)
+    );
+    // `sweep status` of a folder that is not a sweep.
+    let o = oac2()
+        .args(["sweep", "status"])
+        .arg(tmp.path())
+        .output()
+        .unwrap();
+    assert_eq!(o.status.code(), Some(1));
+    assert!(text(&o).contains("not a sweep folder"), "{}", text(&o));
+}
+
+#[test]
+fn a_failed_cell_is_shown_and_retried_only_when_asked() {
+    let tmp = tempfile::tempdir().unwrap();
+    let spec = write_spec(tmp.path(), "spec.toml", &spec_text(700));
+    let out = tmp.path().join("sw");
+    // Cell 1 has a corrupt checkpoint: resuming it fails.
+    let bad = out.join(CELLS[1]).join("checkpoint");
+    std::fs::create_dir_all(&bad).unwrap();
+    std::fs::write(bad.join("step-000000000500.ckpt"), b"not a checkpoint").unwrap();
+    let o = sweep_run(&spec, &out, &["--jobs", "2"]);
+    assert_eq!(o.status.code(), Some(1), "{}", text(&o));
+    assert!(
+        text(&o).contains(&format!("failed {}", CELLS[1])),
+        "{}",
+        text(&o)
+    );
+    let st = oac2().args(["sweep", "status"]).arg(&out).output().unwrap();
+    let st = text(&st);
+    assert!(st.contains("3 done") && st.contains("1 failed"), "{st}");
+    assert!(st.contains("error:") && st.contains(CELLS[1]), "{st}");
+    // Without --retry-failed it is left alone; with it (the bad file removed) it finishes.
+    let o = sweep_run(&spec, &out, &[]);
+    assert!(
+        text(&o).contains("not retried without --retry-failed"),
+        "{}",
+        text(&o)
+    );
+    assert_eq!(o.status.code(), Some(1));
+    std::fs::remove_dir_all(&bad).unwrap();
+    let o = sweep_run(&spec, &out, &["--retry-failed"]);
+    assert!(o.status.success(), "{}", text(&o));
+    let st = oac2().args(["sweep", "status"]).arg(&out).output().unwrap();
+    assert!(text(&st).contains("4 done"), "{}", text(&st));
+}
