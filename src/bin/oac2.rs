@@ -140,7 +140,8 @@ struct TrainArgs {
 
 #[derive(clap::Args)]
 struct PlotArgs {
-    /// Run folders (`oac2 train --out`); runs of one env and algorithm are seeds of a curve.
+    /// Run folders (`oac2 train --out`), or sweep folders (all their runs); runs of one env and
+    /// algorithm are seeds of a curve.
     #[arg(required = true, value_name = "RUN")]
     runs: Vec<PathBuf>,
     /// Output image: `.png` or `.svg`.
@@ -185,8 +186,7 @@ struct ReportArgs {
 fn report(args: ReportArgs) -> Result<(), oac2::train::plot::PlotError> {
     use oac2::train::plot::PlotError;
     use oac2::train::report::{self, ReportOptions};
-    let runs = args
-        .runs
+    let runs = oac2::sweep::expand_sweep_dirs(&args.runs)
         .iter()
         .map(|r| report::load(r))
         .collect::<Result<Vec<_>, _>>()?;
@@ -245,7 +245,8 @@ fn plot(args: PlotArgs) -> Result<(), oac2::train::plot::PlotError> {
         aggregate,
         ..PlotOptions::default()
     };
-    let report = plot_runs(&args.runs, &args.out, &opts)?;
+    let runs = oac2::sweep::expand_sweep_dirs(&args.runs);
+    let report = plot_runs(&runs, &args.out, &opts)?;
     println!("{}", aggregate.describe());
     for c in &report.curves {
         let last = c.mean.len() - 1;

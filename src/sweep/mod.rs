@@ -408,6 +408,28 @@ impl Spec {
 /// The sweep folder's spec file.
 pub const SPEC_FILE: &str = "sweep.toml";
 
+/// `paths` with every sweep folder (one holding `sweep.toml`) replaced by its run folders (its
+/// subfolders with a `metrics.csv`, by name), so `oac2 plot DIR` plots a whole sweep.
+pub fn expand_sweep_dirs(paths: &[PathBuf]) -> Vec<PathBuf> {
+    let mut out = Vec::new();
+    for p in paths {
+        if !p.join(SPEC_FILE).is_file() {
+            out.push(p.clone());
+            continue;
+        }
+        let mut runs: Vec<PathBuf> = std::fs::read_dir(p)
+            .map(|d| {
+                d.filter_map(|e| e.ok().map(|e| e.path()))
+                    .filter(|r| r.join("metrics.csv").is_file())
+                    .collect()
+            })
+            .unwrap_or_default();
+        runs.sort();
+        out.extend(runs);
+    }
+    out
+}
+
 /// Reads `DIR/sweep.toml` and its cells.
 pub fn open(dir: &Path) -> Result<(Spec, Vec<Cell>), SweepError> {
     let path = dir.join(SPEC_FILE);

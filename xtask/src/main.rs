@@ -1,7 +1,9 @@
 //! The project's two entry points, doing all set-up first:
 //!
 //! - `cargo xtask run -- <oac2 arguments>`: builds and runs the `oac2` tool (release).
-//! - `cargo xtask test`: runs the whole test suite (release build: the tests are numerically heavy).
+//! - `cargo xtask test`: runs the whole test suite (release build: the tests are numerically heavy);
+//!   with `CI=true` (or `OAC2_SLURM=1`) it first starts a single-node Slurm cluster for the sweep
+//!   test (`scripts/slurm-single-node.sh`).
 //! - `cargo xtask provision`: only the set-up (MuJoCo 3.17.0 into `<workspace>/.mujoco/`).
 //!
 //! Set-up: MuJoCo 3.17.0 comes from the official `mujoco==3.17.0` wheel on PyPI, fetched with
@@ -32,9 +34,10 @@ fn main() -> ExitCode {
         .collect();
     let result = match task {
         "run" => provision().and_then(|lib| run_oac2(&rest, &lib)),
-        "test" => {
-            provision().and_then(|lib| cargo(&["test", "--release", "--workspace"], &rest, &lib))
-        }
+        "test" => provision().and_then(|lib| {
+            start_slurm_for_tests()?;
+            cargo(&["test", "--release", "--workspace"], &rest, &lib)
+        }),
         "provision" => provision().map(|lib| {
             println!("MuJoCo {MUJOCO_VERSION} is ready in {}", lib.display());
             true
@@ -100,6 +103,33 @@ fn run_oac2(extra: &[&str], mujoco_lib: &Path) -> Result<bool, String> {
             extra,
             mujoco_lib,
         )
+    }
+}
+
+/// The single-node Slurm cluster `tests/sweep_slurm.rs` needs: started by
+/// `scripts/slurm-single-node.sh start` (root; installs Debian's packages once) when `CI=true`
+/// or `OAC2_SLURM=1`. Elsewhere the test skips itself with a message, so a developer's machine
+/// gets no daemons it did not ask for.
+fn start_slurm_for_tests() -> Result<(), String> {
+    let wanted = |var: &str, val: &str| std::env::var(var).is_ok_and(|v| v == val);
+    if !(wanted("CI", "true") || wanted("OAC2_SLURM", "1")) {
+        return Ok(());
+    }
+    let script = workspace_root()
+        .join("scripts")
+        .join("slurm-single-node.sh");
+    let status = Command::new("bash")
+        .arg(&script)
+        .arg("start")
+        .status()
+        .map_err(|e| format!("could not run {}: {e}", script.display()))?;
+    if status.success() {
+        Ok(())
+    } else {
+        Err(format!(
+            "{} start failed ({status}): the Slurm sweep test needs a single-node cluster",
+            script.display()
+        ))
     }
 }
 
