@@ -485,6 +485,39 @@ mod tests {
         assert_eq!(totals, ExploreTotals::default());
     }
 
+    /// A state the solver cannot answer (σ·h overflows f64) acts with π_T and is counted; the
+    /// other states of the batch get exactly their own answers.
+    #[test]
+    fn an_unanswerable_state_acts_with_the_target_policy() {
+        let d = 2;
+        let mean = [0.1, -0.2, 0.3, 0.0];
+        let std = [0.5, 0.4, 10.0, 10.0];
+        let grad = [1.0, -2.0, 1e308, 1e308];
+        let batch = explore::Batch {
+            dim: d,
+            mean: &mean,
+            std: &std,
+            grad: &grad,
+            hess: None,
+            delta: 23.53,
+            min_entropy: -6.0,
+        };
+        let method = Method::Oac;
+        assert!(explore::solve_batch(&batch, method).is_err());
+        let mut out = BatchSolution::default();
+        let mut unsolved = Vec::new();
+        solve_states_or_target(&batch, method, &mut out, &mut unsolved);
+        assert_eq!(unsolved, [false, true]);
+        let alone = explore::solve(&batch.state(0), method).unwrap();
+        assert_eq!(out.mean_of(0), &alone.mean[..]);
+        assert_eq!(out.factor_of(0), &alone.factor[..]);
+        assert_eq!(out.stats[0], alone.stats);
+        assert_eq!(out.mean_of(1), &mean[2..]);
+        assert_eq!(out.factor_of(1), &[10.0, 0.0, 0.0, 10.0]);
+        assert_eq!((out.stats[1].kl, out.stats[1].lambda), (0.0, 0.0));
+        assert!(out.stats[1].entropy.is_finite());
+    }
+
     #[test]
     fn deterministic_action_is_tanh_of_the_mean() {
         let sac = agent();
