@@ -1,6 +1,7 @@
 //! Build script: with the `mujoco` feature, checks that MuJoCo is provisioned and writes its
 //! folder into the rpath of every binary, test and benchmark, so they find `libmujoco.so`
-//! from any working directory without `LD_LIBRARY_PATH`.
+//! from any working directory without `LD_LIBRARY_PATH`; with the `python` feature the
+//! extension module also finds the `mujoco` wheel's copy next to it in `site-packages`.
 
 fn main() {
     println!("cargo::rerun-if-changed=build.rs");
@@ -29,4 +30,13 @@ fn main() {
         dir.join("libmujoco.so").display()
     );
     println!("cargo::rustc-link-arg=-Wl,-rpath,{}", dir.display());
+    if std::env::var_os("CARGO_FEATURE_PYTHON").is_some() {
+        // The Python extension (`site-packages/oac2/_oac2.abi3.so`) loads the library of the
+        // `mujoco==3.17.0` wheel it depends on: `site-packages/mujoco/libmujoco.so.3.17.0`
+        // (the library's soname), so there is no second copy. The link folder above comes
+        // first in the run path, but the Python build gives it only a `libmujoco.so` link
+        // for the linker, no file of the soname's name, so the loader never takes it there.
+        // (Binaries built with the feature get the entry too; it points nowhere for them.)
+        println!("cargo::rustc-link-arg=-Wl,-rpath,$ORIGIN/../mujoco");
+    }
 }

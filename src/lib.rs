@@ -14,6 +14,8 @@ pub mod env;
 pub mod explore;
 pub mod export;
 pub mod nn;
+#[cfg(feature = "python")]
+mod python;
 pub mod rng;
 pub mod sweep;
 pub mod train;

@@ -2,7 +2,7 @@
 //! reset noise.
 #![cfg(feature = "mujoco")]
 
-use oac2::env::mujoco::{BatchEnv, MujocoConfig};
+use oac2::env::mujoco::{AutoReset, BatchEnv, MujocoConfig};
 use oac2::env::{EnvError, EnvOptions, StepOut, VecEnv, make};
 use oac2::rng::{Purpose, stream, uniform};
 
@@ -323,4 +323,117 @@ fn a_restored_snapshot_continues_bit_for_bit() {
         }
         assert!(env("Hopper-v5", 5, &[]).restore(&snap).is_err());
     }
+}
+
+/// Gymnasium's NEXT_STEP mode is SAME_STEP shifted: the ending step reports the episode's last
+/// observation, the next step (its action ignored) the new episode's first with reward 0 and
+/// no flags; the physics between is the same bits.
+#[test]
+fn next_step_autoreset_is_same_step_with_one_reset_step_per_episode() {
+    let (mut same, mut next) = (
+        env("InvertedPendulum-v5", 1, &[]),
+        env("InvertedPendulum-v5", 1, &[]),
+    );
+    next.set_autoreset_mode(AutoReset::NextStep);
+    assert_eq!(next.autoreset_mode(), AutoReset::NextStep);
+    let (od, nt) = (same.obs_dim(), same.term_names().len());
+    let (mut o1, mut o2) = (vec![0.0; od], vec![0.0; od]);
+    same.reset(5, &mut o1).unwrap();
+    next.reset(5, &mut o2).unwrap();
+    assert_eq!(o1, o2);
+    let (mut a, mut b) = (StepOut::new(1, od, nt), StepOut::new(1, od, nt));
+    let mut episodes = 0;
+    for t in 0..300 {
+        let act = actions(t, 1, 3.0);
+        same.step(&act, &mut a).unwrap();
+        next.step(&act, &mut b).unwrap();
+        assert!(!next.reset_step(0));
+        assert_eq!(
+            (
+                a.reward.clone(),
+                a.terminated.clone(),
+                a.truncated.clone(),
+                a.terms.clone()
+            ),
+            (
+                b.reward.clone(),
+                b.terminated.clone(),
+                b.truncated.clone(),
+                b.terms.clone()
+            )
+        );
+        assert_eq!(a.final_obs, b.final_obs);
+        if a.terminated[0] || a.truncated[0] {
+            episodes += 1;
+            assert_eq!(
+                b.obs, a.final_obs,
+                "the ending step reports the last observation"
+            );
+            // The reset step: the action is ignored.
+            next.step(&[123.0], &mut b).unwrap();
+            assert!(next.reset_step(0));
+            assert_eq!(
+                b.obs, a.obs,
+                "then the first observation of the new episode"
+            );
+            assert_eq!(
+                (b.reward[0], b.terminated[0], b.truncated[0]),
+                (0.0, false, false)
+            );
+            assert!(b.terms.iter().all(|&x| x == 0.0));
+        } else {
+            assert_eq!(a.obs, b.obs);
+        }
+    }
+    assert!(episodes >= 3, "{episodes} episodes");
+}
+
+/// `set_state` between the ending step and the reset step replaces the new episode's start.
+#[test]
+fn next_step_set_state_before_the_reset_step_is_the_reset() {
+    let mut e = env("InvertedPendulum-v5", 2, &[]);
+    e.set_autoreset_mode(AutoReset::NextStep);
+    let (od, nt) = (e.obs_dim(), e.term_names().len());
+    let mut obs = vec![0.0; 2 * od];
+    e.reset(1, &mut obs).unwrap();
+    let mut out = StepOut::new(2, od, nt);
+    let mut t = 0;
+    while !out.terminated[0] {
+        e.step(&[3.0, 0.0], &mut out).unwrap();
+        t += 1;
+        assert!(t < 200);
+    }
+    e.set_state(0, &[0.01, -0.02], &[0.1, 0.0]).unwrap();
+    let mut want = vec![0.0; od];
+    e.observe(0, &mut want);
+    e.step(&[3.0, 0.0], &mut out).unwrap();
+    assert!(e.reset_step(0) && !e.reset_step(1));
+    assert_eq!(&out.obs[..od], &want[..]);
+    assert_eq!(e.qpos(0), &[0.01, -0.02]);
+}
+
+/// `reset_some`: only the masked instances change; `None` continues their streams; a seed
+/// re-seeds exactly as `reset`.
+#[test]
+fn reset_some_resets_the_masked_instances_from_their_streams() {
+    let mut e = env("Hopper-v5", 3, &[]);
+    let od = e.obs_dim();
+    let mut first = vec![0.0; 3 * od];
+    e.reset(9, &mut first).unwrap();
+    let mut obs = first.clone();
+    e.reset_some(None, Some(&[false, true, false]), &mut obs)
+        .unwrap();
+    assert_eq!(obs[..od], first[..od]);
+    assert_ne!(obs[od..2 * od], first[od..2 * od]);
+    assert_eq!(obs[2 * od..], first[2 * od..]);
+    let mut again = vec![0.0; 3 * od];
+    e.reset_some(Some(9), None, &mut again).unwrap();
+    assert_eq!(again, first);
+    assert!(matches!(
+        e.reset_some(None, Some(&[true]), &mut again),
+        Err(EnvError::InvalidOption {
+            field: "reset_mask",
+            ..
+        })
+    ));
 }

@@ -175,14 +175,24 @@ impl Solution {
     /// `Σ_E = L Lᵀ`, row-major `d×d`.
     pub fn cov(&self) -> Vec<f64> {
         let d = self.dim();
-        let l = &self.factor;
         let mut cov = vec![0.0; d * d];
-        for i in 0..d {
-            for j in 0..d {
-                cov[i * d + j] = (0..d).map(|k| l[i * d + k] * l[j * d + k]).sum();
-            }
-        }
+        cov_from_factor(d, &self.factor, &mut cov);
         cov
+    }
+}
+
+/// `Σ = L Lᵀ` of a row-major `d×d` factor into `cov` (row-major `d×d`): the sums run over `k`
+/// in order, so every caller (`oac2 explore`, the Python bindings) gets the same bits.
+///
+/// # Panics
+/// If `factor` or `cov` is not `d·d` long.
+pub fn cov_from_factor(d: usize, factor: &[f64], cov: &mut [f64]) {
+    assert!(factor.len() == d * d && cov.len() == d * d);
+    let l = factor;
+    for i in 0..d {
+        for j in 0..d {
+            cov[i * d + j] = (0..d).map(|k| l[i * d + k] * l[j * d + k]).sum();
+        }
     }
 }
 

@@ -1,7 +1,12 @@
 //! The project's two entry points, doing all set-up first:
 //!
 //! - `cargo xtask run -- <oac2 arguments>`: builds and runs the `oac2` tool (release).
-//! - `cargo xtask test`: runs the whole test suite (release build: the tests are numerically heavy).
+//! - `cargo xtask test`: runs the whole test suite (release build: the tests are numerically heavy):
+//!   the Rust tests, then the Python package's (`cargo xtask test-python`). With arguments,
+//!   only `cargo test --release --workspace <arguments>`.
+//! - `cargo xtask test-python`: `pip install .` into a fresh venv (`target/python-venv`), the
+//!   stubs checked by `mypy --strict`, and the pytest suite in `python/tests` (run from another
+//!   directory, against the installed package and the `oac2` binary).
 //! - `cargo xtask provision`: only the set-up (MuJoCo 3.17.0 into `<workspace>/.mujoco/`).
 //!
 //! Set-up: MuJoCo 3.17.0 comes from the official `mujoco==3.17.0` wheel on PyPI, fetched with
@@ -32,9 +37,15 @@ fn main() -> ExitCode {
         .collect();
     let result = match task {
         "run" => provision().and_then(|lib| run_oac2(&rest, &lib)),
-        "test" => {
-            provision().and_then(|lib| cargo(&["test", "--release", "--workspace"], &rest, &lib))
-        }
+        "test" => provision().and_then(|lib| {
+            let ok = cargo(&["test", "--release", "--workspace"], &rest, &lib)?;
+            if ok && rest.is_empty() {
+                python_tests(&lib)
+            } else {
+                Ok(ok)
+            }
+        }),
+        "test-python" => provision().and_then(|lib| python_tests(&lib)),
         "provision" => provision().map(|lib| {
             println!("MuJoCo {MUJOCO_VERSION} is ready in {}", lib.display());
             true
@@ -42,7 +53,8 @@ fn main() -> ExitCode {
         _ => {
             eprintln!(
                 "usage: cargo xtask run -- <oac2 arguments>   build and run the oac2 tool\n       \
-                 cargo xtask test [cargo test arguments]   run the test suite\n       \
+                 cargo xtask test [cargo test arguments]   run the test suite (Rust, then Python)\n       \
+                 cargo xtask test-python                   only the Python package's tests\n       \
                  cargo xtask provision                     only fetch MuJoCo {MUJOCO_VERSION} into .mujoco/"
             );
             return if task == "help" {
@@ -101,6 +113,57 @@ fn run_oac2(extra: &[&str], mujoco_lib: &Path) -> Result<bool, String> {
             mujoco_lib,
         )
     }
+}
+
+/// The Python package's tests: a fresh venv, `pip install .[test]` (maturin builds the
+/// extension against the `mujoco` wheel), `mypy --strict`, then pytest from another directory
+/// with `OAC2_BIN` pointing at the release `oac2` tool. `Ok(success)`.
+fn python_tests(mujoco_lib: &Path) -> Result<bool, String> {
+    let root = workspace_root();
+    if !cargo(&["build", "--release", "--bin", "oac2"], &[], mujoco_lib)? {
+        return Ok(false);
+    }
+    let python = std::env::var("PYTHON").unwrap_or_else(|_| "python3".into());
+    let target = std::env::var_os("CARGO_TARGET_DIR")
+        .map(PathBuf::from)
+        .unwrap_or_else(|| root.join("target"));
+    let venv = target.join("python-venv");
+    let _ = std::fs::remove_dir_all(&venv);
+    eprintln!("xtask: fresh venv {}", venv.display());
+    if !run_shown(Command::new(&python).args(["-m", "venv"]).arg(&venv))? {
+        return Err(format!(
+            "`{python} -m venv` failed; the Python tests need Python >= 3.10 with venv and pip"
+        ));
+    }
+    let py = venv.join("bin/python");
+    let quiet_pip = |args: &[&str]| {
+        run_shown(
+            Command::new(&py)
+                .args(["-m", "pip", "--disable-pip-version-check", "-q"])
+                .args(args)
+                .current_dir(&root),
+        )
+    };
+    eprintln!("xtask: pip install .[test] (builds the extension; the README's install command)");
+    if !quiet_pip(&["install", ".[test]"])? {
+        return Ok(false);
+    }
+    eprintln!("xtask: mypy --strict python/oac2 python/tests python/bench");
+    let mypy_ok = run_shown(
+        Command::new(&py)
+            .args(["-m", "mypy", "--strict", "--no-incremental"])
+            .args(["python/oac2", "python/tests", "python/bench"])
+            .current_dir(&root),
+    )?;
+    eprintln!("xtask: pytest python/tests (from {})", venv.display());
+    let pytest_ok = run_shown(
+        Command::new(&py)
+            .args(["-m", "pytest", "-q", "-p", "no:cacheprovider"])
+            .arg(root.join("python/tests"))
+            .current_dir(&venv)
+            .env("OAC2_BIN", target.join("release/oac2")),
+    )?;
+    Ok(mypy_ok && pytest_ok)
 }
 
 /// The workspace root: the parent of this crate's manifest directory.

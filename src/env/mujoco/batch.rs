@@ -19,11 +19,36 @@ use std::sync::Arc;
 /// Blocks of instances per parallel step (a function of nothing but this constant and `N`).
 const BLOCKS: usize = 64;
 
+/// When an instance whose episode ended is reset: Gymnasium 1.x's `AutoresetMode`.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Hash)]
+pub enum AutoReset {
+    /// In the step that ends the episode: [`StepOut::obs`] is already the next episode's first
+    /// observation and [`StepOut::final_obs`] the last one of the ended episode (the training
+    /// loop's mode, and the default).
+    #[default]
+    SameStep,
+    /// Gymnasium's default: the step that ends the episode reports its last observation in
+    /// [`StepOut::obs`] (and `final_obs`); the *next* step ignores that instance's action and
+    /// reports the first observation of the new episode with reward 0, neither terminated nor
+    /// truncated, and all reward terms 0 ([`BatchEnv::reset_step`] is then `true`). The reset
+    /// itself (its noise draw) happens at the end of the ending step, so [`BatchEnv::set_state`]
+    /// in between replaces the new episode's first state, and the next step reports that one.
+    NextStep,
+    /// Never: the caller resets instances with [`BatchEnv::reset_some`]. An instance that
+    /// MuJoCo flags unstable is still reset at once (as in `SameStep`).
+    Disabled,
+}
+
 /// One simulated instance.
 struct Instance {
     data: MjData<Arc<MjModel>>,
     rng: ChaCha8Rng,
     elapsed: u32,
+    /// [`AutoReset::NextStep`]: the episode ended in the last step and the instance has been
+    /// reset; the next step reports its state instead of stepping it.
+    pending: bool,
+    /// The last step of this instance was such a reset step.
+    reset_step: bool,
 }
 
 /// `N` instances of one MuJoCo task (see the module docs of [`crate::env::mujoco`]).
@@ -36,7 +61,9 @@ pub struct BatchEnv {
     high: Vec<f64>,
     /// Instances per parallel block.
     block: usize,
-    auto_reset: bool,
+    auto_reset: AutoReset,
+    /// Control costs in NumPy's float32 arithmetic (see [`BatchEnv::set_f32_actions`]).
+    f32_actions: bool,
     unstable_resets: u64,
 }
 
@@ -77,6 +104,8 @@ impl BatchEnv {
                 data,
                 rng: stream(0, Purpose::EnvReset, i as u64),
                 elapsed: 0,
+                pending: false,
+                reset_step: false,
             });
         }
         let mut env = BatchEnv {
@@ -87,7 +116,8 @@ impl BatchEnv {
             purpose: Purpose::EnvReset,
             low,
             high,
-            auto_reset: true,
+            auto_reset: AutoReset::SameStep,
+            f32_actions: false,
             unstable_resets: 0,
         };
         let mut obs = vec![0.0; num_envs * env.spec.obs_dim];
@@ -123,7 +153,91 @@ impl BatchEnv {
 
     /// Switches auto-reset off (for replaying recorded episodes past their end).
     pub(crate) fn set_auto_reset(&mut self, on: bool) {
-        self.auto_reset = on;
+        self.set_autoreset_mode(if on {
+            AutoReset::SameStep
+        } else {
+            AutoReset::Disabled
+        });
+    }
+
+    /// Chooses when finished episodes are reset (see [`AutoReset`]); clears any reset an
+    /// instance was waiting for under [`AutoReset::NextStep`] (it has already been reset).
+    pub fn set_autoreset_mode(&mut self, mode: AutoReset) {
+        self.auto_reset = mode;
+        for inst in &mut self.instances {
+            inst.pending = false;
+        }
+    }
+
+    /// Whether the actions of the following steps are float32 values (widened to f64):
+    /// Gymnasium's action spaces are float32, and with a float32 action NumPy computes the
+    /// control cost `weight * np.sum(np.square(action))` in float32, so this makes the
+    /// reward and its `reward_ctrl` term the same bits as Gymnasium's (the Python bindings
+    /// set it from the dtype of each step's actions). Off by default: f64 throughout.
+    pub fn set_f32_actions(&mut self, on: bool) {
+        self.f32_actions = on;
+    }
+
+    /// The current [`AutoReset`] mode.
+    pub fn autoreset_mode(&self) -> AutoReset {
+        self.auto_reset
+    }
+
+    /// Whether instance `i`'s last step was an [`AutoReset::NextStep`] reset step (its action
+    /// ignored, reward 0, the new episode's first observation reported).
+    pub fn reset_step(&self, i: usize) -> bool {
+        self.instances[i].reset_step
+    }
+
+    /// Resets the instances selected by `mask` (all when `None`), each from its own stream:
+    /// re-seeded to `(seed, purpose, i)` first when `seed` is given, continued otherwise, and
+    /// writes their observations into their rows of `obs` (`N × obs_dim`; other rows are left
+    /// as they are). [`VecEnv::reset`] is `reset_some(Some(seed), None, obs)`.
+    pub fn reset_some(
+        &mut self,
+        seed: Option<u64>,
+        mask: Option<&[bool]>,
+        obs: &mut [f64],
+    ) -> Result<(), EnvError> {
+        let od = self.spec.obs_dim;
+        let n = self.instances.len();
+        if obs.len() != n * od {
+            return Err(EnvError::InvalidOption {
+                field: "obs",
+                value: format!("buffer of length {}", obs.len()),
+                expected: "num_envs × obs_dim",
+            });
+        }
+        if let Some(m) = mask
+            && m.len() != n
+        {
+            return Err(EnvError::InvalidOption {
+                field: "reset_mask",
+                value: format!("{} entries", m.len()),
+                expected: "one entry per instance (num_envs)",
+            });
+        }
+        let (spec, purpose, block) = (&self.spec, self.purpose, self.block);
+        self.instances
+            .par_chunks_mut(block)
+            .zip(obs.par_chunks_mut(block * od))
+            .enumerate()
+            .for_each(|(b, (insts, obs))| {
+                for (k, (inst, o)) in insts.iter_mut().zip(obs.chunks_mut(od)).enumerate() {
+                    let i = b * block + k;
+                    if mask.is_some_and(|m| !m[i]) {
+                        continue;
+                    }
+                    if let Some(seed) = seed {
+                        inst.rng = stream(seed, purpose, i as u64);
+                    }
+                    reset_instance(spec, inst);
+                    inst.pending = false;
+                    inst.reset_step = false;
+                    spec.observe(&inst.data, o);
+                }
+            });
+        Ok(())
     }
 
     /// `qpos` of instance `i`.
@@ -290,8 +404,18 @@ fn step_instance(
     obs: &mut [f64],
     final_obs: &mut [f64],
     terms: &mut [f64],
-    auto_reset: bool,
+    (auto_reset, f32_actions): (AutoReset, bool),
 ) -> (f64, Flags) {
+    inst.reset_step = inst.pending;
+    if inst.pending {
+        // NextStep: the episode ended last step and the instance was reset then; report the
+        // new episode's first observation (of whatever state set_state may have put since).
+        inst.pending = false;
+        spec.observe(&inst.data, obs);
+        final_obs.copy_from_slice(obs);
+        terms.fill(0.0);
+        return (0.0, Flags::default());
+    }
     let d = &mut inst.data;
     let before = spec.position(d);
     // Out-of-range values go to MuJoCo as they are; it clamps them to ctrlrange.
@@ -303,7 +427,7 @@ fn step_instance(
         d.rne_post_constraint();
     }
     spec.observe(d, obs);
-    let (mut reward, mut terminated) = spec.reward(d, before, action, obs, terms);
+    let (mut reward, mut terminated) = spec.reward(d, before, action, f32_actions, obs, terms);
     inst.elapsed += 1;
     let mut truncated = inst.elapsed >= spec.max_episode_steps;
     let finite = reward.is_finite()
@@ -323,10 +447,17 @@ fn step_instance(
         }
     }
     final_obs.copy_from_slice(obs);
-    if (terminated || truncated || unstable) && (auto_reset || unstable) {
+    if (terminated || truncated || unstable) && (auto_reset != AutoReset::Disabled || unstable) {
         reset_instance(spec, inst);
-        spec.observe(&inst.data, obs);
-        if final_obs.iter().any(|v| !v.is_finite()) {
+        let finite_final = final_obs.iter().all(|v| v.is_finite());
+        if auto_reset == AutoReset::NextStep {
+            // `obs` keeps the episode's last observation; the next step reports the reset.
+            inst.pending = true;
+        }
+        if auto_reset != AutoReset::NextStep || !finite_final {
+            spec.observe(&inst.data, obs);
+        }
+        if !finite_final {
             final_obs.copy_from_slice(obs);
         }
     }
@@ -377,28 +508,7 @@ impl VecEnv for BatchEnv {
     }
 
     fn reset(&mut self, seed: u64, obs: &mut [f64]) -> Result<(), EnvError> {
-        let od = self.spec.obs_dim;
-        let n = self.instances.len();
-        if obs.len() != n * od {
-            return Err(EnvError::InvalidOption {
-                field: "obs",
-                value: format!("buffer of length {}", obs.len()),
-                expected: "num_envs × obs_dim",
-            });
-        }
-        let (spec, purpose, block) = (&self.spec, self.purpose, self.block);
-        self.instances
-            .par_chunks_mut(block)
-            .zip(obs.par_chunks_mut(block * od))
-            .enumerate()
-            .for_each(|(b, (insts, obs))| {
-                for (k, (inst, o)) in insts.iter_mut().zip(obs.chunks_mut(od)).enumerate() {
-                    inst.rng = stream(seed, purpose, (b * block + k) as u64);
-                    reset_instance(spec, inst);
-                    spec.observe(&inst.data, o);
-                }
-            });
-        Ok(())
+        self.reset_some(Some(seed), None, obs)
     }
 
     fn step(&mut self, actions: &[f64], out: &mut StepOut) -> Result<(), EnvError> {
@@ -419,7 +529,7 @@ impl VecEnv for BatchEnv {
         {
             *out = StepOut::new(n, od, nt);
         }
-        let (spec, block, auto_reset) = (&self.spec, self.block, self.auto_reset);
+        let (spec, block, modes) = (&self.spec, self.block, (self.auto_reset, self.f32_actions));
         if n == 1 {
             // One instance: nothing to share out, and handing it to a pool thread and back
             // would cost two thread wake-ups per step (same code, same bits).
@@ -430,7 +540,7 @@ impl VecEnv for BatchEnv {
                 &mut out.obs,
                 &mut out.final_obs,
                 &mut out.terms,
-                auto_reset,
+                modes,
             );
             out.reward[0] = reward;
             out.terminated[0] = f.terminated;
@@ -460,7 +570,7 @@ impl VecEnv for BatchEnv {
                         &mut o[k * od..(k + 1) * od],
                         &mut fo[k * od..(k + 1) * od],
                         &mut t[k * nt..(k + 1) * nt],
-                        auto_reset,
+                        modes,
                     );
                     r[k] = reward;
                     te[k] = f.terminated;

@@ -18,7 +18,7 @@ pub mod golden;
 mod numpy;
 mod task;
 
-pub use batch::{BatchEnv, EnvSnapshot, InstanceSnapshot};
+pub use batch::{AutoReset, BatchEnv, EnvSnapshot, InstanceSnapshot};
 pub use task::{
     AntConfig, HalfCheetahConfig, HopperConfig, InvertedPendulumConfig, MainBody, Range, TASK_IDS,
     TaskConfig, Walker2dConfig,

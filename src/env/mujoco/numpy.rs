@@ -50,6 +50,59 @@ pub(crate) fn np_sum_squares(a: &[f64]) -> f64 {
     np_sum(a.len(), &|i| a[i] * a[i])
 }
 
+/// `np.sum(np.square(a))` of a float32 array (`a` holds its values widened): squares, partial
+/// sums and the result in f32, in the same pairwise order as [`np_sum`].
+pub(crate) fn np_sum_squares_f32(a: &[f64]) -> f32 {
+    fn pairwise(start: usize, n: usize, x: &impl Fn(usize) -> f32) -> f32 {
+        if n < 8 {
+            let mut res = 0.0f32;
+            for i in 0..n {
+                res += x(start + i);
+            }
+            res
+        } else if n <= PW_BLOCKSIZE {
+            let mut r = [0.0f32; 8];
+            for (j, rj) in r.iter_mut().enumerate() {
+                *rj = x(start + j);
+            }
+            let mut i = 8;
+            while i < n - n % 8 {
+                for (j, rj) in r.iter_mut().enumerate() {
+                    *rj += x(start + i + j);
+                }
+                i += 8;
+            }
+            let mut res = ((r[0] + r[1]) + (r[2] + r[3])) + ((r[4] + r[5]) + (r[6] + r[7]));
+            while i < n {
+                res += x(start + i);
+                i += 1;
+            }
+            res
+        } else {
+            let mut n2 = n / 2;
+            n2 -= n2 % 8;
+            pairwise(start, n2, x) + pairwise(start + n2, n - n2, x)
+        }
+    }
+    let sq = |i: usize| {
+        let v = a[i] as f32;
+        v * v
+    };
+    0.0f32 + pairwise(0, a.len(), &sq)
+}
+
+/// Gymnasium's control cost `weight * np.sum(np.square(action))`. With a float32 action (the
+/// dtype of Gymnasium's action spaces) NumPy computes it in float32 — NEP 50 casts the Python
+/// float `weight` to float32 — so `f32_actions` follows that arithmetic and returns the
+/// float32 result widened; otherwise all in f64.
+pub(crate) fn ctrl_cost(weight: f64, action: &[f64], f32_actions: bool) -> f64 {
+    if f32_actions {
+        f64::from((weight as f32) * np_sum_squares_f32(action))
+    } else {
+        weight * np_sum_squares(action)
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

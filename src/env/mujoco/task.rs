@@ -1,7 +1,7 @@
 //! The five Gymnasium v5 tasks: options (with v5 defaults), observation layout, reward terms,
 //! health checks and reset noise. Names follow Gymnasium's keyword arguments and `info` keys.
 
-use super::numpy::{np_sum, np_sum_squares};
+use super::numpy::{ctrl_cost, np_sum};
 use crate::env::EnvError;
 use crate::rng::{standard_normal, uniform};
 use mujoco_rs::prelude::*;
@@ -729,6 +729,7 @@ impl Spec {
         d: &Data,
         before: [f64; 2],
         action: &[f64],
+        f32_actions: bool,
         obs: &[f64],
         terms: &mut [f64],
     ) -> (f64, bool) {
@@ -750,7 +751,7 @@ impl Spec {
                     terms,
                     qpos,
                     x_velocity,
-                    action,
+                    (action, f32_actions),
                     healthy,
                     (
                         c.forward_reward_weight,
@@ -770,7 +771,7 @@ impl Spec {
                     terms,
                     qpos,
                     x_velocity,
-                    action,
+                    (action, f32_actions),
                     healthy,
                     (
                         c.forward_reward_weight,
@@ -783,7 +784,7 @@ impl Spec {
             TaskConfig::HalfCheetah(c) => {
                 let x_velocity = (qpos[0] - before[0]) / dt;
                 let forward = c.forward_reward_weight * x_velocity;
-                let ctrl_cost = c.ctrl_cost_weight * np_sum_squares(action);
+                let ctrl_cost = ctrl_cost(c.ctrl_cost_weight, action, f32_actions);
                 terms.copy_from_slice(&[qpos[0], x_velocity, forward, -ctrl_cost]);
                 (forward - ctrl_cost, false)
             }
@@ -796,7 +797,7 @@ impl Spec {
                 let healthy = finite && zlo <= qpos[2] && qpos[2] <= zhi;
                 let forward = x_velocity * c.forward_reward_weight;
                 let survive = if healthy { c.healthy_reward } else { 0.0 };
-                let ctrl_cost = c.ctrl_cost_weight * np_sum_squares(action);
+                let ctrl_cost = ctrl_cost(c.ctrl_cost_weight, action, f32_actions);
                 let contact_cost = if self.needs_rne_post {
                     let (lo, hi) = c.contact_force_range;
                     let f = d.cfrc_ext();
@@ -838,14 +839,14 @@ impl Spec {
         terms: &mut [f64],
         qpos: &[f64],
         x_velocity: f64,
-        action: &[f64],
+        (action, f32_actions): (&[f64], bool),
         healthy: bool,
         (forward_w, ctrl_w, healthy_reward): (f64, f64, f64),
         terminate_when_unhealthy: bool,
     ) -> (f64, bool) {
         let forward = forward_w * x_velocity;
         let survive = if healthy { healthy_reward } else { 0.0 };
-        let ctrl_cost = ctrl_w * np_sum_squares(action);
+        let ctrl_cost = ctrl_cost(ctrl_w, action, f32_actions);
         terms.copy_from_slice(&[
             qpos[0],
             qpos[1] - self.init_qpos[1],

@@ -1,0 +1,143 @@
+"""Benchmark (not a test): oac2.envs.make_vec against Gymnasium's vector envs and EnvPool.
+
+For Hopper-v5 and Ant-v5 and N = 1, 16, 64 this times env steps/s with uniform random actions
+(drawn before timing) for, in the same process with repetitions interleaved:
+
+- ``oac2``: ``oac2.envs.make_vec(env_id, N)`` (NEXT_STEP, copies returned, infos built);
+- ``oac2 native``: the extension's ``BatchEnv.step`` into preallocated buffers (the Rust
+  ``BatchEnv`` step plus one PyO3 call: the floor ``make_vec``'s Python layer adds to);
+- ``gym sync``: ``gymnasium.make_vec(env_id, N, vectorization_mode="sync")``;
+- ``gym async``: ``gymnasium.vector.AsyncVectorEnv`` with 2 worker processes, each stepping
+  N/2 of the instances (a ``SyncVectorEnv`` per worker; 1 worker for N = 1);
+- ``envpool``: ``envpool.make_gymnasium(env_id, num_envs=N, num_threads=2)``, if importable
+  (``pip install envpool==1.2.7``).
+
+Prints a table of median env steps/s and, per contender, the median over repetitions of
+``oac2 / contender``. Usage: ``python python/bench/bench_vec.py [--reps 5] [--seconds 0.5]``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import statistics
+import time
+from collections.abc import Callable
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+
+import oac2.envs
+from oac2 import _native
+
+Stepper = Callable[[np.ndarray], Any]
+
+
+class _SyncChunk(gym.Env[Any, Any]):
+    """A Gymnasium env holding a SyncVectorEnv of k instances (one AsyncVectorEnv worker)."""
+
+    def __init__(self, env_id: str, k: int) -> None:
+        self.venv = gym.make_vec(env_id, k, vectorization_mode="sync")
+        self.observation_space = self.venv.observation_space
+        self.action_space = self.venv.action_space
+
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> Any:
+        obs, _ = self.venv.reset(seed=seed)
+        return obs, {}
+
+    def step(self, action: Any) -> Any:
+        obs, rew, term, trunc, _ = self.venv.step(action)
+        return obs, float(rew.sum()), False, False, {}
+
+    def close(self) -> None:
+        self.venv.close()
+
+
+def make_contenders(env_id: str, n: int) -> dict[str, tuple[Stepper, Callable[[], None], int]]:
+    """name -> (step(actions), close(), action shape's leading split)."""
+    out: dict[str, tuple[Stepper, Callable[[], None], int]] = {}
+    ours = oac2.envs.make_vec(env_id, n, seed=0)
+    ours.reset()
+    out["oac2"] = (ours.step, ours.close, 0)
+
+    native = _native._oac2.BatchEnv(env_id, n, [])
+    od, nt = native.obs_dim, len(native.term_names)
+    bufs = (
+        np.zeros((n, od)), np.zeros((n, od)), np.zeros(n), np.zeros(n, bool),
+        np.zeros(n, bool), np.zeros((n, nt)), np.zeros(n, bool),
+    )
+    native.set_autoreset_mode("SameStep")
+    out["oac2 native"] = (lambda a: native.step(a, *bufs), lambda: None, 0)
+
+    sync = gym.make_vec(env_id, n, vectorization_mode="sync")
+    sync.reset(seed=0)
+    out["gym sync"] = (sync.step, sync.close, 0)
+
+    workers = 1 if n == 1 else 2
+    fns = [lambda k=n // workers: _SyncChunk(env_id, k) for _ in range(workers)]
+    asyn = gym.vector.AsyncVectorEnv(fns, context="spawn")
+    asyn.reset(seed=0)
+    out["gym async"] = (asyn.step, asyn.close, workers)
+
+    try:
+        import envpool  # type: ignore[import-not-found, unused-ignore]
+
+        pool = envpool.make_gymnasium(env_id, num_envs=n, num_threads=min(2, n), seed=0)
+        pool.reset()
+        out["envpool"] = (pool.step, pool.close, 0)
+    except Exception as e:  # noqa: BLE001 - optional peer
+        print(f"  envpool not available for {env_id}: {type(e).__name__}: {e}")
+    return out
+
+
+def time_steps(step: Stepper, actions: np.ndarray, n: int, seconds: float) -> float:
+    """Env steps/s (`n` per vector step) over about `seconds` (cycling through `actions`)."""
+    k, done, t0 = 0, 0, time.perf_counter()
+    while True:
+        step(actions[k % len(actions)])
+        k += 1
+        done += n
+        if k % 8 == 0 and time.perf_counter() - t0 >= seconds:
+            return done / (time.perf_counter() - t0)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--reps", type=int, default=5)
+    ap.add_argument("--seconds", type=float, default=0.5)
+    ap.add_argument("--envs", default="Hopper-v5,Ant-v5")
+    ap.add_argument("--sizes", default="1,16,64")
+    args = ap.parse_args()
+    print(f"load average before: {os.getloadavg()}")
+    for env_id in args.envs.split(","):
+        for n in (int(s) for s in args.sizes.split(",")):
+            contenders = make_contenders(env_id, n)
+            space = gym.make_vec(env_id, n, vectorization_mode="sync").action_space
+            assert isinstance(space, gym.spaces.Box)
+            rng = np.random.default_rng(0)
+            actions = rng.uniform(space.low, space.high, size=(64, *space.shape)).astype(np.float32)
+            rates: dict[str, list[float]] = {name: [] for name in contenders}
+            shaped = {
+                name: actions.reshape(64, split, n // split, -1) if split else actions
+                for name, (_, _, split) in contenders.items()
+            }
+            for name, (step, _, _) in contenders.items():  # warm-up
+                time_steps(step, shaped[name], n, 0.2)
+            for _ in range(args.reps):
+                for name, (step, _, _) in contenders.items():
+                    rates[name].append(time_steps(step, shaped[name], n, args.seconds))
+            print(f"\n{env_id}, N = {n}: env steps/s (median of {args.reps}, min-max), oac2 / it")
+            for name, r in rates.items():
+                ratio = statistics.median(a / b for a, b in zip(rates["oac2"], r, strict=True))
+                print(
+                    f"  {name:12s} {statistics.median(r):>10.0f}  ({min(r):.0f}-{max(r):.0f})"
+                    f"   oac2/it = {ratio:.2f}"
+                )
+            for _, close, _ in contenders.values():
+                close()
+    print(f"\nload average after: {os.getloadavg()}")
+
+
+if __name__ == "__main__":
+    main()
