@@ -70,6 +70,7 @@ fn explore_answers_every_line_and_reports_bad_lines() {
         "kl",
         "entropy",
         "objective",
+        "fallback",
     ];
     let cases: [(usize, Option<[f64; 4]>, Method); 3] = [
         (
