@@ -140,6 +140,7 @@ fn bench(c: &mut Criterion) {
         eval_env: eval_env.save_state().unwrap(),
         sac: sac.state(),
         replay: ReplaySave::from(replay.parts()),
+        v3: checkpoint::V3::default(),
     };
     let dir = tempfile::tempdir_in(env!("CARGO_TARGET_TMPDIR")).unwrap();
     let run = dir.path();

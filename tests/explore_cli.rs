@@ -5,23 +5,27 @@ use serde_json::Value;
 use std::io::Write;
 use std::process::{Command, Stdio};
 
-fn run(input: &str) -> Vec<Value> {
+/// `oac2 explore`'s output for `input` (it must exit 0).
+fn run_text(input: &str) -> String {
     let mut child = Command::new(env!("CARGO_BIN_EXE_oac2"))
         .arg("explore")
         .stdin(Stdio::piped())
         .stdout(Stdio::piped())
         .spawn()
         .unwrap();
-    child
-        .stdin
-        .take()
-        .unwrap()
-        .write_all(input.as_bytes())
-        .unwrap();
+    // Written from another thread: answers come while input is still being written, and a
+    // large answer would fill the pipe while this thread is still writing.
+    let mut stdin = child.stdin.take().unwrap();
+    let input = input.to_string();
+    let writer = std::thread::spawn(move || stdin.write_all(input.as_bytes()).unwrap());
     let out = child.wait_with_output().unwrap();
+    writer.join().unwrap();
     assert!(out.status.success());
-    String::from_utf8(out.stdout)
-        .unwrap()
+    String::from_utf8(out.stdout).unwrap()
+}
+
+fn run(input: &str) -> Vec<Value> {
+    run_text(input)
         .lines()
         .map(|l| serde_json::from_str(l).unwrap())
         .collect()
@@ -64,6 +68,7 @@ fn explore_answers_every_line_and_reports_bad_lines() {
         "mean",
         "cov",
         "method_used",
+        "fallback",
         "concave",
         "lambda",
         "omega",
@@ -173,4 +178,155 @@ fn infeasible_entropy_bound_falls_back_to_eq_10_unless_strict() {
     assert_eq!(out[4]["method_used"], "oac2");
     assert!(out[4]["fallback"].is_null());
     assert!(out[5]["error"].as_str().unwrap().contains("lenient"));
+}
+
+const OAC_LINE: &str = r#"{"mean":[0.1],"std":[0.5],"grad":[1.0],"delta":1.0,"method":"oac"}"#;
+
+/// A client that writes one line and waits for its answer gets it while stdin is still open.
+#[test]
+fn issue_12_each_answer_is_written_before_the_next_line_arrives() {
+    use std::io::{BufRead, BufReader};
+    let mut child = Command::new(env!("CARGO_BIN_EXE_oac2"))
+        .arg("explore")
+        .stdin(Stdio::piped())
+        .stdout(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let mut stdin = child.stdin.take().unwrap();
+    let (tx, rx) = std::sync::mpsc::channel();
+    let stdout = child.stdout.take().unwrap();
+    std::thread::spawn(move || {
+        for line in BufReader::new(stdout).lines() {
+            if tx.send(line.unwrap()).is_err() {
+                break;
+            }
+        }
+    });
+    for k in 0..3 {
+        writeln!(stdin, "{OAC_LINE}").unwrap();
+        stdin.flush().unwrap();
+        let answer = rx
+            .recv_timeout(std::time::Duration::from_secs(20))
+            .unwrap_or_else(|_| panic!("no answer to line {k} while stdin stays open"));
+        assert!(answer.starts_with("{\"mean\""), "{answer}");
+    }
+    drop(stdin);
+    assert!(child.wait().unwrap().success());
+}
+
+/// Shapes are checked before anything is sized from them: a 100 000-long `mean` (which asked
+/// for 80 GB and aborted) is an error line, and the stream goes on, earlier answers intact.
+#[test]
+fn issue_12_huge_or_mismatched_dimensions_are_error_lines_not_aborts() {
+    let d = 100_000;
+    let huge = format!(
+        r#"{{"mean":{:?},"std":[1.0],"grad":[1.0],"delta":1.0,"method":"oac2","min_entropy":-6}}"#,
+        vec![0.0; d]
+    );
+    let huge_ok_shape = serde_json::json!({
+        "mean": vec![0.0; 5000], "std": vec![1.0; 5000], "grad": vec![1.0; 5000],
+        "delta": 1.0, "method": "oac",
+    });
+    let input = format!("{OAC_LINE}\n{huge}\n{huge_ok_shape}\n{OAC_LINE}\n");
+    let out = run(&input);
+    assert_eq!(out.len(), 4);
+    assert!(out[0]["mean"].is_array());
+    let e1 = out[1]["error"].as_str().unwrap();
+    assert!(e1.contains("100000") && e1.contains("4096"), "{e1}");
+    assert_eq!(out[1]["line"], 2);
+    let e2 = out[2]["error"].as_str().unwrap();
+    assert!(e2.contains("5000") && e2.contains("4096"), "{e2}");
+    assert!(out[3]["mean"].is_array());
+}
+
+/// OAC needs no d³ work: d = 3000 with and without a Hessian answers in seconds (55 s before).
+#[test]
+fn issue_12_oac_at_d_3000_takes_no_cubic_time() {
+    let d = 3000;
+    let mut hess = vec![vec![0.0; d]; d];
+    for (i, row) in hess.iter_mut().enumerate() {
+        row[i] = -1.0;
+        row[(i + 1) % d] = 0.25;
+        row[(i + d - 1) % d] = 0.25;
+    }
+    let linear = serde_json::json!({
+        "mean": vec![0.0; d], "std": vec![0.5; d], "grad": vec![1.0; d],
+        "delta": 23.53, "method": "oac",
+    });
+    let mut quadratic = linear.clone();
+    quadratic["hess"] = serde_json::json!(hess);
+    let t0 = std::time::Instant::now();
+    let out = run(&format!("{linear}\n{quadratic}\n"));
+    let secs = t0.elapsed().as_secs_f64();
+    assert_eq!(out.len(), 2);
+    for o in &out {
+        assert_eq!(o["method_used"], "oac", "{}", &o.to_string()[..200]);
+        assert!(o["concave"].is_null(), "OAC does not test concavity");
+        assert_eq!(o["cov"][7][7].as_f64(), Some(0.25));
+        assert_eq!(o["cov"][7][8].as_f64(), Some(0.0));
+        assert!((o["kl"].as_f64().unwrap() - 23.53).abs() < 1e-9);
+    }
+    assert!(secs < 30.0, "d = 3000 OAC took {secs:.1} s");
+}
+
+/// Every number written is finite: an answer whose covariance overflows is an error line.
+#[test]
+fn issue_12_a_non_finite_answer_is_an_error_line() {
+    let line = |std: f64, method: &str| {
+        format!(
+            r#"{{"mean":[0.0],"std":[{std:e}],"grad":[1.0],"delta":1.0,"min_entropy":-6,"method":"{method}"}}"#
+        )
+    };
+    let input = [
+        line(1e200, "oac"),
+        line(1e160, "oac"),
+        line(1e200, "oac2-trust-region"),
+        line(1e200, "oac2"),
+        line(1.0, "oac"),
+    ]
+    .join("\n");
+    let text = run_text(&input);
+    assert!(!text.contains("[null") && !text.contains("null]"), "{text}");
+    let out: Vec<Value> = text
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
+    assert_eq!(out.len(), 5, "{text}");
+    for o in &out[..4] {
+        assert!(o["error"].as_str().unwrap().contains("overflow"), "{o}");
+    }
+    assert_eq!(out[4]["cov"][0][0], 1.0);
+}
+
+/// Blank lines get no answer; a byte-order mark is accepted at the start and named elsewhere.
+#[test]
+fn issue_12_blank_lines_are_skipped_and_a_bom_is_accepted_at_the_start() {
+    let input = format!("\u{feff}{OAC_LINE}\n\n   \r\n\t\n{OAC_LINE}\r\n\u{feff}{OAC_LINE}\n");
+    let out = run(&input);
+    assert_eq!(out.len(), 3, "{out:?}");
+    assert!(out[0]["mean"].is_array() && out[1]["mean"].is_array());
+    let e = out[2]["error"].as_str().unwrap();
+    assert!(e.contains("byte-order mark"), "{e}");
+    assert_eq!(out[2]["line"], 6);
+}
+
+/// With stdout closed (`>&-`) every answer would be lost: that is an error, not exit 0.
+#[test]
+fn issue_12_a_closed_stdout_is_an_error() {
+    let bin = env!("CARGO_BIN_EXE_oac2");
+    let out = Command::new("sh")
+        .arg("-c")
+        .arg(format!("echo '{OAC_LINE}' | '{bin}' explore >&-"))
+        .output()
+        .unwrap();
+    assert_eq!(out.status.code(), Some(1), "{out:?}");
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(stderr.contains("stdout is closed"), "{stderr}");
+    // Sending the answers to /dev/null on purpose is fine.
+    let out = Command::new("sh")
+        .arg("-c")
+        .arg(format!("echo '{OAC_LINE}' | '{bin}' explore >/dev/null"))
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "{out:?}");
 }

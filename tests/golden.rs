@@ -143,3 +143,88 @@ fn verify_golden_command_passes_on_all_fixtures_and_fails_on_a_bad_tolerance() {
     assert_eq!(out.status.code(), Some(1));
     assert!(String::from_utf8_lossy(&out.stdout).starts_with("FAIL"));
 }
+
+fn hopper() -> serde_json::Value {
+    let path = fixtures()
+        .into_iter()
+        .find(|p| p.ends_with("Hopper-v5.json"))
+        .unwrap();
+    serde_json::from_str(&std::fs::read_to_string(path).unwrap()).unwrap()
+}
+
+/// A recording with nothing to replay, or whose header describes another model or task,
+/// does not pass: it is an error naming what is wrong.
+#[test]
+fn issue_12_empty_recordings_and_edited_headers_do_not_pass() {
+    use serde_json::json;
+    type Edit = fn(&mut serde_json::Value);
+    let cases: [(&str, Edit, &str); 8] = [
+        (
+            "no episodes",
+            |v| v["episodes"] = json!([]),
+            "episodes is empty",
+        ),
+        (
+            "no steps",
+            |v| {
+                for ep in v["episodes"].as_array_mut().unwrap() {
+                    ep["steps"] = json!([]);
+                }
+            },
+            "no episode has a step",
+        ),
+        ("obs_dim", |v| v["obs_dim"] = json!(12), "`obs_dim` is 12"),
+        ("act_dim", |v| v["act_dim"] = json!(2), "`act_dim` is 2"),
+        (
+            "model sha",
+            |v| v["model_xml_sha256"] = json!("00".repeat(32)),
+            "`model_xml_sha256`",
+        ),
+        (
+            "xml_file",
+            |v| v["make_kwargs"]["xml_file"] = json!("my_hopper.xml"),
+            "`make_kwargs.xml_file` is \"my_hopper.xml\"",
+        ),
+        (
+            "mujoco version",
+            |v| v["mujoco_version"] = json!("2.3.7"),
+            "`mujoco_version`",
+        ),
+        ("dt", |v| v["dt"] = json!(0.01), "`dt` is 0.01"),
+    ];
+    for (what, edit, needle) in cases {
+        let mut v = hopper();
+        edit(&mut v);
+        let e = verify_str(&v.to_string()).expect_err(what).to_string();
+        assert!(e.contains(needle), "{what}: {e}");
+    }
+    // Untouched, the header is accepted.
+    assert!(
+        verify_str(&hopper().to_string())
+            .unwrap()
+            .passed(DEFAULT_TOL)
+    );
+}
+
+#[cfg(feature = "cli")]
+#[test]
+fn issue_12_a_non_finite_or_negative_tolerance_is_refused() {
+    let hopper = fixtures()
+        .into_iter()
+        .find(|p| p.ends_with("Hopper-v5.json"))
+        .unwrap();
+    for tol in ["nan", "inf", "-1e-9", "-0.5"] {
+        let out = std::process::Command::new(env!("CARGO_BIN_EXE_oac2"))
+            .args(["verify-golden", "--tol", tol])
+            .arg(&hopper)
+            .output()
+            .unwrap();
+        assert_eq!(out.status.code(), Some(2), "--tol {tol}: {out:?}");
+        let stderr = String::from_utf8_lossy(&out.stderr);
+        assert!(
+            stderr.contains(tol) && stderr.contains("finite number >= 0"),
+            "--tol {tol}: {stderr}"
+        );
+        assert!(out.stdout.is_empty(), "--tol {tol}: nothing replayed");
+    }
+}

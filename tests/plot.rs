@@ -559,3 +559,38 @@ fn cli_plot_fails_clearly_on_a_missing_or_empty_run() {
     assert!(stderr.contains("no data rows"), "{stderr}");
     assert!(!out.exists(), "no image on error");
 }
+
+#[test]
+fn issue_12_a_folder_given_twice_is_one_seed() {
+    let dir = tempfile::tempdir().unwrap();
+    let runs = synthetic_runs(dir.path());
+    let out = dir.path().join("curves.svg");
+    // The same folder under two spellings, beside another seed.
+    let again = runs[0].join("..").join(runs[0].file_name().unwrap());
+    let report = plot_runs(
+        &[runs[0].clone(), again, runs[1].clone()],
+        &out,
+        &PlotOptions::default(),
+    )
+    .unwrap();
+    assert_eq!(report.curves.len(), 1);
+    assert_eq!(report.curves[0].seeds, 2, "two seeds, not three");
+}
+
+#[test]
+fn issue_12_an_image_too_large_to_draw_is_a_clear_error() {
+    let dir = tempfile::tempdir().unwrap();
+    let runs = synthetic_runs(dir.path());
+    let out = dir.path().join("curves.png");
+    let mut args: Vec<&std::ffi::OsStr> = vec!["plot".as_ref(), runs[0].as_os_str()];
+    args.extend(["-o".as_ref(), out.as_os_str()]);
+    args.extend(["--width", "100000", "--height", "100000"].map(std::ffi::OsStr::new));
+    let (ok, _, stderr) = oac2(&args);
+    assert!(!ok);
+    assert!(
+        stderr.contains("100000×100000 is too large") && stderr.contains("10000×10000"),
+        "{stderr}"
+    );
+    assert!(!stderr.contains("panicked"), "{stderr}");
+    assert!(!out.exists());
+}

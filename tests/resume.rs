@@ -265,7 +265,8 @@ fn sigterm_on_hopper_writes_a_checkpoint_and_exits_then_resume_is_exact() {
     signal_then_resume(HOPPER, "sigterm", "-TERM", 143, 101);
 }
 
-/// Every file under `dir` with its bytes.
+/// Every file under `dir` with its bytes, except the lock file (each writer that takes the lock
+/// writes its pid there: that is the lock's business, not the run's).
 fn snapshot(dir: &Path) -> BTreeMap<PathBuf, Vec<u8>> {
     let mut out = BTreeMap::new();
     let mut stack = vec![dir.to_path_buf()];
@@ -274,7 +275,7 @@ fn snapshot(dir: &Path) -> BTreeMap<PathBuf, Vec<u8>> {
             let p = e.unwrap().path();
             if p.is_dir() {
                 stack.push(p);
-            } else {
+            } else if p.file_name().is_some_and(|n| n != train::lock::LOCK_FILE) {
                 out.insert(p.clone(), std::fs::read(&p).unwrap());
             }
         }
@@ -398,6 +399,32 @@ fn bad_configs_are_errors_naming_the_key_and_create_no_run_folder() {
             vec!["ctrl_cost"],
         ),
         ("env = \"Walker-v0\"\n", vec!["Walker-v0"]),
+        // Issue 12: sizes beyond their bounds, or beyond the machine's memory, aborted.
+        (
+            "[sac]\nbatch_size = 1000000000000\n",
+            vec!["sac.batch_size", "1000000000000"],
+        ),
+        (
+            "[sac]\nhidden = [1000000000]\n",
+            vec!["sac.hidden", "1000000000"],
+        ),
+        (
+            "eval_episodes = 1000000000000\n",
+            vec!["eval_episodes", "1000000000000"],
+        ),
+        (
+            "num_envs = 1000000000000\n",
+            vec!["num_envs", "1000000000000"],
+        ),
+        // Within every bound, but 33 TB of replay: more than any machine running the tests.
+        (
+            "replay_capacity = 1000000000000\n",
+            vec!["needs about 33.0 TB", "replay_capacity = 1000000000000"],
+        ),
+        (
+            "[sac]\nhidden = [65536, 65536, 65536]\n",
+            vec!["needs about", "sac.hidden = [65536, 65536, 65536]"],
+        ),
     ] {
         let config = write_config(&dir, text);
         let out_dir = dir.join("run");
@@ -482,5 +509,263 @@ fn eval_loads_the_final_policy_and_prints_mean_and_std() {
     let out = oac2(&["resume"], &[&run]);
     assert_eq!(out.status.code(), Some(1));
     assert!(String::from_utf8_lossy(&out.stderr).contains("already finished"));
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+/// Spawns a Pendulum run that pauses in its first checkpoint write (so it holds its folder for
+/// as long as the test needs) and returns once it has paused.
+fn paused_writer(config: &Path, run: &Path) -> Child {
+    let mut child = spawn_train(config, run, &[(PAUSE_ENV, "1")]);
+    let stderr = child.stderr.take().unwrap();
+    let paused = BufReader::new(stderr)
+        .lines()
+        .any(|l| l.unwrap().contains("oac2-test: paused before rename"));
+    assert!(paused, "the writer never paused");
+    child
+}
+
+#[test]
+fn issue_12_a_second_writer_is_refused_at_once_naming_the_first_and_changes_nothing() {
+    let dir = tmp("two-writers");
+    let config = write_config(&dir, PENDULUM);
+    let run = dir.join("run");
+    let mut first = paused_writer(&config, &run);
+    let holder = format!("is in use by process {}", first.id());
+    let before = snapshot(&run);
+    let (c, r) = (config.to_str().unwrap(), run.to_str().unwrap());
+    for (what, args, refusal) in [
+        (
+            "train --force",
+            vec!["train", "--config", c, "--seed", "8", "--force", "--out", r],
+            holder.as_str(),
+        ),
+        (
+            "train",
+            vec!["train", "--config", c, "--out", r],
+            "already holds files",
+        ),
+        ("resume", vec!["resume", r], holder.as_str()),
+    ] {
+        let t0 = Instant::now();
+        let out = oac2(&args, &[]);
+        assert_eq!(out.status.code(), Some(1), "{what}: {out:?}");
+        let stderr = String::from_utf8_lossy(&out.stderr);
+        assert!(stderr.contains(refusal), "{what}: {stderr}");
+        assert!(
+            t0.elapsed() < Duration::from_secs(30),
+            "{what} did not fail at once"
+        );
+        assert_eq!(snapshot(&run), before, "{what} changed the run folder");
+    }
+    // The lock dies with its holder, however it ends: a SIGKILLed run leaves none behind.
+    first.kill().unwrap();
+    first.wait().unwrap();
+    let out = oac2(&["train", "--config", c, "--force", "--out", r], &[]);
+    assert!(out.status.success(), "after the first writer died: {out:?}");
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+#[test]
+fn issue_12_force_removes_only_the_files_the_run_wrote() {
+    let dir = tmp("force-keeps");
+    let run = stopped_run(&dir);
+    let ck = run.join("checkpoint");
+    let own_temp = ck.join(".step-000000000500.ckpt.tmp.4242");
+    std::fs::write(&own_temp, b"an interrupted write").unwrap();
+    let user_files = [
+        run.join("notes.txt"),
+        ck.join("keep.txt"),
+        ck.join("step-1.ckpt.bak"),
+    ];
+    for f in &user_files {
+        std::fs::write(f, b"the user's").unwrap();
+    }
+    assert!(!checkpoint::list_checkpoints(&run).unwrap().is_empty());
+    let mut config = TrainConfig::from_toml(PENDULUM, Path::new("PENDULUM")).unwrap();
+    config.total_steps = 300;
+    config.checkpoint_every = 100;
+    train::run(
+        &config,
+        &run,
+        train::RunOptions { force: true },
+        &mut |_| std::ops::ControlFlow::Continue(()),
+    )
+    .unwrap();
+    for f in &user_files {
+        assert_eq!(std::fs::read(f).unwrap(), b"the user's", "{}", f.display());
+    }
+    assert!(
+        !own_temp.exists(),
+        "the run's own temporary file is removed"
+    );
+    let now = checkpoint::list_checkpoints(&run).unwrap();
+    assert_eq!(now.iter().map(|c| c.0).collect::<Vec<_>>(), vec![300]);
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+#[test]
+fn issue_12_eval_of_more_episodes_than_instances_allowed_is_an_error() {
+    let dir = tmp("eval-bounds");
+    let run = stopped_run(&dir);
+    let out = oac2(&["eval", "--episodes", "1000000000000"], &[&run]);
+    assert_eq!(out.status.code(), Some(1), "{out:?}");
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        stderr.contains("1000000000000") && stderr.contains("at most"),
+        "{stderr}"
+    );
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+#[test]
+fn issue_12_sighup_writes_a_checkpoint_and_exits_then_resume_is_exact() {
+    signal_then_resume(PENDULUM, "sighup", "-HUP", 129, 102);
+}
+
+/// With many envs one step's updates take long: a stop between them checkpoints there (the
+/// updates still owed are in the checkpoint), and the resumed run is the same bits.
+#[test]
+fn issue_12_a_stop_between_the_updates_of_one_env_step_resumes_exactly() {
+    let text = r#"
+env = "Pendulum-v1"
+algo = "oac2"
+seed = 5
+num_envs = 512
+total_steps = 2560
+warmup = 512
+epoch_steps = 1024
+eval_episodes = 2
+checkpoint_every = 1
+[sac]
+hidden = [64, 64]
+batch_size = 64
+"#;
+    let config = TrainConfig::from_toml(text, Path::new("config")).unwrap();
+    let dir = tmp("mid-update-stop");
+    let keep = |_: &train::Progress| std::ops::ControlFlow::Continue(());
+    let want = train::run(&config, &dir.join("reference"), Default::default(), &mut {
+        keep
+    })
+    .unwrap();
+    let mut stopped_mid_step = 0;
+    for (k, delay_ms) in [5u64, 20, 60].into_iter().enumerate() {
+        let run = dir.join(format!("stopped{k}"));
+        let flag = std::sync::atomic::AtomicUsize::new(0);
+        let (tx, rx) = std::sync::mpsc::channel::<()>();
+        let mut progress = move |p: &train::Progress| {
+            if p.env_steps > 512 {
+                let _ = tx.send(());
+            }
+            std::ops::ControlFlow::Continue(())
+        };
+        let outcome = std::thread::scope(|s| {
+            let flag = &flag;
+            s.spawn(move || {
+                if rx.recv().is_ok() {
+                    std::thread::sleep(Duration::from_millis(delay_ms));
+                    flag.store(15, std::sync::atomic::Ordering::SeqCst);
+                }
+            });
+            let hooks = train::Hooks {
+                progress: &mut progress,
+                stop: Some(flag),
+            };
+            let outcome = train::train(&config, &run, Default::default(), hooks).unwrap();
+            // Ends the signalling thread if it is still waiting.
+            drop(progress);
+            outcome
+        });
+        let train::Outcome::Stopped { checkpoint: c, .. } = outcome else {
+            panic!("stop {k} came too late: {outcome:?}");
+        };
+        let left = checkpoint::read(&c).unwrap().v3.updates_left;
+        assert!(left < 512, "{left}");
+        stopped_mid_step += usize::from(left > 0);
+        let resumed = train::resume(
+            &run,
+            None,
+            train::Hooks {
+                progress: &mut { keep },
+                stop: None,
+            },
+        )
+        .unwrap();
+        let train::Outcome::Finished(got) = resumed else {
+            panic!("{resumed:?}")
+        };
+        assert_eq!(
+            got.params_sha256, want.params_sha256,
+            "stop {k} ({left} owed)"
+        );
+        assert_eq!(
+            std::fs::read_to_string(run.join("metrics.csv")).unwrap(),
+            std::fs::read_to_string(dir.join("reference/metrics.csv")).unwrap()
+        );
+    }
+    assert!(
+        stopped_mid_step > 0,
+        "no stop landed between the updates of a step"
+    );
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+/// An edited value in metrics.csv (same length, header intact) is refused: the checkpoint
+/// keeps the SHA-256 of the rows it saw.
+#[test]
+fn issue_12_an_edited_metrics_value_is_refused_before_anything_changes() {
+    let dir = tmp("edited-metrics");
+    let run = stopped_run(&dir);
+    let path = run.join("metrics.csv");
+    let text = std::fs::read_to_string(&path).unwrap();
+    let row = text.lines().nth(1).unwrap();
+    // Same length: change one digit of the eval return of epoch 1.
+    let field = row.split(',').nth(2).unwrap();
+    let digit = field.rfind(|c: char| c.is_ascii_digit()).unwrap();
+    let mut edited_field = field.to_string();
+    let d = edited_field.as_bytes()[digit];
+    edited_field.replace_range(digit..=digit, if d == b'1' { "2" } else { "1" });
+    let edited = text.replacen(field, &edited_field, 1);
+    assert_eq!(edited.len(), text.len());
+    std::fs::write(&path, &edited).unwrap();
+    let before = snapshot(&run);
+    let out = oac2(&["resume"], &[&run]);
+    assert_eq!(out.status.code(), Some(1), "{out:?}");
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        stderr.contains("metrics.csv") && stderr.contains("were changed"),
+        "{stderr}"
+    );
+    assert_eq!(snapshot(&run), before);
+    std::fs::write(&path, &text).unwrap();
+    assert!(oac2(&["resume"], &[&run]).status.success());
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+/// A version 2 checkpoint (before the metrics hash) still resumes, exactly.
+#[test]
+fn issue_12_a_version_2_checkpoint_still_resumes() {
+    let dir = tmp("v2");
+    let config = write_config(&dir, PENDULUM);
+    let want = reference(&dir, &config);
+    let run = stopped_run(&dir);
+    let (_, path) = checkpoint::list_checkpoints(&run).unwrap().pop().unwrap();
+    let ckpt = checkpoint::read(&path).unwrap();
+    assert_eq!(ckpt.v3.updates_left, 0);
+    // Re-encode the same state without the version 3 fields, as version 2 wrote it.
+    let bytes = std::fs::read(&path).unwrap();
+    let payload = &bytes[checkpoint_file::HEADER_LEN..];
+    let v3_len = postcard::to_allocvec(&ckpt.v3).unwrap().len();
+    let v2 = checkpoint_file::encode_encoded(
+        checkpoint::RUN_SCHEMA_V2,
+        &payload[..payload.len() - v3_len],
+    );
+    std::fs::write(&path, v2).unwrap();
+    assert_eq!(
+        checkpoint::read(&path).unwrap().v3,
+        checkpoint::V3::default()
+    );
+    let out = oac2(&["resume"], &[&run]);
+    assert!(out.status.success(), "{out:?}");
+    assert_eq!(result(&run), want);
     std::fs::remove_dir_all(&dir).unwrap();
 }

@@ -438,3 +438,50 @@ fn oac2_runs_to_the_end_through_infeasible_entropy_bounds() {
         std::fs::remove_dir_all(&dir).unwrap();
     }
 }
+
+/// Option errors name the option; an I/O error prints its cause once.
+#[test]
+fn issue_12_cli_errors_name_the_option_and_print_each_cause_once() {
+    let dir = tmp("cli-errors");
+    std::fs::create_dir_all(&dir).unwrap();
+    let oac2 = |args: &[&str]| {
+        let out = std::process::Command::new(env!("CARGO_BIN_EXE_oac2"))
+            .args(args)
+            .output()
+            .unwrap();
+        assert_eq!(out.status.code(), Some(1), "{args:?}: {out:?}");
+        String::from_utf8_lossy(&out.stderr).into_owned()
+    };
+    let run = dir.join("r");
+    let stderr = oac2(&[
+        "train",
+        "--env",
+        "Pendulum-v1",
+        "--env-opt",
+        "g=9.81",
+        "--out",
+        run.to_str().unwrap(),
+    ]);
+    assert!(
+        stderr.contains("`Pendulum-v1` has no option `g`") && !stderr.contains("env option"),
+        "{stderr}"
+    );
+    // A run folder below a file cannot be created.
+    let file = dir.join("a-file");
+    std::fs::write(&file, "").unwrap();
+    let stderr = oac2(&[
+        "train",
+        "--env",
+        "Pendulum-v1",
+        "--total-steps",
+        "300",
+        "--warmup",
+        "200",
+        "--epoch-steps",
+        "100",
+        "--out",
+        file.join("run").to_str().unwrap(),
+    ]);
+    assert_eq!(stderr.matches("Not a directory").count(), 1, "{stderr}");
+    std::fs::remove_dir_all(&dir).unwrap();
+}

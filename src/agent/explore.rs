@@ -169,7 +169,7 @@ fn solve_states_or_target(
     unsolved.resize(n, false);
     let mut ws = explore::Workspace::new(d);
     let mut stats = Vec::with_capacity(n);
-    for k in 0..n {
+    for (k, unsolved) in unsolved.iter_mut().enumerate() {
         let p = batch.state(k);
         let (mean, factor) = (
             &mut out.mean[k * d..(k + 1) * d],
@@ -178,7 +178,7 @@ fn solve_states_or_target(
         match explore::solve_into(&p, method, &mut ws, mean, factor) {
             Ok(s) => stats.push(s),
             Err(_) => {
-                unsolved[k] = true;
+                *unsolved = true;
                 mean.copy_from_slice(p.mean);
                 factor.fill(0.0);
                 for i in 0..d {

@@ -1,7 +1,8 @@
 //! The `oac2` command-line tool: parses arguments, calls the library, prints.
 //!
 //! Exit codes: 0 success, 1 a failed run or check, 2 bad usage (clap), 128 + signal number
-//! when a run was stopped by SIGINT (130) or SIGTERM (143) after writing its checkpoint.
+//! when a run was stopped by SIGINT (130), SIGTERM (143) or SIGHUP (129) after writing its
+//! checkpoint.
 
 use clap::{Parser, Subcommand, ValueEnum};
 use indicatif::{ProgressBar, ProgressStyle};
@@ -29,7 +30,7 @@ enum Command {
     /// Solve exploration problems: JSON lines on stdin, one answer line each on stdout
     /// (`{"error":...}` for a bad line). Format: see `oac2::explore::jsonl`.
     Explore,
-    /// Train SAC, OAC or OAC2 (Algorithm 1) and write a run folder. SIGINT/SIGTERM write a
+    /// Train SAC, OAC or OAC2 (Algorithm 1) and write a run folder. SIGINT/SIGTERM/SIGHUP write a
     /// checkpoint and stop (exit code 128 + signal); continue with `oac2 resume`.
     Train(TrainArgs),
     /// Learning curves (evaluation return vs environment steps) of run folders, mean ± std
@@ -48,10 +49,19 @@ enum Command {
         /// Golden-format JSON files (e.g. shared/golden/*.json).
         #[arg(required = true)]
         files: Vec<std::path::PathBuf>,
-        /// A value passes when |ours − recorded| ≤ tol · max(1, |recorded|).
-        #[arg(long, default_value_t = oac2::env::mujoco::golden::DEFAULT_TOL)]
+        /// A value passes when |ours − recorded| ≤ tol · max(1, |recorded|) (a finite tol ≥ 0).
+        #[arg(long, default_value_t = oac2::env::mujoco::golden::DEFAULT_TOL, value_parser = tolerance, allow_hyphen_values = true)]
         tol: f64,
     },
+}
+
+/// A `--tol`: a finite number ≥ 0 (NaN would fail every value while printing "bit-exact").
+#[cfg(feature = "mujoco")]
+fn tolerance(s: &str) -> Result<f64, String> {
+    match s.parse::<f64>() {
+        Ok(t) if t.is_finite() && t >= 0.0 => Ok(t),
+        _ => Err(format!("`{s}` is not a finite number >= 0")),
+    }
 }
 
 /// The exploration rule.
@@ -275,23 +285,49 @@ fn progress_bar(total: u64, start: u64) -> ProgressBar {
     let bar = ProgressBar::new(total).with_position(start);
     bar.set_style(
         ProgressStyle::with_template(
-            "{elapsed_precise} [{bar:40}] {pos}/{len} steps ({per_sec}, eta {eta}) {msg}",
+            "{elapsed_precise} [{bar:40}] {pos}/{len} steps ({rate}, eta {eta}) {msg}",
         )
         .expect("valid progress template")
+        .with_key(
+            "rate",
+            |state: &indicatif::ProgressState, w: &mut dyn std::fmt::Write| {
+                let _ = write!(w, "{}", rate(state.per_sec()));
+            },
+        )
         .progress_chars("=> "),
     );
     bar.reset_eta();
     bar
 }
 
-/// SIGINT and SIGTERM store their number in the returned flag; the run checkpoints at its
-/// next safe point and stops. A second SIGINT or SIGTERM exits at once (no checkpoint).
+/// Steps per second as a person reads it: `73/s`, `4.5/s`, `12300/s`.
+fn rate(per_sec: f64) -> String {
+    if per_sec >= 10.0 {
+        format!("{per_sec:.0}/s")
+    } else {
+        format!("{per_sec:.1}/s")
+    }
+}
+
+/// Leaves the bar at the end of a finished run; anywhere else (a stop, an error) where the run
+/// got to (`finish` would jump to the end and show "eta 0s").
+fn end_bar(bar: &ProgressBar, finished: bool) {
+    if finished {
+        bar.finish();
+    } else {
+        bar.abandon();
+    }
+}
+
+/// SIGINT, SIGTERM and SIGHUP (a closed terminal or ssh connection) store their number in the
+/// returned flag; the run checkpoints at its next safe point and stops. A second one of them
+/// exits at once (no checkpoint).
 fn stop_flag() -> Arc<AtomicUsize> {
-    use signal_hook::consts::{SIGINT, SIGTERM};
+    use signal_hook::consts::{SIGHUP, SIGINT, SIGTERM};
     let flag = Arc::new(AtomicUsize::new(0));
     let again = Arc::new(AtomicBool::new(false));
-    for sig in [SIGINT, SIGTERM] {
-        // Registration fails only for forbidden signals; these two are allowed.
+    for sig in [SIGINT, SIGTERM, SIGHUP] {
+        // Registration fails only for forbidden signals; these three are allowed.
         let _ = signal_hook::flag::register_conditional_shutdown(sig, 128 + sig, again.clone());
         let _ = signal_hook::flag::register(sig, again.clone());
         let _ = signal_hook::flag::register_usize(sig, flag.clone(), sig as usize);
@@ -303,6 +339,7 @@ fn signal_name(sig: usize) -> String {
     match sig as i32 {
         signal_hook::consts::SIGINT => "SIGINT".into(),
         signal_hook::consts::SIGTERM => "SIGTERM".into(),
+        signal_hook::consts::SIGHUP => "SIGHUP".into(),
         s => format!("signal {s}"),
     }
 }
@@ -330,7 +367,7 @@ fn drive(
         progress: &mut on_progress,
         stop: Some(&flag),
     });
-    bar.finish();
+    end_bar(&bar, matches!(outcome, Ok(Outcome::Finished(_))));
     match outcome? {
         Outcome::Finished(summary) => {
             println!(
@@ -414,6 +451,12 @@ fn main() -> ExitCode {
     }
     let result = match cli.command {
         Command::Explore => {
+            if stdout_was_closed() {
+                eprintln!(
+                    "oac2 explore: stdout is closed; the answers would be lost (give it a file or a pipe)"
+                );
+                return ExitCode::FAILURE;
+            }
             let stdin = std::io::stdin().lock();
             let stdout = std::io::BufWriter::new(std::io::stdout().lock());
             return match oac2::explore::jsonl::run(stdin, stdout) {
@@ -435,15 +478,37 @@ fn main() -> ExitCode {
     report_error(result)
 }
 
+/// Whether stdout was closed when the process started (`>&-`): Rust's runtime then puts
+/// `/dev/null`, opened read-write, in its place, where every answer would vanish (a shell's
+/// `>/dev/null` opens it write-only). Linux only (`/proc/self`); elsewhere `false`.
+fn stdout_was_closed() -> bool {
+    let target = std::fs::read_link("/proc/self/fd/1");
+    let info = std::fs::read_to_string("/proc/self/fdinfo/1");
+    match (target, info) {
+        (Ok(t), Ok(info)) if t == std::path::Path::new("/dev/null") => info
+            .lines()
+            .find_map(|l| l.strip_prefix("flags:"))
+            .and_then(|f| u32::from_str_radix(f.trim(), 8).ok())
+            .is_some_and(|flags| flags & 0o3 == 0o2),
+        _ => false,
+    }
+}
+
 /// Prints an error with its cause chain; the exit code.
 fn report_error<E: std::error::Error>(result: Result<ExitCode, E>) -> ExitCode {
     match result {
         Ok(code) => code,
         Err(e) => {
-            eprintln!("error: {e}");
+            let mut shown = e.to_string();
+            eprintln!("error: {shown}");
             let mut source = e.source();
             while let Some(s) = source {
-                eprintln!("  caused by: {s}");
+                // Many errors already end with their cause's message: print each one once.
+                let text = s.to_string();
+                if !shown.contains(&text) {
+                    eprintln!("  caused by: {text}");
+                    shown.push_str(&text);
+                }
                 source = s.source();
             }
             ExitCode::FAILURE
@@ -496,5 +561,30 @@ fn verify_golden(files: &[std::path::PathBuf], tol: f64) -> ExitCode {
         ExitCode::SUCCESS
     } else {
         ExitCode::FAILURE
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn issue_12_the_rate_is_printed_without_four_decimals() {
+        assert_eq!(rate(73.3126), "73/s");
+        assert_eq!(rate(4.5123), "4.5/s");
+        assert_eq!(rate(12345.6), "12346/s");
+    }
+
+    #[test]
+    fn issue_12_a_stopped_run_leaves_the_bar_where_it_stopped() {
+        let stopped = ProgressBar::hidden();
+        stopped.set_length(1_000_000);
+        stopped.set_position(4_242);
+        end_bar(&stopped, false);
+        assert_eq!(stopped.position(), 4_242);
+        let finished = ProgressBar::hidden();
+        finished.set_length(10);
+        end_bar(&finished, true);
+        assert_eq!(finished.position(), 10);
     }
 }

@@ -101,6 +101,11 @@ pub trait VecEnv: Send {
     fn reset(&mut self, seed: u64, obs: &mut [f64]) -> Result<(), EnvError>;
     /// Steps every instance with `actions` (`N × act_dim`), auto-resetting finished episodes.
     fn step(&mut self, actions: &[f64], out: &mut StepOut) -> Result<(), EnvError>;
+    /// About how many bytes one instance holds (its simulation state and buffers): what a
+    /// configuration's memory estimate counts per instance. The default is a small allowance.
+    fn instance_bytes(&self) -> usize {
+        1024
+    }
     /// Everything needed to continue every instance bit for bit (for checkpoints); `None`
     /// for an environment that cannot be saved.
     fn save_state(&self) -> Option<EnvState> {
@@ -173,12 +178,23 @@ pub fn known_envs() -> Vec<&'static str> {
     ids
 }
 
-/// Builds `num_envs` instances of environment `name` (e.g. `"Hopper-v5"`, `"Pendulum-v1"`).
+/// The most instances [`make`] builds at once.
+pub const MAX_INSTANCES: usize = 1 << 20;
+
+/// Builds `num_envs` instances (at most [`MAX_INSTANCES`]) of environment `name` (e.g.
+/// `"Hopper-v5"`, `"Pendulum-v1"`).
 pub fn make(
     name: &str,
     num_envs: usize,
     options: &EnvOptions,
 ) -> Result<Box<dyn VecEnv>, EnvError> {
+    if num_envs > MAX_INSTANCES {
+        return Err(EnvError::InvalidOption {
+            field: "number of instances",
+            value: num_envs.to_string(),
+            expected: "at most 1048576 (2^20)",
+        });
+    }
     #[cfg(feature = "mujoco")]
     if mujoco::TASK_IDS.contains(&name) {
         let config = mujoco::MujocoConfig::from_options(name, &options.overrides)?;
@@ -186,11 +202,11 @@ pub fn make(
         return Ok(Box::new(env));
     }
     if name == "Pendulum-v1" {
-        if let Some((field, _)) = options.overrides.first() {
-            return Err(EnvError::InvalidOption {
-                field: "env option",
-                value: field.clone(),
-                expected: "no options for Pendulum-v1",
+        if let Some((option, _)) = options.overrides.first() {
+            return Err(EnvError::UnknownOption {
+                env: name.to_string(),
+                option: option.clone(),
+                known: "none (gravity, mass and length are Gymnasium's defaults)".into(),
             });
         }
         return Ok(Box::new(pendulum::Pendulum::new(

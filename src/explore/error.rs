@@ -119,6 +119,9 @@ pub enum ExploreError {
         value: f64,
         bound: f64,
     },
+    /// A buffer for the problem could not be allocated (`bytes` long).
+    #[error("out of memory: could not allocate {bytes} bytes for the problem's buffers")]
+    OutOfMemory { bytes: usize },
     /// The symmetric eigendecomposition did not converge.
     #[error("the symmetric eigendecomposition of the whitened Hessian did not converge")]
     EigenNoConvergence,

@@ -9,12 +9,37 @@
 //! answer, flagged, or an error — see [`Method::Oac2Strict`]).
 //!
 //! Output line:
-//! `{"mean":[..],"cov":[[..],..],"method_used":"oac"|"oac2","concave":bool,"lambda":x,"omega":x,"kl":x,"entropy":x,"objective":x,"fallback":null|"entropy-infeasible"}`
-//! or `{"error":"..."}` for a bad line (the next line is still processed).
+//! `{"mean":[..],"cov":[[..],..],"method_used":"oac"|"oac2","concave":bool|null,"lambda":x,"omega":x,"kl":x,"entropy":x,"objective":x,"fallback":null|"entropy-infeasible"}`
+//! (`concave` is `null` for `"method":"oac"`, which does not test it), or
+//! `{"error":"...","line":n}` for a bad line (`n` counts input lines from 1; the next line is
+//! still processed). An answer whose numbers do not fit `f64` (e.g. `σ = 1e200`, whose
+//! variance overflows) is an error line too: every number written is finite.
+//!
+//! The protocol, for clients that write a line and wait for its answer:
+//! - every answer is flushed before the next read that could block, so output is delayed only
+//!   while more input is already waiting (piped batches stay fast);
+//! - empty or whitespace-only lines are skipped without an answer; a UTF-8 byte-order mark is
+//!   accepted at the start of the stream and named as an error anywhere else;
+//! - lines longer than [`MAX_LINE_BYTES`] and problems with `d` above [`MAX_DIM`] are error lines
+//!   (checked before anything is sized from them), and the stream goes on;
+//! - an error writing the answers (stdout closed, a full disk, a closed pipe) ends the run with
+//!   that error.
 
 use super::{Method, MethodUsed, Oac2Mode, Problem, Solution, solve};
 use serde::{Deserialize, Serialize};
 use std::io::{self, BufRead, Write};
+
+/// The largest action dimension `oac2 explore` accepts (a `d = 4096` problem with a Hessian
+/// needs about 0.5 GB for the line and the solver's `d×d` buffers, and its answer is ≈ 0.4 GB of
+/// text).
+pub const MAX_DIM: usize = 4096;
+
+/// The longest input line accepted, in bytes (newline excluded): enough for a `d = 4096` Hessian
+/// written with full precision.
+pub const MAX_LINE_BYTES: usize = 1 << 30;
+
+/// The UTF-8 byte-order mark.
+const BOM: &[u8] = b"\xef\xbb\xbf";
 
 #[derive(Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -57,7 +82,7 @@ struct Output<'a> {
     mean: &'a [f64],
     cov: Vec<&'a [f64]>,
     method_used: &'static str,
-    concave: bool,
+    concave: Option<bool>,
     lambda: f64,
     omega: f64,
     kl: f64,
@@ -69,12 +94,37 @@ struct Output<'a> {
 #[derive(Serialize)]
 struct ErrorOutput {
     error: String,
+    /// The input line (from 1); absent when [`answer_line`] is called on its own.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    line: Option<usize>,
+}
+
+impl ErrorOutput {
+    fn line(error: String, line: Option<usize>) -> String {
+        serde_json::to_string(&ErrorOutput { error, line }).expect("a string always serialises")
+    }
 }
 
 /// Solves one input line; `Err` carries the message for `{"error": ...}`.
 pub fn solve_line(line: &str) -> Result<Solution, String> {
+    solve_input(line).map(|(sol, _)| sol)
+}
+
+/// [`solve_line`], with the method the line asked for.
+fn solve_input(line: &str) -> Result<(Solution, Method), String> {
     let input: Input = serde_json::from_str(line).map_err(|e| format!("bad JSON: {e}"))?;
     let d = input.mean.len();
+    // Shapes first: nothing is sized from them before they are known to be sane.
+    if d > MAX_DIM {
+        return Err(format!(
+            "mean has length {d}, above the limit of {MAX_DIM} dimensions"
+        ));
+    }
+    for (field, len) in [("std", input.std.len()), ("grad", input.grad.len())] {
+        if len != d {
+            return Err(format!("{field} has length {len}, expected {d}"));
+        }
+    }
     let hess = match &input.hess {
         None => None,
         Some(rows) => {
@@ -113,57 +163,152 @@ pub fn solve_line(line: &str) -> Result<Solution, String> {
         delta: input.delta,
         min_entropy,
     };
-    solve(&problem, method).map_err(|e| e.to_string())
+    let sol = solve(&problem, method).map_err(|e| e.to_string())?;
+    Ok((sol, method))
 }
 
 /// The output line (without newline) for one input line.
 pub fn answer_line(line: &str) -> String {
-    match solve_line(line) {
-        Ok(sol) => {
-            let d = sol.dim();
-            let cov = sol.cov();
-            let out = Output {
-                mean: &sol.mean,
-                cov: cov.chunks(d).collect(),
-                method_used: match sol.stats.method_used {
-                    MethodUsed::Oac => "oac",
-                    MethodUsed::Oac2 => "oac2",
-                },
-                concave: sol.stats.concave,
-                lambda: sol.stats.lambda,
-                omega: sol.stats.omega,
-                kl: sol.stats.kl,
-                entropy: sol.stats.entropy,
-                objective: sol.stats.objective,
-                fallback: sol.stats.fallback.map(|f| f.name()),
+    answer(line, None)
+}
+
+/// The output line for input line number `number` (named by an error line, if given).
+fn answer(line: &str, number: Option<usize>) -> String {
+    let solved = solve_input(line).and_then(|(sol, method)| {
+        // Σ_E = L Lᵀ may overflow where L does not: every number written must be finite.
+        let cov = sol.try_cov().map_err(|e| e.to_string())?;
+        Ok((sol, method, cov))
+    });
+    let (sol, method, cov) = match solved {
+        Ok(s) => s,
+        Err(error) => return ErrorOutput::line(error, number),
+    };
+    let d = sol.dim();
+    let out = Output {
+        mean: &sol.mean,
+        cov: cov.chunks(d).collect(),
+        method_used: match sol.stats.method_used {
+            MethodUsed::Oac => "oac",
+            MethodUsed::Oac2 => "oac2",
+        },
+        concave: (method != Method::Oac).then_some(sol.stats.concave),
+        lambda: sol.stats.lambda,
+        omega: sol.stats.omega,
+        kl: sol.stats.kl,
+        entropy: sol.stats.entropy,
+        objective: sol.stats.objective,
+        fallback: sol.stats.fallback.map(|f| f.name()),
+    };
+    serde_json::to_string(&out).expect("finite numbers always serialise")
+}
+
+/// One input line as read by [`LineReader`].
+enum Line {
+    /// A whole line (without its newline) in the buffer.
+    Complete,
+    /// A line longer than [`MAX_LINE_BYTES`], skipped up to its newline: its length.
+    TooLong(usize),
+    /// The end of the input.
+    End,
+}
+
+/// Reads lines of at most `max` bytes from `input`, flushing `output` before every read that
+/// could block (when nothing of the input is buffered), so that answers wait only while more
+/// input is already there.
+struct LineReader<R> {
+    input: R,
+    max: usize,
+    /// Nothing of the input is buffered: the next `fill_buf` may block.
+    drained: bool,
+}
+
+impl<R: BufRead> LineReader<R> {
+    fn next(&mut self, buf: &mut Vec<u8>, output: &mut impl Write) -> io::Result<Line> {
+        buf.clear();
+        let (mut len, mut any) = (0usize, false);
+        loop {
+            if self.drained {
+                output.flush()?;
+            }
+            let chunk = match self.input.fill_buf() {
+                Ok(c) => c,
+                Err(e) if e.kind() == io::ErrorKind::Interrupted => continue,
+                Err(e) => return Err(e),
             };
-            serde_json::to_string(&out).expect("finite numbers always serialise")
-        }
-        Err(error) => {
-            serde_json::to_string(&ErrorOutput { error }).expect("a string always serialises")
+            if chunk.is_empty() {
+                self.drained = true;
+                return Ok(match (any, len > self.max) {
+                    (false, _) => Line::End,
+                    (true, false) => Line::Complete,
+                    (true, true) => Line::TooLong(len),
+                });
+            }
+            any = true;
+            let newline = chunk.iter().position(|&b| b == b'\n');
+            let take = newline.map_or(chunk.len(), |i| i + 1);
+            let body = &chunk[..newline.unwrap_or(chunk.len())];
+            len += body.len();
+            if len <= self.max {
+                buf.extend_from_slice(body);
+            } else {
+                // Too long: keep nothing more of it (its length is still counted).
+                buf.clear();
+            }
+            self.drained = take == chunk.len();
+            self.input.consume(take);
+            if newline.is_some() {
+                return Ok(if len > self.max {
+                    Line::TooLong(len)
+                } else {
+                    Line::Complete
+                });
+            }
         }
     }
 }
 
-/// Reads problems line by line from `input`, writes one answer line each to `output`.
-/// Returns `(answered, errors)`.
-pub fn run(mut input: impl BufRead, mut output: impl Write) -> io::Result<(usize, usize)> {
+/// Reads problems line by line from `input` and writes one answer line each to `output` (see
+/// the module docs for the protocol). Returns `(answered, errors)`; `Err` only for an I/O error
+/// reading the input or writing (or flushing) the answers.
+pub fn run(input: impl BufRead, mut output: impl Write) -> io::Result<(usize, usize)> {
     let (mut ok, mut bad) = (0, 0);
+    let mut reader = LineReader {
+        input,
+        max: MAX_LINE_BYTES,
+        drained: true,
+    };
     let mut buf = Vec::new();
-    loop {
-        buf.clear();
-        if input.read_until(b'\n', &mut buf)? == 0 {
-            break;
-        }
-        let bytes = buf.strip_suffix(b"\n").unwrap_or(&buf);
-        let bytes = bytes.strip_suffix(b"\r").unwrap_or(bytes);
-        let answer = match std::str::from_utf8(bytes) {
-            Ok(line) => answer_line(line),
-            Err(e) => serde_json::to_string(&ErrorOutput {
-                error: format!("bad UTF-8: {e}"),
-            })
-            .expect("a string always serialises"),
+    for number in 1.. {
+        let answer = match reader.next(&mut buf, &mut output)? {
+            Line::End => break,
+            Line::TooLong(len) => Some(ErrorOutput::line(
+                format!("line of {len} bytes is longer than the limit of {MAX_LINE_BYTES}"),
+                Some(number),
+            )),
+            Line::Complete => {
+                let bytes = buf.strip_suffix(b"\r").unwrap_or(&buf);
+                let bytes = match bytes.strip_prefix(BOM) {
+                    Some(rest) if number == 1 => rest,
+                    _ => bytes,
+                };
+                if bytes.starts_with(BOM) {
+                    Some(ErrorOutput::line(
+                        "a UTF-8 byte-order mark (U+FEFF) starts this line; it is accepted only \
+                         at the start of the stream"
+                            .into(),
+                        Some(number),
+                    ))
+                } else if bytes.iter().all(u8::is_ascii_whitespace) {
+                    None
+                } else {
+                    Some(match std::str::from_utf8(bytes) {
+                        Ok(line) => answer(line, Some(number)),
+                        Err(e) => ErrorOutput::line(format!("bad UTF-8: {e}"), Some(number)),
+                    })
+                }
+            }
         };
+        let Some(answer) = answer else { continue };
         if answer.starts_with("{\"error\"") {
             bad += 1;
         } else {
@@ -173,4 +318,67 @@ pub fn run(mut input: impl BufRead, mut output: impl Write) -> io::Result<(usize
     }
     output.flush()?;
     Ok((ok, bad))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A writer that records, at each flush, how many bytes had been written.
+    #[derive(Default)]
+    struct Recorder {
+        bytes: Vec<u8>,
+        flushed_at: Vec<usize>,
+    }
+
+    impl Write for Recorder {
+        fn write(&mut self, buf: &[u8]) -> io::Result<usize> {
+            self.bytes.extend_from_slice(buf);
+            Ok(buf.len())
+        }
+        fn flush(&mut self) -> io::Result<()> {
+            self.flushed_at.push(self.bytes.len());
+            Ok(())
+        }
+    }
+
+    const OAC: &str = r#"{"mean":[0],"std":[1],"grad":[1],"delta":1,"method":"oac"}"#;
+
+    #[test]
+    fn a_too_long_line_is_an_error_line_and_the_next_is_answered() {
+        let input = format!("{}\n{OAC}\n", "x".repeat(100));
+        let mut reader = LineReader {
+            input: io::BufReader::with_capacity(16, input.as_bytes()),
+            max: 64,
+            drained: true,
+        };
+        let (mut buf, mut out) = (Vec::new(), Recorder::default());
+        assert!(matches!(
+            reader.next(&mut buf, &mut out).unwrap(),
+            Line::TooLong(100)
+        ));
+        assert!(matches!(
+            reader.next(&mut buf, &mut out).unwrap(),
+            Line::Complete
+        ));
+        assert_eq!(buf, OAC.as_bytes());
+        assert!(matches!(
+            reader.next(&mut buf, &mut out).unwrap(),
+            Line::End
+        ));
+    }
+
+    #[test]
+    fn answers_are_flushed_before_every_read_that_could_block() {
+        // Small reads: the reader's buffer runs dry inside lines and between them.
+        let input = format!("{OAC}\n{OAC}\n");
+        let mut out = Recorder::default();
+        run(io::BufReader::with_capacity(8, input.as_bytes()), &mut out).unwrap();
+        let first = out.bytes.iter().position(|&b| b == b'\n').unwrap() + 1;
+        assert!(
+            out.flushed_at.contains(&first),
+            "the first answer was flushed before the second line was read: {:?}",
+            out.flushed_at
+        );
+    }
 }

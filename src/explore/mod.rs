@@ -137,7 +137,8 @@ pub enum MethodUsed {
 pub struct Stats {
     /// Which formula produced the answer.
     pub method_used: MethodUsed,
-    /// Whether `H` was negative definite (`false` without a Hessian).
+    /// Whether `H` was negative definite (`false` without a Hessian). [`Method::Oac`] does not
+    /// test it (eq. 10 does not depend on it) and always reports `false`.
     pub concave: bool,
     /// KL multiplier `λ ≥ 0` (for OAC: `‖h‖_Σ / sqrt(2δ)`, the multiplier with `Σ` fixed).
     pub lambda: f64,
@@ -172,17 +173,39 @@ impl Solution {
         self.mean.len()
     }
 
-    /// `Σ_E = L Lᵀ`, row-major `d×d`.
+    /// `Σ_E = L Lᵀ`, row-major `d×d`: O(d²) when `L` is diagonal (OAC's answer, ReLU critics),
+    /// O(d³) otherwise. Entries may overflow to infinity for huge `σ` (see [`Solution::try_cov`]).
     pub fn cov(&self) -> Vec<f64> {
         let d = self.dim();
         let l = &self.factor;
         let mut cov = vec![0.0; d * d];
+        // The same bits as the sum below: its other terms are all +0.
+        let diagonal = (0..d * d).all(|k| k % (d + 1) == 0 || l[k].to_bits() == 0);
+        if diagonal {
+            for i in 0..d {
+                cov[i * d + i] = l[i * d + i] * l[i * d + i];
+            }
+            return cov;
+        }
         for i in 0..d {
             for j in 0..d {
                 cov[i * d + j] = (0..d).map(|k| l[i * d + k] * l[j * d + k]).sum();
             }
         }
         cov
+    }
+
+    /// [`Solution::cov`], or [`ExploreError::Overflow`] if an entry is not finite (`L` is
+    /// finite, but `L Lᵀ` may not be, e.g. for `σ = 1e200`).
+    pub fn try_cov(&self) -> Result<Vec<f64>, ExploreError> {
+        let cov = self.cov();
+        if all_finite(&cov) {
+            Ok(cov)
+        } else {
+            Err(ExploreError::Overflow {
+                quantity: "the exploration covariance L·Lᵀ",
+            })
+        }
     }
 }
 
@@ -261,7 +284,9 @@ impl Workspace {
             mem: MemBuffer::new(faer::dyn_stack::StackReq::EMPTY),
             eigensolver: EigenSolver::Auto,
         };
-        ws.ensure(dim);
+        // Dimension 0 needs no allocation, so `Default` cannot fail; other sizes are allocated
+        // here when they fit, else by the first solve (which then reports the failure).
+        let _ = ws.ensure(dim);
         ws
     }
 
@@ -271,26 +296,77 @@ impl Workspace {
         self.eigensolver = eigensolver;
     }
 
-    pub(crate) fn ensure(&mut self, d: usize) {
+    /// Sizes the buffers every method needs for dimension `d` (a no-op if they have it); the
+    /// eigendecomposition's buffers follow on first use ([`Workspace::ensure_eigen`]), so OAC
+    /// never allocates them. A failed allocation is [`ExploreError::OutOfMemory`], not an abort.
+    pub(crate) fn ensure(&mut self, d: usize) -> Result<(), ExploreError> {
         if self.dim == d {
-            return;
+            return Ok(());
         }
+        let d2 = d
+            .checked_mul(d)
+            .ok_or(ExploreError::OutOfMemory { bytes: usize::MAX })?;
+        // Marked unsized until every buffer has its new size.
+        self.dim = usize::MAX;
+        for v in [
+            &mut self.hh,
+            &mut self.eta,
+            &mut self.c,
+            &mut self.g,
+            &mut self.nu,
+            &mut self.nu_eig,
+            &mut self.s,
+        ] {
+            zeros(v, d)?;
+        }
+        zeros(&mut self.hmat, d2)?;
+        zeros(&mut self.lhat, d2)?;
+        for v in [&mut self.v, &mut self.jac] {
+            *v = Vec::new();
+        }
+        self.evecs = Mat::zeros(0, 0);
+        self.evals = Col::zeros(0);
+        self.mem = MemBuffer::new(faer::dyn_stack::StackReq::EMPTY);
         self.dim = d;
-        self.hh = vec![0.0; d];
-        self.hmat = vec![0.0; d * d];
-        self.evecs = Mat::zeros(d, d);
-        self.evals = Col::zeros(d);
-        self.eta = vec![0.0; d];
-        self.v = vec![0.0; d * d];
-        self.jac = vec![0.0; d * d];
-        self.c = vec![0.0; d];
-        self.g = vec![0.0; d];
-        self.nu = vec![0.0; d];
-        self.nu_eig = vec![0.0; d];
-        self.s = vec![0.0; d];
-        self.lhat = vec![0.0; d * d];
-        self.mem = MemBuffer::new(oac2::evd_scratch(d));
+        Ok(())
     }
+
+    /// Sizes the eigendecomposition's buffers (`V`; Jacobi's and faer's as `self.eigensolver`
+    /// and `d` need them) for the current dimension.
+    pub(crate) fn ensure_eigen(&mut self) -> Result<(), ExploreError> {
+        let d = self.dim;
+        let d2 = d * d;
+        if self.v.len() != d2 {
+            zeros(&mut self.v, d2)?;
+        }
+        if self.eigensolver == EigenSolver::Jacobi && self.jac.len() != d2 {
+            zeros(&mut self.jac, d2)?;
+        }
+        let faer_needed = d > symeig::SMALL_MAX_DIM || self.eigensolver == EigenSolver::Faer;
+        if faer_needed && self.evals.nrows() != d {
+            let oom = ExploreError::OutOfMemory {
+                bytes: d2.saturating_mul(8),
+            };
+            let mut evecs = Mat::new();
+            evecs.try_reserve(d, d).map_err(|_| oom.clone())?;
+            evecs.resize_with(d, d, |_, _| 0.0);
+            self.mem = MemBuffer::try_new(oac2::evd_scratch(d)).map_err(|_| oom)?;
+            self.evecs = evecs;
+            self.evals = Col::zeros(d);
+        }
+        Ok(())
+    }
+}
+
+/// Resizes `v` to `n` zeros, reporting a failed allocation instead of aborting.
+fn zeros(v: &mut Vec<f64>, n: usize) -> Result<(), ExploreError> {
+    v.clear();
+    v.try_reserve_exact(n)
+        .map_err(|_| ExploreError::OutOfMemory {
+            bytes: n.saturating_mul(8),
+        })?;
+    v.resize(n, 0.0);
+    Ok(())
 }
 
 /// No infinity or NaN in `xs` (an integer reduction over the exponent bits, which the compiler
@@ -393,8 +469,8 @@ fn valid_fast(p: &Problem<'_>, method: Method) -> bool {
         && p.hess.is_none_or(all_finite)
 }
 
-/// Checks a problem; returns `d`.
-fn validate(p: &Problem<'_>, method: Method) -> Result<usize, ExploreError> {
+/// Checks a problem's lengths (nothing is sized from `d` before this); returns `d`.
+fn check_shapes(p: &Problem<'_>) -> Result<usize, ExploreError> {
     let d = p.mean.len();
     if d == 0 {
         return Err(ExploreError::ZeroDimension);
@@ -402,8 +478,15 @@ fn validate(p: &Problem<'_>, method: Method) -> Result<usize, ExploreError> {
     check_len(Field::Std, p.std.len(), d)?;
     check_len(Field::Grad, p.grad.len(), d)?;
     if let Some(h) = p.hess {
-        check_len(Field::Hess, h.len(), d * d)?;
+        // `d·d` overflows only for lengths no slice can have, so `h.len()` cannot match then.
+        check_len(Field::Hess, h.len(), d.saturating_mul(d))?;
     }
+    Ok(d)
+}
+
+/// Checks a problem; returns `d`.
+fn validate(p: &Problem<'_>, method: Method) -> Result<usize, ExploreError> {
+    let d = check_shapes(p)?;
     check_finite(Field::Mean, p.mean)?;
     check_finite(Field::Std, p.std)?;
     if let Some(index) = p.std.iter().position(|&s| s <= 0.0) {
@@ -449,11 +532,15 @@ fn validate(p: &Problem<'_>, method: Method) -> Result<usize, ExploreError> {
 }
 
 /// Solves one state (allocating the answer). See [`solve_into`] for the allocation-free form.
+/// Shapes are checked before anything is sized from them, and a failed allocation is
+/// [`ExploreError::OutOfMemory`].
 pub fn solve(problem: &Problem<'_>, method: Method) -> Result<Solution, ExploreError> {
-    let d = problem.mean.len();
-    let mut ws = Workspace::new(d);
-    let mut mean = vec![0.0; d];
-    let mut factor = vec![0.0; d * d];
+    let d = check_shapes(problem)?;
+    let mut ws = Workspace::default();
+    let mut mean = Vec::new();
+    let mut factor = Vec::new();
+    zeros(&mut mean, d)?;
+    zeros(&mut factor, d * d)?;
     let stats = solve_into(problem, method, &mut ws, &mut mean, &mut factor)?;
     Ok(Solution {
         mean,
@@ -512,8 +599,9 @@ impl Prep {
 
 #[inline]
 fn oac_whitened(problem: &Problem<'_>, ws: &mut Workspace, d: usize) -> Whitened {
-    let concave = problem.hess.is_some() && oac::negative_definite(ws, d);
-    oac::closed_form(ws, d, problem.delta, concave)
+    // Eq. 10 needs no concavity test, and OAC does not make one: its cost stays O(d²) with a
+    // Hessian (the whitening and the objective), where a Cholesky would be O(d³).
+    oac::closed_form(ws, d, problem.delta, false)
 }
 
 /// Validation and whitening: `ĥ` and `Ĥ` (scaled) into `ws`.
@@ -536,7 +624,7 @@ fn prepare(
     }
     check_len(Field::MeanOut, mean_out.len(), d)?;
     check_len(Field::FactorOut, factor_out.len(), d * d)?;
-    ws.ensure(d);
+    ws.ensure(d)?;
     let std = problem.std;
 
     // Whiten (DESIGN step 1): ĥ = S h, Ĥ = S H S; then scale both by a power of two `2^−k`
@@ -657,6 +745,8 @@ pub fn solve_pair_into(
         if p1.d == d
             && oac2::uses_symeig(ws0, d, p0.diagonal)
             && oac2::uses_symeig(ws1, d, p1.diagonal)
+            && ws0.ensure_eigen().is_ok()
+            && ws1.ensure_eigen().is_ok()
         {
             let [ok0, ok1] = symeig::sym_eigen_pair_unsorted(
                 d,

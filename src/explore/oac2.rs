@@ -373,6 +373,7 @@ pub(crate) fn eigen(
         }
         return Ok(());
     }
+    ws.ensure_eigen()?;
     let done = match (small, ws.eigensolver) {
         (Some(done), _) => done,
         (None, EigenSolver::Auto) if d <= SMALL_MAX_DIM => {

@@ -28,9 +28,14 @@ use crate::rng::StreamState;
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 
-/// Payload schema of run checkpoints: `"RC"` and the payload version (2: the epoch's
+/// Payload schema of run checkpoints: `"RC"` and the payload version (3: [`V3`]'s fields —
+/// the SHA-256 of `metrics.csv` and the updates left of the last env step; 2: the epoch's
 /// entropy-infeasible and unsolved state counts).
-pub const RUN_SCHEMA: u32 = 0x5243_0002;
+pub const RUN_SCHEMA: u32 = 0x5243_0003;
+
+/// The previous payload schema, still read ([`decode`] and [`read`] upgrade it; resuming from
+/// it checks `metrics.csv` by length and header only, as version 2 did).
+pub const RUN_SCHEMA_V2: u32 = 0x5243_0002;
 
 /// The environment variable of the test hook (see the module docs).
 pub const PAUSE_ENV: &str = "OAC2_TEST_PAUSE_BEFORE_RENAME";
@@ -43,6 +48,25 @@ pub fn checkpoint_dir(run: &Path) -> PathBuf {
 /// The file name of the checkpoint taken after `env_steps` environment steps.
 pub fn checkpoint_name(env_steps: u64) -> String {
     format!("step-{env_steps:012}.ckpt")
+}
+
+/// The env steps of a checkpoint file named `name` ([`checkpoint_name`]), `None` for any
+/// other name.
+pub fn checkpoint_steps(name: &str) -> Option<u64> {
+    name.strip_prefix("step-")
+        .and_then(|s| s.strip_suffix(".ckpt"))
+        .filter(|s| s.len() == 12 && s.bytes().all(|b| b.is_ascii_digit()))
+        .and_then(|s| s.parse::<u64>().ok())
+}
+
+/// Whether `name` in the checkpoint folder is a file oac2 writes there: a checkpoint, or the
+/// temporary of an interrupted checkpoint write (`.step-….ckpt.tmp.PID`).
+pub fn is_own_file(name: &str) -> bool {
+    let temp = name.strip_prefix('.').and_then(|n| {
+        let (ckpt, pid) = n.split_once(".tmp.")?;
+        (!pid.is_empty() && pid.bytes().all(|b| b.is_ascii_digit())).then_some(ckpt)
+    });
+    checkpoint_steps(temp.unwrap_or(name)).is_some()
 }
 
 /// The checkpoints in `run`'s checkpoint folder, oldest first, as `(env steps, path)`.
@@ -60,13 +84,7 @@ pub fn list_checkpoints(run: &Path) -> Result<Vec<(u64, PathBuf)>, TrainError> {
             source,
         })?;
         let name = entry.file_name();
-        if let Some(steps) = name
-            .to_str()
-            .and_then(|s| s.strip_prefix("step-"))
-            .and_then(|s| s.strip_suffix(".ckpt"))
-            .filter(|s| s.len() == 12 && s.bytes().all(|b| b.is_ascii_digit()))
-            .and_then(|s| s.parse::<u64>().ok())
-        {
+        if let Some(steps) = name.to_str().and_then(checkpoint_steps) {
             found.push((steps, entry.path()));
         }
     }
@@ -82,6 +100,25 @@ pub fn latest_checkpoint(run: &Path) -> Result<PathBuf, TrainError> {
         .ok_or_else(|| TrainError::NoCheckpoint {
             path: checkpoint_dir(run),
         })
+}
+
+/// Reads the newest checkpoint of `run`, for readers (`eval`, `export`), which take no lock. A
+/// checkpoint is renamed into place whole, so the file read is always one consistent
+/// checkpoint; should a running writer remove it between the listing and the open (it keeps
+/// the newest two, so only after writing two more), the listing is taken again.
+pub fn read_latest(run: &Path) -> Result<(PathBuf, RunCheckpoint<ReplayLoad>), TrainError> {
+    let mut retries = 3;
+    loop {
+        let path = latest_checkpoint(run)?;
+        match read(&path) {
+            Err(CheckpointError::Io { source, .. })
+                if source.kind() == std::io::ErrorKind::NotFound && retries > 0 =>
+            {
+                retries -= 1;
+            }
+            result => return Ok((path, result?)),
+        }
+    }
 }
 
 /// Where the loop is. `epoch_step` counts steps of the `N` envs inside the epoch after
@@ -237,8 +274,23 @@ impl ReplayLoad {
 }
 
 /// A run checkpoint (see the module docs); `R` is [`ReplaySave`] or [`ReplayLoad`].
+pub type RunCheckpoint<R> = Payload<R, V3>;
+
+/// What payload version 3 added, at the end of the payload (so that [`Payload`] with `X = ()`,
+/// which postcard encodes as nothing, reads version 2).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct V3 {
+    /// SHA-256 of the first `metrics_bytes` of `metrics.csv` (`None` from a version 2
+    /// checkpoint): resume refuses a file whose rows were edited.
+    pub metrics_sha256: Option<[u8; 32]>,
+    /// Updates still owed to the last step of the `N` envs (a stop between them; 0 at every
+    /// other checkpoint).
+    pub updates_left: u64,
+}
+
+/// The fields of every payload version; `X` is what a version added at the end.
 #[derive(Serialize, Deserialize)]
-pub struct RunCheckpoint<R> {
+pub struct Payload<R, X> {
     /// The resolved configuration, as `config.toml` holds it.
     pub config_toml: String,
     pub position: Position,
@@ -254,6 +306,43 @@ pub struct RunCheckpoint<R> {
     pub eval_env: EnvState,
     pub sac: SacState,
     pub replay: R,
+    pub v3: X,
+}
+
+impl<R> Payload<R, ()> {
+    /// A version 2 payload as version 3 (no metrics hash, no updates owed).
+    fn upgrade(self) -> RunCheckpoint<R> {
+        let Payload {
+            config_toml,
+            position,
+            accum,
+            evals,
+            metrics_bytes,
+            timing_bytes,
+            streams,
+            rollout,
+            train_env,
+            eval_env,
+            sac,
+            replay,
+            v3: (),
+        } = self;
+        Payload {
+            config_toml,
+            position,
+            accum,
+            evals,
+            metrics_bytes,
+            timing_bytes,
+            streams,
+            rollout,
+            train_env,
+            eval_env,
+            sac,
+            replay,
+            v3: V3::default(),
+        }
+    }
 }
 
 /// What [`write`] did.
@@ -308,14 +397,30 @@ pub fn write(
     })
 }
 
-/// Decodes a run checkpoint held in `bytes` (the whole file).
+/// Decodes a run checkpoint held in `bytes` (the whole file), of schema [`RUN_SCHEMA`] or
+/// [`RUN_SCHEMA_V2`].
 pub fn decode(bytes: &[u8]) -> Result<RunCheckpoint<ReplayLoad>, checkpoint_file::FormatError> {
-    checkpoint_file::decode(bytes, RUN_SCHEMA)
+    match checkpoint_file::decode(bytes, RUN_SCHEMA) {
+        Err(checkpoint_file::FormatError::SchemaMismatch {
+            found: RUN_SCHEMA_V2,
+            ..
+        }) => checkpoint_file::decode::<Payload<ReplayLoad, ()>>(bytes, RUN_SCHEMA_V2)
+            .map(Payload::upgrade),
+        other => other,
+    }
 }
 
-/// Reads and decodes the checkpoint at `path` (changes nothing on disk).
+/// Reads and decodes the checkpoint at `path` (changes nothing on disk), as [`decode`].
 pub fn read(path: &Path) -> Result<RunCheckpoint<ReplayLoad>, CheckpointError> {
-    checkpoint_file::read(path, RUN_SCHEMA)
+    let bytes = std::fs::read(path).map_err(|source| CheckpointError::Io {
+        path: path.to_path_buf(),
+        op: "read the file",
+        source,
+    })?;
+    decode(&bytes).map_err(|reason| CheckpointError::Invalid {
+        path: path.to_path_buf(),
+        reason,
+    })
 }
 
 /// Booleans as one byte string of 0/1 bytes; any other byte is an error.

@@ -150,14 +150,26 @@ pub struct WriteInfo {
 
 /// Encodes `payload` as a complete checkpoint (header + payload) in memory.
 pub fn encode<T: Serialize + ?Sized>(schema: u32, payload: &T) -> Result<Vec<u8>, postcard::Error> {
+    let bytes = vec![0u8; HEADER_LEN];
+    Ok(seal(schema, postcard::to_extend(payload, bytes)?))
+}
+
+/// A checkpoint file around `payload`, bytes already encoded (e.g. to rewrite an old payload
+/// version in a test).
+pub fn encode_encoded(schema: u32, payload: &[u8]) -> Vec<u8> {
     let mut bytes = vec![0u8; HEADER_LEN];
-    bytes = postcard::to_extend(payload, bytes)?;
+    bytes.extend_from_slice(payload);
+    seal(schema, bytes)
+}
+
+/// Writes the header in front of the payload that follows `HEADER_LEN` placeholder bytes.
+fn seal(schema: u32, mut bytes: Vec<u8>) -> Vec<u8> {
     let len = (bytes.len() - HEADER_LEN) as u64;
     let mut hasher = Sha256::new();
     hasher.update(&bytes[HEADER_LEN..]);
     let header = header_bytes(schema, len, hasher);
     bytes[..HEADER_LEN].copy_from_slice(&header);
-    Ok(bytes)
+    bytes
 }
 
 /// Checks the header, length and checksum of a complete checkpoint held in `bytes`, and
@@ -399,38 +411,17 @@ fn write_to<T: Serialize + ?Sized>(
     let mut file = file;
     file.write_all(&[0u8; HEADER_LEN])
         .map_err(io_err("write the temporary file"))?;
-    // Buffer in front of the hasher so the hash sees large chunks, not 4-byte floats.
-    let hashing = HashingWriter {
-        inner: file,
-        hasher: Sha256::new(),
-        written: 0,
-        error: None,
-    };
-    let mut buffered = BufWriter::with_capacity(1 << 20, hashing);
-    let encoded = postcard::to_io(payload, &mut buffered).map(|_| ());
-    let flushed = buffered.flush();
-    let mut hashing = buffered
-        .into_inner()
-        .map_err(|e| e.into_error())
-        .map_err(io_err("write the temporary file"))?;
-    if let Some(source) = hashing.error.take() {
-        return Err(CheckpointError::Io {
+    let (mut file, hasher, written) = stream_payload(file, payload).map_err(|e| match e {
+        StreamError::Io(source) => CheckpointError::Io {
             path: tmp.to_path_buf(),
             op: "write the temporary file",
             source,
-        });
-    }
-    encoded.map_err(|source| CheckpointError::Encode {
-        path: tmp.to_path_buf(),
-        source,
+        },
+        StreamError::Encode(source) => CheckpointError::Encode {
+            path: tmp.to_path_buf(),
+            source,
+        },
     })?;
-    flushed.map_err(io_err("write the temporary file"))?;
-    let HashingWriter {
-        inner: mut file,
-        hasher,
-        written,
-        ..
-    } = hashing;
     let header = header_bytes(schema, written, hasher);
     file.seek(SeekFrom::Start(0))
         .and_then(|_| file.write_all(&header))
@@ -438,6 +429,47 @@ fn write_to<T: Serialize + ?Sized>(
     file.sync_all()
         .map_err(io_err("fsync the temporary file"))?;
     Ok(HEADER_LEN as u64 + written)
+}
+
+/// Why [`stream_payload`] failed.
+enum StreamError {
+    /// The first I/O error of the writer, as the OS reported it (e.g. ENOSPC).
+    Io(io::Error),
+    Encode(postcard::Error),
+}
+
+/// Streams `payload` (postcard) into `inner` through a 1 MB buffer (so the hash sees large
+/// chunks, not 4-byte floats), hashing what was accepted: `(inner, hash, bytes written)`.
+fn stream_payload<W: Write, T: Serialize + ?Sized>(
+    inner: W,
+    payload: &T,
+) -> Result<(W, Sha256, u64), StreamError> {
+    let hashing = HashingWriter {
+        inner,
+        hasher: Sha256::new(),
+        written: 0,
+        error: None,
+    };
+    let mut buffered = BufWriter::with_capacity(1 << 20, hashing);
+    let encoded = postcard::to_io(payload, &mut buffered).map(|_| ());
+    let flushed = buffered.flush();
+    // On a failed final flush the writer comes back inside the error: its first error is the
+    // one to report, not the wrapper postcard and the buffer saw.
+    let mut hashing = match buffered.into_inner() {
+        Ok(h) => h,
+        Err(e) => {
+            let (wrapper, mut buffered) = e.into_parts();
+            return Err(StreamError::Io(
+                buffered.get_mut().error.take().unwrap_or(wrapper),
+            ));
+        }
+    };
+    if let Some(source) = hashing.error.take() {
+        return Err(StreamError::Io(source));
+    }
+    encoded.map_err(StreamError::Encode)?;
+    flushed.map_err(StreamError::Io)?;
+    Ok((hashing.inner, hashing.hasher, hashing.written))
 }
 
 /// The 64 header bytes for a payload of `len` bytes already fed to `hasher`.
@@ -457,14 +489,14 @@ fn header_bytes(schema: u32, len: u64, mut hasher: Sha256) -> [u8; HEADER_LEN] {
 
 /// Passes writes through to `inner`, hashing and counting what was accepted. Keeps the
 /// original I/O error (postcard only reports that the writer failed).
-struct HashingWriter {
-    inner: File,
+struct HashingWriter<W> {
+    inner: W,
     hasher: Sha256,
     written: u64,
     error: Option<io::Error>,
 }
 
-impl Write for HashingWriter {
+impl<W: Write> Write for HashingWriter<W> {
     fn write(&mut self, buf: &[u8]) -> io::Result<usize> {
         match self.inner.write(buf) {
             Ok(n) => {
@@ -476,7 +508,10 @@ impl Write for HashingWriter {
             Err(e) => {
                 let kind = e.kind();
                 self.error = Some(e);
-                Err(io::Error::new(kind, "checkpoint write failed"))
+                Err(io::Error::new(
+                    kind,
+                    "checkpoint write failed (see the first error)",
+                ))
             }
         }
     }
@@ -612,4 +647,42 @@ fn show_bytes(bytes: &[u8]) -> String {
     }
     s.push('"');
     s
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Takes `room` bytes, then fails with ENOSPC like a full disk.
+    struct FullAfter {
+        room: usize,
+    }
+
+    impl Write for FullAfter {
+        fn write(&mut self, buf: &[u8]) -> io::Result<usize> {
+            if self.room == 0 {
+                return Err(io::Error::from_raw_os_error(28));
+            }
+            let n = buf.len().min(self.room);
+            self.room -= n;
+            Ok(n)
+        }
+        fn flush(&mut self) -> io::Result<()> {
+            Ok(())
+        }
+    }
+
+    /// A full disk is named as such (ENOSPC), not hidden behind a "write failed" wrapper,
+    /// whether the disk fills inside the buffered stream or at its final flush.
+    #[test]
+    fn issue_12_a_full_disk_reports_enospc() {
+        for (room, len) in [(100, 4 << 20), (10, 1000)] {
+            let payload = vec![7u8; len];
+            let Err(StreamError::Io(e)) = stream_payload(FullAfter { room }, &payload) else {
+                panic!("expected an I/O error");
+            };
+            assert_eq!(e.raw_os_error(), Some(28), "room {room}: {e}");
+            assert_eq!(e.kind(), io::ErrorKind::StorageFull);
+        }
+    }
 }

@@ -133,14 +133,49 @@ impl TrainConfig {
     }
 
     /// Builds one instance of the task with the options, as the run will: unknown tasks and
-    /// option names or values are errors naming them ([`crate::env::make`]).
+    /// option names or values are errors naming them ([`crate::env::make`]). Then checks that
+    /// the memory the configuration implies ([`TrainConfig::memory`]) fits this machine's
+    /// physical memory, so a run that could never fit fails before anything is created.
     pub fn check_env(&self) -> Result<(), TrainError> {
         let options = crate::env::EnvOptions {
             purpose: crate::rng::Purpose::EnvReset,
             overrides: self.env_options.clone(),
         };
-        crate::env::make(&self.env, 1, &options)?;
-        Ok(())
+        let env = crate::env::make(&self.env, 1, &options)?;
+        let need = self.memory(env.obs_dim(), env.act_dim(), env.instance_bytes());
+        match physical_memory() {
+            Some(have) if need.total() > have as f64 => Err(TrainError::TooMuchMemory {
+                need: need.describe(self),
+                have: gigabytes(have as f64),
+            }),
+            _ => Ok(()),
+        }
+    }
+
+    /// About how much memory a run of this configuration needs at its largest (the replay
+    /// full), for observation and action sizes `obs_dim`, `act_dim` and environment instances
+    /// of `instance_bytes` each.
+    pub fn memory(&self, obs_dim: usize, act_dim: usize, instance_bytes: usize) -> Memory {
+        let (o, a) = (obs_dim as f64, act_dim as f64);
+        // Parameters of a [in, hidden..., out] MLP.
+        let params = |inp: f64, out: f64| {
+            let mut widths = vec![inp];
+            widths.extend(self.sac.hidden.iter().map(|&w| w as f64));
+            widths.push(out);
+            widths.windows(2).map(|w| (w[0] + 1.0) * w[1]).sum::<f64>()
+        };
+        let widths: f64 = self.sac.hidden.iter().map(|&w| w as f64).sum();
+        let batch = self.sac.batch_size as f64;
+        Memory {
+            // The README's formula: f32 obs, next obs, action, reward and a terminal byte.
+            replay: self.replay_capacity as f64 * (4.0 * (2.0 * o + a + 1.0) + 1.0),
+            // f32 weights, gradients and two Adam moments; the critics also have targets.
+            networks: 4.0 * (4.0 * params(o, 2.0 * a) + 2.0 * 5.0 * params(o + a, 1.0)),
+            // The minibatch and the activations of every pass over it (a generous count).
+            batches: batch * (4.0 * (2.0 * o + a + 2.0) + 4.0 * 32.0 * (widths + o + a)),
+            envs: (self.num_envs + self.eval_episodes) as f64
+                * (instance_bytes as f64 + 8.0 * 4.0 * (o + a * a + a)),
+        }
     }
 
     /// Checks every value's range; the error names the TOML key and the value.
@@ -158,6 +193,13 @@ impl TrainConfig {
         }
         if self.num_envs == 0 {
             return bad("num_envs", "0".into(), "at least 1");
+        }
+        if self.num_envs > MAX_INSTANCES {
+            return bad(
+                "num_envs",
+                self.num_envs.to_string(),
+                "at most 1048576 (2^20)",
+            );
         }
         if self.epoch_steps == 0 || !self.epoch_steps.is_multiple_of(self.num_envs as u64) {
             return bad(
@@ -183,8 +225,22 @@ impl TrainConfig {
         if self.eval_episodes == 0 {
             return bad("eval_episodes", "0".into(), "at least 1");
         }
+        if self.eval_episodes > MAX_INSTANCES {
+            return bad(
+                "eval_episodes",
+                self.eval_episodes.to_string(),
+                "at most 1048576 (2^20; one instance each)",
+            );
+        }
         if self.replay_capacity == 0 {
             return bad("replay_capacity", "0".into(), "at least 1");
+        }
+        if self.replay_capacity > MAX_REPLAY {
+            return bad(
+                "replay_capacity",
+                self.replay_capacity.to_string(),
+                "at most 1099511627776 (2^40) transitions",
+            );
         }
         if self.checkpoint_every == 0 {
             return bad("checkpoint_every", "0".into(), "at least 1 (epochs)");
@@ -199,8 +255,29 @@ impl TrainConfig {
         if s.batch_size == 0 {
             return bad("sac.batch_size", "0".into(), "at least 1");
         }
+        if s.batch_size > MAX_BATCH {
+            return bad(
+                "sac.batch_size",
+                s.batch_size.to_string(),
+                "at most 16777216 (2^24)",
+            );
+        }
         if let Some(w) = s.hidden.iter().find(|&&w| w == 0) {
             return bad("sac.hidden", format!("{w}"), "layer widths of at least 1");
+        }
+        if let Some(w) = s.hidden.iter().find(|&&w| w > MAX_WIDTH) {
+            return bad(
+                "sac.hidden",
+                format!("{w}"),
+                "layer widths of at most 65536 (2^16)",
+            );
+        }
+        if s.hidden.len() > MAX_LAYERS {
+            return bad(
+                "sac.hidden",
+                format!("{} layers", s.hidden.len()),
+                "at most 64 hidden layers",
+            );
         }
         if !(s.lr > 0.0 && finite(s.lr)) {
             return bad("sac.lr", s.lr.to_string(), "a finite number > 0");
@@ -234,6 +311,74 @@ impl TrainConfig {
         }
         Ok(())
     }
+}
+
+/// The largest `num_envs` and `eval_episodes` (one environment instance each).
+pub const MAX_INSTANCES: usize = crate::env::MAX_INSTANCES;
+/// The largest `sac.batch_size`.
+pub const MAX_BATCH: usize = 1 << 24;
+/// The widest hidden layer of `sac.hidden`.
+pub const MAX_WIDTH: usize = 1 << 16;
+/// The most hidden layers of `sac.hidden`.
+pub const MAX_LAYERS: usize = 64;
+/// The largest `replay_capacity`.
+pub const MAX_REPLAY: usize = 1 << 40;
+
+/// The memory a configuration implies, in bytes, by part ([`TrainConfig::memory`]).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Memory {
+    /// The replay buffer when full.
+    pub replay: f64,
+    /// Actor and critics with their gradients, Adam moments and target critics.
+    pub networks: f64,
+    /// A minibatch and the activations of the update's passes over it.
+    pub batches: f64,
+    /// The training and evaluation environment instances and their buffers.
+    pub envs: f64,
+}
+
+impl Memory {
+    pub fn total(&self) -> f64 {
+        self.replay + self.networks + self.batches + self.envs
+    }
+
+    /// "1.2 TB (replay 1.2 TB at replay_capacity = …, networks …, …)".
+    fn describe(&self, c: &TrainConfig) -> String {
+        format!(
+            "{} (replay {} for replay_capacity = {}; networks {} for sac.hidden = {:?}; \
+             minibatches {} for sac.batch_size = {}; environments {} for num_envs = {} and \
+             eval_episodes = {})",
+            gigabytes(self.total()),
+            gigabytes(self.replay),
+            c.replay_capacity,
+            gigabytes(self.networks),
+            c.sac.hidden,
+            gigabytes(self.batches),
+            c.sac.batch_size,
+            gigabytes(self.envs),
+            c.num_envs,
+            c.eval_episodes,
+        )
+    }
+}
+
+/// `bytes` in GB (10⁹), or TB/MB when that reads better.
+fn gigabytes(bytes: f64) -> String {
+    if bytes >= 1e12 {
+        format!("{:.1} TB", bytes / 1e12)
+    } else if bytes >= 1e9 {
+        format!("{:.1} GB", bytes / 1e9)
+    } else {
+        format!("{:.1} MB", bytes / 1e6)
+    }
+}
+
+/// This machine's physical memory in bytes (`MemTotal` of `/proc/meminfo`; `None` elsewhere).
+fn physical_memory() -> Option<u64> {
+    let info = std::fs::read_to_string("/proc/meminfo").ok()?;
+    let line = info.lines().find(|l| l.starts_with("MemTotal:"))?;
+    let kib: u64 = line.split_whitespace().nth(1)?.parse().ok()?;
+    kib.checked_mul(1024)
 }
 
 /// `env_options` as a TOML table `name = value`. Values may be strings, integers, floats or

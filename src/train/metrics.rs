@@ -9,8 +9,9 @@
 
 use super::TrainError;
 use crate::agent::explore::{Algo, ExploreTotals};
+use sha2::{Digest, Sha256};
 use std::fs::{self, File};
-use std::io::Write;
+use std::io::{Read, Write};
 use std::path::{Path, PathBuf};
 
 /// The columns of `metrics.csv`, in order.
@@ -43,7 +44,8 @@ pub const TIMING_COLUMNS: &[&str] = &[
     "updates_per_s",
 ];
 
-/// The files a run writes (and `--force` replaces, with the `checkpoint/` folder).
+/// The files a run writes at the top of its folder (`--force` removes these and the
+/// checkpoints, see [`remove_run_files`]).
 pub const RUN_FILES: &[&str] = &[
     "config.toml",
     "metrics.csv",
@@ -218,6 +220,8 @@ pub struct MetricsWriter {
     timing: File,
     metrics_bytes: u64,
     timing_bytes: u64,
+    /// SHA-256 of everything in `metrics.csv` so far (checkpoints keep it: resume checks it).
+    metrics_hash: Sha256,
 }
 
 fn io(path: &Path) -> impl FnOnce(std::io::Error) -> TrainError + '_ {
@@ -227,30 +231,124 @@ fn io(path: &Path) -> impl FnOnce(std::io::Error) -> TrainError + '_ {
     }
 }
 
+/// Whether folder `dir` holds anything but the lock file (`false` if it does not exist).
+pub fn holds_files(dir: &Path) -> Result<bool, TrainError> {
+    let entries = match fs::read_dir(dir) {
+        Ok(e) => e,
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(false),
+        Err(source) => {
+            return Err(TrainError::Read {
+                path: dir.to_path_buf(),
+                source,
+            });
+        }
+    };
+    for entry in entries {
+        let entry = entry.map_err(|source| TrainError::Read {
+            path: dir.to_path_buf(),
+            source,
+        })?;
+        if entry.file_name() != super::lock::LOCK_FILE {
+            return Ok(true);
+        }
+    }
+    Ok(false)
+}
+
+/// Removes the files a run writes from folder `dir`: the [`RUN_FILES`], and in `checkpoint/`
+/// the checkpoints and the temporaries of interrupted checkpoint writes
+/// ([`checkpoint::is_own_file`]); `checkpoint/` itself only if that leaves it empty.
+/// Nothing else is touched (the lock file, files of the user's).
+///
+/// [`checkpoint::is_own_file`]: super::checkpoint::is_own_file
+pub fn remove_run_files(dir: &Path) -> Result<(), TrainError> {
+    let remove = |p: &Path| match fs::remove_file(p) {
+        Err(e) if e.kind() != std::io::ErrorKind::NotFound => Err(io(p)(e)),
+        _ => Ok(()),
+    };
+    for f in RUN_FILES {
+        remove(&dir.join(f))?;
+    }
+    let ck = super::checkpoint::checkpoint_dir(dir);
+    let entries = match fs::read_dir(&ck) {
+        Ok(e) => e,
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(()),
+        Err(source) => return Err(TrainError::Read { path: ck, source }),
+    };
+    for entry in entries {
+        let entry = entry.map_err(|source| TrainError::Read {
+            path: ck.clone(),
+            source,
+        })?;
+        if entry
+            .file_name()
+            .to_str()
+            .is_some_and(super::checkpoint::is_own_file)
+        {
+            remove(&entry.path())?;
+        }
+    }
+    match fs::remove_dir(&ck) {
+        // Not empty: the user's files stay, and so does the folder.
+        Err(e)
+            if e.kind() != std::io::ErrorKind::NotFound
+                && e.kind() != std::io::ErrorKind::DirectoryNotEmpty =>
+        {
+            Err(io(&ck)(e))
+        }
+        _ => Ok(()),
+    }
+}
+
+/// The SHA-256 state after the first `len` bytes of `dir/metrics.csv`, checked against
+/// `expected` (when given): an edited row is [`TrainError::RunMismatch`]. A file shorter than
+/// `len` is left for the length check of [`MetricsWriter::resume`].
+fn check_metrics_prefix(
+    dir: &Path,
+    len: u64,
+    expected: Option<[u8; 32]>,
+) -> Result<Sha256, TrainError> {
+    let p = dir.join("metrics.csv");
+    let mut prefix = Vec::new();
+    File::open(&p)
+        .and_then(|f| f.take(len).read_to_end(&mut prefix))
+        .map_err(|source| TrainError::Read {
+            path: p.clone(),
+            source,
+        })?;
+    let hash = Sha256::new_with_prefix(&prefix);
+    let found: [u8; 32] = hash.clone().finalize().into();
+    match expected {
+        Some(want) if prefix.len() as u64 == len && found != want => Err(TrainError::RunMismatch {
+            path: p,
+            detail: format!(
+                "its first {len} bytes (the rows the checkpoint saw) were changed: SHA-256 \
+                     {}, the checkpoint recorded {}",
+                hex(&found),
+                hex(&want)
+            ),
+        }),
+        _ => Ok(hash),
+    }
+}
+
+fn hex(bytes: &[u8]) -> String {
+    bytes.iter().map(|b| format!("{b:02x}")).collect()
+}
+
 impl MetricsWriter {
-    /// Creates (or, with `force`, takes over) the run folder `dir` and writes the CSV headers.
-    /// A folder that already holds any file is refused without `force`; with `force` only
-    /// the [`RUN_FILES`] are replaced.
+    /// Creates the CSV files of run folder `dir` (which exists, and whose lock the caller
+    /// holds: see [`super::lock`]) and writes their headers. A folder that holds anything but
+    /// the lock file is refused without `force`; with `force` only the run's own files are
+    /// removed first ([`remove_run_files`]): anything else in the folder is kept.
     pub fn create(dir: &Path, force: bool) -> Result<Self, TrainError> {
-        if dir.exists() {
-            let mut entries = fs::read_dir(dir).map_err(io(dir))?;
-            if entries.next().is_some() && !force {
+        if holds_files(dir)? {
+            if !force {
                 return Err(TrainError::RunFolderExists {
                     path: dir.to_path_buf(),
                 });
             }
-            for f in RUN_FILES {
-                let p = dir.join(f);
-                if p.exists() {
-                    fs::remove_file(&p).map_err(io(&p))?;
-                }
-            }
-            let ck = dir.join("checkpoint");
-            if ck.exists() {
-                fs::remove_dir_all(&ck).map_err(io(&ck))?;
-            }
-        } else {
-            fs::create_dir_all(dir).map_err(io(dir))?;
+            remove_run_files(dir)?;
         }
         let open = |name: &str, header: &[&str]| -> Result<File, TrainError> {
             let p = dir.join(name);
@@ -259,20 +357,29 @@ impl MetricsWriter {
                 .map_err(io(&p))?;
             Ok(f)
         };
+        let header = format!("{}\n", METRICS_COLUMNS.join(","));
         Ok(MetricsWriter {
             dir: dir.to_path_buf(),
             metrics: open("metrics.csv", METRICS_COLUMNS)?,
             timing: open("timing.csv", TIMING_COLUMNS)?,
-            metrics_bytes: METRICS_COLUMNS.join(",").len() as u64 + 1,
+            metrics_bytes: header.len() as u64,
             timing_bytes: TIMING_COLUMNS.join(",").len() as u64 + 1,
+            metrics_hash: Sha256::new_with_prefix(header.as_bytes()),
         })
     }
 
     /// Reopens the CSV files of run folder `dir` to continue after a checkpoint that saw
     /// them `metrics_bytes` and `timing_bytes` long: rows written after it are cut off.
-    /// Checks both files (present, long enough, `metrics.csv` starting with the header)
-    /// before changing either.
-    pub fn resume(dir: &Path, metrics_bytes: u64, timing_bytes: u64) -> Result<Self, TrainError> {
+    /// Checks both files (present, long enough, starting with the header, and the first
+    /// `metrics_bytes` of `metrics.csv` hashing to `metrics_sha256` when the checkpoint has it)
+    /// before changing either. `timing.csv` holds wall-clock figures only, so it has no hash.
+    pub fn resume(
+        dir: &Path,
+        metrics_bytes: u64,
+        timing_bytes: u64,
+        metrics_sha256: Option<[u8; 32]>,
+    ) -> Result<Self, TrainError> {
+        let metrics_hash = check_metrics_prefix(dir, metrics_bytes, metrics_sha256)?;
         let mut files = Vec::new();
         for (name, keep, header) in [
             ("metrics.csv", metrics_bytes, METRICS_COLUMNS),
@@ -286,10 +393,8 @@ impl MetricsWriter {
                 .map_err(io(&p))?;
             let len = f.metadata().map_err(io(&p))?.len();
             let mut head = vec![0u8; header.join(",").len()];
-            let starts_ok = {
-                use std::io::Read;
-                (&f).read_exact(&mut head).is_ok() && head == header.join(",").as_bytes()
-            };
+            let starts_ok =
+                (&f).read_exact(&mut head).is_ok() && head == header.join(",").as_bytes();
             if len < keep || !starts_ok {
                 return Err(TrainError::RunMismatch {
                     path: p,
@@ -321,12 +426,18 @@ impl MetricsWriter {
             timing,
             metrics_bytes,
             timing_bytes,
+            metrics_hash,
         })
     }
 
     /// Bytes written so far to `metrics.csv` and `timing.csv`.
     pub fn bytes(&self) -> (u64, u64) {
         (self.metrics_bytes, self.timing_bytes)
+    }
+
+    /// SHA-256 of `metrics.csv` as written so far.
+    pub fn metrics_sha256(&self) -> [u8; 32] {
+        self.metrics_hash.clone().finalize().into()
     }
 
     /// The run folder.
@@ -342,6 +453,7 @@ impl MetricsWriter {
             .and_then(|_| self.metrics.flush())
             .map_err(io(&p))?;
         self.metrics_bytes += line.len() as u64;
+        self.metrics_hash.update(line.as_bytes());
         Ok(())
     }
 

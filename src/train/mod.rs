@@ -29,6 +29,7 @@
 pub mod checkpoint;
 pub mod checkpoint_file;
 pub mod config;
+pub mod lock;
 pub mod metrics;
 pub mod plot;
 
@@ -42,6 +43,7 @@ use crate::env::{self, EnvError, EnvOptions, StepOut, VecEnv};
 use crate::rng::{self, Purpose, StreamState};
 use checkpoint::{EpochAccum, Position, ReplaySave, RolloutState, RunCheckpoint, Streams};
 use checkpoint_file::CheckpointError;
+use lock::RunLock;
 use metrics::{EpochRow, EventLog, ExploreRow, MetricsWriter, Summary, TimingRow};
 use rand_chacha::ChaCha8Rng;
 use serde_json::json;
@@ -124,6 +126,16 @@ pub enum TrainError {
         path.display()
     )]
     RunFolderExists { path: PathBuf },
+    #[error(
+        "run folder {} is in use by {}; wait for it to end or stop it first",
+        path.display(),
+        pid.map_or_else(|| "another process".to_string(), |p| format!("process {p}"))
+    )]
+    RunFolderInUse {
+        path: PathBuf,
+        /// The holder's process id, as it wrote it into the lock file.
+        pid: Option<u32>,
+    },
     #[error("cannot write {}: {source}", path.display())]
     Io {
         path: PathBuf,
@@ -140,6 +152,8 @@ pub enum TrainError {
         value: String,
         expected: &'static str,
     },
+    #[error("the configuration needs about {need} of memory, more than this machine's {have}")]
+    TooMuchMemory { need: String, have: String },
     #[error("configuration {}: {message}", path.display())]
     ConfigFile { path: PathBuf, message: String },
     #[error("no checkpoint in {} (nothing to resume or evaluate)", path.display())]
@@ -199,6 +213,7 @@ pub fn train(
     hooks: Hooks<'_>,
 ) -> Result<Outcome, TrainError> {
     config.validate()?;
+    config.check_env()?;
     let (train_env, eval_env) = make_envs(config)?;
     train_with_envs(config, train_env, eval_env, out, options, hooks)
 }
@@ -246,13 +261,13 @@ pub fn train_with_envs(
         }
     }
     let mut trainer = Trainer::new(config.clone(), train_env, eval_env)?;
-    let writer = MetricsWriter::create(out, options.force)?;
+    let (lock, writer) = start_run_folder(out, options.force)?;
     let config_path = out.join("config.toml");
     std::fs::write(&config_path, config.to_toml()).map_err(|source| TrainError::Io {
         path: config_path,
         source,
     })?;
-    let mut folder = RunFolder::new(out, writer)?;
+    let mut folder = RunFolder::new(out, writer, lock)?;
     folder.events.log(
         "start",
         json!({"env": config.env, "algo": config.algo.name(), "seed": config.seed,
@@ -262,14 +277,40 @@ pub fn train_with_envs(
     trainer.drive(&mut folder, hooks)
 }
 
+/// Takes folder `out` for a new run: a folder that holds files is refused without `force`
+/// before anything is created; then the folder is created and locked ([`lock`]), and only
+/// under the lock are files removed (`force`) or written.
+fn start_run_folder(out: &Path, force: bool) -> Result<(RunLock, MetricsWriter), TrainError> {
+    if !force && metrics::holds_files(out)? {
+        return Err(TrainError::RunFolderExists {
+            path: out.to_path_buf(),
+        });
+    }
+    std::fs::create_dir_all(out).map_err(|source| TrainError::Io {
+        path: out.to_path_buf(),
+        source,
+    })?;
+    let lock = RunLock::acquire(out)?;
+    // Checked again under the lock: another writer may have started in between.
+    let writer = MetricsWriter::create(out, force)?;
+    Ok((lock, writer))
+}
+
 /// Continues the run in folder `run` from its newest checkpoint (or from `checkpoint`), exactly
 /// where it stopped: `metrics.csv` and `timing.csv` are cut back to what the checkpoint saw and
-/// appended to. Everything is read and checked before anything on disk changes.
+/// appended to. The folder's lock ([`lock`]) is taken first; then everything is read and
+/// checked before anything on disk changes.
 pub fn resume(
     run: &Path,
     checkpoint: Option<&Path>,
     hooks: Hooks<'_>,
 ) -> Result<Outcome, TrainError> {
+    if !run.is_dir() {
+        return Err(TrainError::NoCheckpoint {
+            path: checkpoint::checkpoint_dir(run),
+        });
+    }
+    let lock = RunLock::acquire(run)?;
     let path = match checkpoint {
         Some(p) => p.to_path_buf(),
         None => checkpoint::latest_checkpoint(run)?,
@@ -291,11 +332,12 @@ pub fn resume(
     let (train_env, eval_env) = make_envs(&config)?;
     let mut trainer = Trainer::new(config, train_env, eval_env)?;
     let (metrics_bytes, timing_bytes) = (ckpt.metrics_bytes, ckpt.timing_bytes);
+    let metrics_sha256 = ckpt.v3.metrics_sha256;
     let env_steps = ckpt.rollout.env_steps;
     trainer.restore(ckpt, &path)?;
     // Everything checked: from here on the run folder changes.
-    let writer = MetricsWriter::resume(run, metrics_bytes, timing_bytes)?;
-    let mut folder = RunFolder::new(run, writer)?;
+    let writer = MetricsWriter::resume(run, metrics_bytes, timing_bytes, metrics_sha256)?;
+    let mut folder = RunFolder::new(run, writer, lock)?;
     let _ = std::fs::remove_file(run.join("summary.json"));
     folder.events.log(
         "resumed",
@@ -308,8 +350,7 @@ pub fn resume(
 /// The latest checkpoint's configuration and agent (policy, critics, α) of run folder `run`,
 /// e.g. to evaluate or export the policy. Reads only.
 pub fn load_policy(run: &Path) -> Result<(TrainConfig, Sac), TrainError> {
-    let path = checkpoint::latest_checkpoint(run)?;
-    let ckpt = checkpoint::read(&path)?;
+    let (path, ckpt) = checkpoint::read_latest(run)?;
     let config = TrainConfig::from_toml(&ckpt.config_toml, &path)?;
     let sac = Sac::from_state(ckpt.sac)?;
     Ok((config, sac))
@@ -348,17 +389,20 @@ struct RunFolder {
     dir: PathBuf,
     writer: MetricsWriter,
     events: EventLog,
+    /// Held until the run returns: no other process writes the folder meanwhile.
+    _lock: RunLock,
     /// Checkpoints written by this process (for the test hook).
     written: u64,
     pause_at: Option<u64>,
 }
 
 impl RunFolder {
-    fn new(dir: &Path, writer: MetricsWriter) -> Result<Self, TrainError> {
+    fn new(dir: &Path, writer: MetricsWriter, lock: RunLock) -> Result<Self, TrainError> {
         Ok(RunFolder {
             dir: dir.to_path_buf(),
             writer,
             events: EventLog::open(dir)?,
+            _lock: lock,
             written: 0,
             pause_at: std::env::var(checkpoint::PAUSE_ENV)
                 .ok()
@@ -382,6 +426,9 @@ struct Trainer {
     noise_rng: ChaCha8Rng,
     rollout: Rollout,
     pos: Position,
+    /// Updates still owed to the last step of the `N` envs (non-zero only after a stop
+    /// between them: see [`Trainer::epoch_step`]).
+    updates_left: u64,
     acc: EpochAccum,
     evals: Vec<f64>,
     low: Vec<f64>,
@@ -416,6 +463,7 @@ impl Trainer {
             noise_rng: rng::stream(seed, Purpose::UpdateNoise, 0),
             rollout: Rollout::new(&*train_env, seed)?,
             pos: Position::default(),
+            updates_left: 0,
             acc: EpochAccum::default(),
             evals: Vec::new(),
             low,
@@ -475,8 +523,11 @@ impl Trainer {
         let p = ckpt.position;
         let expected_steps = self.config.warmup_steps().min(r.env_steps)
             + (p.epochs_done * per_epoch + p.epoch_step) * n as u64;
+        let left = ckpt.v3.updates_left;
         if p.epochs_done > self.config.epochs()
             || p.epoch_step > per_epoch
+            || left > n as u64
+            || (left > 0 && p.epoch_step == 0)
             || (p.epochs_done + p.epoch_step > 0 && expected_steps != r.env_steps)
             || ckpt.evals.len() as u64 != p.epochs_done
         {
@@ -495,6 +546,7 @@ impl Trainer {
         self.noise_rng = s.noise.restore();
         self.rollout.restore(&ckpt.rollout);
         self.pos = p;
+        self.updates_left = left;
         self.acc = ckpt.accum;
         self.evals = ckpt.evals;
         Ok(())
@@ -559,8 +611,10 @@ impl Trainer {
         let per_epoch = self.config.epoch_steps / n as u64;
         let epochs = self.config.epochs();
         while self.pos.epochs_done < epochs {
-            while self.pos.epoch_step < per_epoch {
-                self.epoch_step()?;
+            while self.pos.epoch_step < per_epoch || self.updates_left > 0 {
+                if let Some(reason) = self.epoch_step(&hooks)? {
+                    return self.stopped(folder, reason);
+                }
                 let _ = self.progress(&mut hooks, None);
                 if let Some(reason) = stop(&hooks) {
                     return self.stopped(folder, reason);
@@ -604,8 +658,49 @@ impl Trainer {
         Ok(Outcome::Finished(summary))
     }
 
-    /// One step of the `N` envs with exploration, then `N` updates.
-    fn epoch_step(&mut self) -> Result<(), TrainError> {
+    /// One step of the `N` envs with exploration, then its `N` updates. A stop request is
+    /// looked at between the updates too (with many envs they take long: a scheduler's grace
+    /// period is short): then `Some(reason)`, with the updates still owed in
+    /// `self.updates_left`, which the next call (after a checkpoint and resume) does first.
+    fn epoch_step(&mut self, hooks: &Hooks<'_>) -> Result<Option<usize>, TrainError> {
+        if self.updates_left == 0 {
+            self.act_and_step()?;
+        }
+        let tu = Instant::now();
+        let mut stop = None;
+        while self.updates_left > 0 {
+            self.replay.sample_into(
+                self.config.sac.batch_size,
+                &mut self.replay_rng,
+                &mut self.batch,
+            )?;
+            let s = self.sac.update(&self.batch, &mut self.noise_rng)?;
+            for (acc, v) in
+                self.acc
+                    .loss_sums
+                    .iter_mut()
+                    .zip([s.critic_loss, s.actor_loss, s.alpha_loss])
+            {
+                *acc += v;
+            }
+            self.acc.epoch_updates += 1;
+            self.updates_left -= 1;
+            stop = hooks
+                .stop
+                .map(|s| s.load(Ordering::SeqCst))
+                .filter(|&v| v != 0);
+            if stop.is_some() && self.updates_left > 0 {
+                break;
+            }
+        }
+        let t_update = tu.elapsed().as_secs_f64();
+        self.acc.t_update += t_update;
+        self.acc.wall += t_update;
+        Ok(stop.filter(|_| self.updates_left > 0))
+    }
+
+    /// Exploration and one step of the `N` envs; `N` updates become owed.
+    fn act_and_step(&mut self) -> Result<(), TrainError> {
         let n = self.config.num_envs;
         let ta = Instant::now();
         let mut totals: ExploreTotals = self.acc.totals();
@@ -625,29 +720,10 @@ impl Trainer {
             &mut self.replay,
         )?;
         let t_act = ta.elapsed().as_secs_f64();
-        let tu = Instant::now();
-        for _ in 0..n {
-            self.replay.sample_into(
-                self.config.sac.batch_size,
-                &mut self.replay_rng,
-                &mut self.batch,
-            )?;
-            let s = self.sac.update(&self.batch, &mut self.noise_rng)?;
-            for (acc, v) in
-                self.acc
-                    .loss_sums
-                    .iter_mut()
-                    .zip([s.critic_loss, s.actor_loss, s.alpha_loss])
-            {
-                *acc += v;
-            }
-            self.acc.epoch_updates += 1;
-        }
-        let t_update = tu.elapsed().as_secs_f64();
         self.acc.t_act += t_act;
-        self.acc.t_update += t_update;
-        self.acc.wall += t_act + t_update;
+        self.acc.wall += t_act;
         self.pos.epoch_step += 1;
+        self.updates_left = n as u64;
         Ok(())
     }
 
@@ -724,6 +800,10 @@ impl Trainer {
             eval_env,
             sac: self.sac.state(),
             replay: ReplaySave::from(self.replay.parts()),
+            v3: checkpoint::V3 {
+                metrics_sha256: Some(folder.writer.metrics_sha256()),
+                updates_left: self.updates_left,
+            },
         };
         folder.written += 1;
         let pause = folder.pause_at == Some(folder.written);

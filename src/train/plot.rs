@@ -31,6 +31,9 @@ use plotters::prelude::*;
 use serde::Deserialize;
 use thiserror::Error;
 
+/// The largest image width and height (a 10000×10000 PNG is 300 MB of pixels while drawn).
+pub const MAX_IMAGE_SIDE: u32 = 10_000;
+
 /// How to draw the curves.
 #[derive(Clone, Debug)]
 pub struct PlotOptions {
@@ -137,6 +140,11 @@ pub enum PlotError {
     GridTooSmall { value: usize },
     #[error("image size {width}×{height} is too small (need at least 200×150)")]
     ImageTooSmall { width: u32, height: u32 },
+    #[error(
+        "image size {width}×{height} is too large (at most {max}×{max})",
+        max = MAX_IMAGE_SIDE
+    )]
+    ImageTooLarge { width: u32, height: u32 },
     #[error("{}: unsupported output format `{extension}` (use .png or .svg)", path.display())]
     UnsupportedFormat { path: PathBuf, extension: String },
     #[error("{}: the output folder does not exist", path.display())]
@@ -236,6 +244,12 @@ pub fn plot_runs(
             height: opts.height,
         });
     }
+    if opts.width > MAX_IMAGE_SIDE || opts.height > MAX_IMAGE_SIDE {
+        return Err(PlotError::ImageTooLarge {
+            width: opts.width,
+            height: opts.height,
+        });
+    }
     let format = OutputFormat::of(out)?;
     if let Some(parent) = out.parent()
         && !parent.as_os_str().is_empty()
@@ -245,7 +259,7 @@ pub fn plot_runs(
             path: out.to_path_buf(),
         });
     }
-    let data = runs
+    let data = distinct(runs)
         .iter()
         .map(|r| load_run(r))
         .collect::<Result<Vec<_>, _>>()?;
@@ -265,6 +279,16 @@ pub fn plot_runs(
         concave_table: format_concave_table(&concave),
         concave,
     })
+}
+
+/// `runs` with each folder once (a folder given twice, under any spelling of its path, is one
+/// seed, not two); folders that cannot be resolved are kept for [`load_run`] to report.
+fn distinct(runs: &[PathBuf]) -> Vec<PathBuf> {
+    let mut seen = std::collections::HashSet::new();
+    runs.iter()
+        .filter(|r| seen.insert(fs::canonicalize(r).unwrap_or_else(|_| r.to_path_buf())))
+        .cloned()
+        .collect()
 }
 
 /// Reads `dir/metrics.csv` and the run's identity (see the module docs).

@@ -341,6 +341,12 @@ fn step_instance(
 }
 
 impl VecEnv for BatchEnv {
+    /// The `MjData` arena plus an allowance for its state arrays.
+    fn instance_bytes(&self) -> usize {
+        let m = self.model.ffi();
+        m.narena as usize + 64 * (m.nq + m.nv + m.nu + m.nbody) as usize * 8
+    }
+
     fn save_state(&self) -> Option<crate::env::EnvState> {
         Some(crate::env::EnvState::Mujoco(self.snapshot()))
     }

@@ -32,6 +32,13 @@ pub enum GoldenError {
     },
     #[error("not a golden file: {0}")]
     Format(String),
+    /// A header field disagrees with the task replayed (the recording is of something else).
+    #[error("header field `{field}` is {found}, but {expected}")]
+    Header {
+        field: &'static str,
+        found: String,
+        expected: String,
+    },
     #[error(transparent)]
     Env(#[from] EnvError),
 }
@@ -117,6 +124,102 @@ pub fn verify_file(path: &Path) -> Result<GoldenReport, GoldenError> {
     verify_str(&text)
 }
 
+/// Gymnasium's model file of each task and its SHA-256 (`model_xml_sha256` of the recordings
+/// and of `shared/models/*.facts.json`): a recording of any other model is not of this task.
+const GYMNASIUM_MODELS: &[(&str, &str, &str)] = &[
+    (
+        "Ant-v5",
+        "ant.xml",
+        "cd5f83ef0ea35b0969e65d360c5bacd5b74ccaef6b27e4433b5168c605e3e2be",
+    ),
+    (
+        "HalfCheetah-v5",
+        "half_cheetah.xml",
+        "11797a5d69e8ac955e89ca6fdd3a0087f1c990094fda401ac51420de1b6c5494",
+    ),
+    (
+        "Hopper-v5",
+        "hopper.xml",
+        "3ce93a055ffdcd83c0c701d2400768e40d2cbb9532f3c4ae33377c27f8b39f9e",
+    ),
+    (
+        "InvertedPendulum-v5",
+        "inverted_pendulum.xml",
+        "80910a9af85cd47072be82d6f92c5e6a115d0eecc3eb464e58542b285c89fb7f",
+    ),
+    (
+        "Walker2d-v5",
+        "walker2d_v5.xml",
+        "6bed53a6cc3ca73c4fe8ac3486d3b4228927264a6454f4ef16d3eed3c58bc09d",
+    ),
+];
+
+/// Checks the header of `root` against the task `env` replays: the model (file name and
+/// SHA-256), the MuJoCo version, the sizes, the action bounds and the control step.
+fn check_header(root: &Value, env: &BatchEnv, env_id: &str) -> Result<(), GoldenError> {
+    let mismatch = |field, found: &Value, expected: String| {
+        Err(GoldenError::Header {
+            field,
+            found: found.to_string(),
+            expected,
+        })
+    };
+    let (_, xml, sha) = GYMNASIUM_MODELS
+        .iter()
+        .find(|(id, _, _)| *id == env_id)
+        .ok_or_else(|| GoldenError::Format(format!("no Gymnasium model known for {env_id}")))?;
+    let found = field(root, "model_xml_sha256")?;
+    if found.as_str() != Some(sha) {
+        return mismatch(
+            "model_xml_sha256",
+            found,
+            format!("{env_id} is Gymnasium's {xml} with SHA-256 {sha}"),
+        );
+    }
+    if let Some(found) = root.get("make_kwargs").and_then(|k| k.get("xml_file"))
+        && found.as_str() != Some(xml)
+    {
+        return mismatch(
+            "make_kwargs.xml_file",
+            found,
+            format!("{env_id} replays Gymnasium's {xml}"),
+        );
+    }
+    if let Some(found) = root.get("mujoco_version")
+        && found.as_str() != Some(crate::env::mujoco::MUJOCO_VERSION)
+    {
+        return mismatch(
+            "mujoco_version",
+            found,
+            format!(
+                "this build replays MuJoCo {}",
+                crate::env::mujoco::MUJOCO_VERSION
+            ),
+        );
+    }
+    for (name, ours) in [("obs_dim", env.obs_dim()), ("act_dim", env.act_dim())] {
+        let found = field(root, name)?;
+        if found.as_u64() != Some(ours as u64) {
+            return mismatch(name, found, format!("{env_id} has {ours}"));
+        }
+    }
+    let (low, high) = env.action_bounds();
+    for (name, ours) in [("action_low", low), ("action_high", high)] {
+        if let Some(found) = root.get(name)
+            && floats(found)? != ours
+        {
+            return mismatch(name, found, format!("{env_id}'s bounds are {ours:?}"));
+        }
+    }
+    if let Some(found) = root.get("dt") {
+        let dt = env.model().opt().timestep * env.frame_skip() as f64;
+        if float(found)? != dt {
+            return mismatch("dt", found, format!("timestep × frame_skip = {dt}"));
+        }
+    }
+    Ok(())
+}
+
 /// Replays a golden file given as JSON text.
 pub fn verify_str(text: &str) -> Result<GoldenReport, GoldenError> {
     let root: Value = serde_json::from_str(text).map_err(|e| GoldenError::Format(e.to_string()))?;
@@ -138,6 +241,7 @@ pub fn verify_str(text: &str) -> Result<GoldenReport, GoldenError> {
         config.set("max_episode_steps", &option_text(m))?;
     }
     let mut env = BatchEnv::new(config, 1)?;
+    check_header(&root, &env, env_id)?;
     env.set_auto_reset(false);
     let names: Vec<&'static str> = env.term_names().to_vec();
     let (od, nt) = (env.obs_dim(), names.len());
@@ -150,6 +254,11 @@ pub fn verify_str(text: &str) -> Result<GoldenReport, GoldenError> {
     let episodes = field(&root, "episodes")?
         .as_array()
         .ok_or_else(|| GoldenError::Format("episodes is not a list".into()))?;
+    if episodes.is_empty() {
+        return Err(GoldenError::Format(
+            "episodes is empty: nothing to replay".into(),
+        ));
+    }
     for (e, ep) in episodes.iter().enumerate() {
         report.episodes += 1;
         let qpos = floats(field(ep, "init_qpos")?)?;
@@ -234,6 +343,11 @@ pub fn verify_str(text: &str) -> Result<GoldenReport, GoldenError> {
                 ));
             }
         }
+    }
+    if report.steps == 0 {
+        return Err(GoldenError::Format(
+            "no episode has a step: nothing to replay beyond the resets".into(),
+        ));
     }
     Ok(report)
 }

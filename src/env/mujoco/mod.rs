@@ -28,6 +28,9 @@ use crate::env::EnvError;
 use mujoco_rs::prelude::MjModel;
 use std::path::PathBuf;
 
+/// The MuJoCo release these tasks (and their golden recordings) are for.
+pub const MUJOCO_VERSION: &str = "3.17.0";
+
 /// Gymnasium's `TimeLimit` for the v5 tasks.
 pub const MAX_EPISODE_STEPS: u32 = 1000;
 
