@@ -49,14 +49,10 @@ pub struct CellStatus {
     pub last_eval: Option<f64>,
 }
 
-/// The writer lock file inside a run folder (`oac2 train` / `resume` hold an exclusive `flock`
-/// on it while they run).
-pub const RUN_LOCK_FILE: &str = "oac2.lock";
-
 /// Whether a process holds run folder `run`'s writer lock (probed with a shared lock, released
 /// at once; a folder without a lock file is not in use).
 pub fn run_in_use(run: &Path) -> bool {
-    let Ok(file) = std::fs::File::open(run.join(RUN_LOCK_FILE)) else {
+    let Ok(file) = std::fs::File::open(run.join(crate::train::lock::LOCK_FILE)) else {
         return false;
     };
     matches!(

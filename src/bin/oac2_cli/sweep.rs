@@ -193,6 +193,14 @@ fn task(dir: &Path, index: usize) -> ExitCode {
         eprintln!("cell {index} {} is already finished", cell.name());
         return ExitCode::SUCCESS;
     }
+    if status::run_in_use(&run) {
+        // E.g. a requeued Slurm task whose old copy still runs: that copy owns the cell.
+        eprintln!(
+            "cell {index} {} is being trained by another process; nothing to do",
+            cell.name()
+        );
+        return ExitCode::FAILURE;
+    }
     let _ = status::clear_failed(dir, &cell);
     let result = train_or_resume(&cell, &run);
     match &result {
