@@ -89,6 +89,11 @@ fuzz_target!(|data: &[u8]| {
         "reported KL {} > δ {delta}",
         st.kl
     );
+    // A fallback (the entropy bound infeasible) is eq. 10's answer: OAC's formula, ω = 0.
+    if st.fallback.is_some() {
+        assert_eq!(st.method_used, MethodUsed::Oac);
+        assert_eq!(st.omega, 0.0);
+    }
     if st.method_used == MethodUsed::Oac2 {
         // entropy = entropy(π_T) + ½ ln det Σ̂: rounding is relative to the larger of the two.
         let target = oac2::explore::gaussian::entropy_diag(&std).unwrap();
