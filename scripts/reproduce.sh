@@ -126,22 +126,23 @@ status)
     done
     ;;
 collect)
+    # Only finished runs: a run in progress would cut every curve of its group to its length.
     out=$ROOT/docs/reproduction
     mkdir -p "$out"
     cells | while read -r kind env algo seed; do
         name=${env}_${algo}_s${seed}
         dir=$RUNS/$name
-        [[ -d $dir ]] || continue
+        if [[ $kind == sb3 ]]; then
+            [[ -f $dir/metrics.csv ]] || continue
+        else
+            [[ -f $dir/summary.json ]] || continue
+        fi
         mkdir -p "$out/$name"
         for f in metrics.csv config.toml summary.json timing.csv run.json; do
             if [[ -f $dir/$f ]]; then cp "$dir/$f" "$out/$name/$f"; fi
         done
-        # An SB3 run in progress writes metrics.csv.part.
-        if [[ $kind == sb3 && ! -f $dir/metrics.csv && -f $dir/metrics.csv.part ]]; then
-            cp "$dir/metrics.csv.part" "$out/$name/metrics.csv"
-        fi
     done
-    echo "copied into $out" >&2
+    echo "copied the finished runs into $out" >&2
     ;;
 report)
     out=docs/reproduction

@@ -368,7 +368,7 @@ pub fn tables(runs: &[RunCsv], opts: &ReportOptions) -> String {
             let finished = if r.finished {
                 "yes".to_string()
             } else if last >= opts.total_steps as f64 {
-                "yes (no summary)".to_string()
+                "yes".to_string()
             } else {
                 format!("no ({:.0} %)", 100.0 * last / opts.total_steps as f64)
             };
