@@ -218,7 +218,7 @@ fn bench(c: &mut Criterion) {
     let peak = fma_peak_gflops();
     if let Some((g, isa)) = peak {
         println!(
-            "baseline: f32 FMA peak of one core ({isa}, 16 independent chains) {g:.1} GFLOP/s; \
+            "baseline: f32 FMA peak of one core ({isa}, independent chains in registers) {g:.1} GFLOP/s; \
              faer's GEMM runs at {:.2} of it",
             2.0 * 256f64.powi(3) / gemm / 1e9 / g
         );
@@ -332,8 +332,12 @@ fn bench(c: &mut Criterion) {
     }
 }
 
-/// The f32 multiply-add peak of one core: 16 independent FMA chains of 16 (AVX-512) or 8
-/// (AVX2) lanes, which hides the FMA latency on every x86 core we know of. `None` without FMA.
+/// The f32 multiply-add peak of one core: independent FMA chains, as many as hide the FMA
+/// latency on the widest cores (latency ≤ 5 cycles × 2 FMA ports needs ≥ 10) while every chain
+/// stays in a register: 16 chains of 16 lanes on AVX-512 (32 zmm registers), 12 of 8 lanes on
+/// AVX2 (16 ymm registers hold 12 chains and the two constants; 16 chains forced a spill, so a
+/// store-forwarding round trip sat in one chain). Whether this explains the Zen 1 reading below
+/// faer's GEMM rate (27.9 against 44 GFLOP/s) is to be measured there. `None` without FMA.
 fn fma_peak_gflops() -> Option<(f64, &'static str)> {
     #[cfg(target_arch = "x86_64")]
     {
@@ -343,21 +347,25 @@ fn fma_peak_gflops() -> Option<(f64, &'static str)> {
             let t = Instant::now();
             black_box(f());
             let s = t.elapsed().as_secs_f64();
-            (2 * 16 * lanes * ITERS) as f64 / s / 1e9
+            (2 * lanes * ITERS) as f64 / s / 1e9
         };
         if is_x86_feature_detected!("avx512f") {
             // SAFETY: the CPU has AVX-512F (checked just above).
-            let g = run(&|| unsafe { fma_chains_avx512(ITERS) }, 16);
+            let g = run(&|| unsafe { fma_chains_avx512(ITERS) }, 16 * AVX512_CHAINS);
             return Some((g, "AVX-512"));
         }
         if is_x86_feature_detected!("avx2") && is_x86_feature_detected!("fma") {
             // SAFETY: the CPU has AVX2 and FMA (checked just above).
-            let g = run(&|| unsafe { fma_chains_avx2(ITERS) }, 8);
+            let g = run(&|| unsafe { fma_chains_avx2(ITERS) }, 8 * AVX2_CHAINS);
             return Some((g, "AVX2"));
         }
     }
     None
 }
+
+/// Independent FMA chains of the probe (see [`fma_peak_gflops`]).
+const AVX512_CHAINS: usize = 16;
+const AVX2_CHAINS: usize = 12;
 
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx512f")]
@@ -365,7 +373,7 @@ fn fma_chains_avx512(iters: usize) -> f32 {
     use std::arch::x86_64::*;
     let a = _mm512_set1_ps(black_box(0.999_999));
     let b = _mm512_set1_ps(black_box(1e-7));
-    let mut acc = [_mm512_set1_ps(1.0); 16];
+    let mut acc = [_mm512_set1_ps(1.0); AVX512_CHAINS];
     for _ in 0..black_box(iters) {
         for x in acc.iter_mut() {
             *x = _mm512_fmadd_ps(*x, a, b);
@@ -384,7 +392,7 @@ fn fma_chains_avx2(iters: usize) -> f32 {
     use std::arch::x86_64::*;
     let a = _mm256_set1_ps(black_box(0.999_999));
     let b = _mm256_set1_ps(black_box(1e-7));
-    let mut acc = [_mm256_set1_ps(1.0); 16];
+    let mut acc = [_mm256_set1_ps(1.0); AVX2_CHAINS];
     for _ in 0..black_box(iters) {
         for x in acc.iter_mut() {
             *x = _mm256_fmadd_ps(*x, a, b);
