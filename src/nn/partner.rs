@@ -299,6 +299,9 @@ mod tests {
     }
 
     #[test]
+    // A liveness check against the wall clock (20 s of 100 µs windows), not a memory-safety one:
+    // Miri's emulated clock and scheduler make it meaningless there.
+    #[cfg_attr(miri, ignore = "wall-clock liveness, not memory safety")]
     fn a_parked_partner_is_skipped_then_woken_by_a_tight_loop_of_calls() {
         let mut x = 0;
         assert_eq!(join(|| x = 1, || 1), 1);
