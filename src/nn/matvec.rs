@@ -482,9 +482,10 @@ pub enum Isa {
     Baseline,
 }
 
-/// The widest instruction set this CPU supports (the choice changes speed, never bits).
+/// The widest instruction set this CPU supports (the choice changes speed, never bits). Under
+/// Miri always [`Isa::Baseline`]: the portable path, with the same bits, which Miri can check.
 pub fn detect() -> Isa {
-    #[cfg(target_arch = "x86_64")]
+    #[cfg(all(target_arch = "x86_64", not(miri)))]
     {
         if std::arch::is_x86_feature_detected!("avx512f") {
             return Isa::Avx512;
