@@ -32,6 +32,7 @@ fn describe(e: &ExploreError) -> (Option<String>, Option<usize>, &'static str) {
             Some(*index),
             "not_positive_definite",
         ),
+        E::OutOfMemory { .. } => (None, None, "out_of_memory"),
         E::InState { source, .. } => describe(source),
     }
 }

@@ -365,9 +365,8 @@ pub fn tables(runs: &[RunCsv], opts: &ReportOptions) -> String {
                 |n| n.to_string_lossy().into(),
             );
             let last = r.last_step().unwrap_or(0.0);
-            let finished = if r.finished {
-                "yes".to_string()
-            } else if last >= opts.total_steps as f64 {
+            // A peer's run has no summary.json: it finished when it reached the budget.
+            let finished = if r.finished || last >= opts.total_steps as f64 {
                 "yes".to_string()
             } else {
                 format!("no ({:.0} %)", 100.0 * last / opts.total_steps as f64)
