@@ -3,13 +3,12 @@
 //! cell byte for byte, SIGINT then a second `sweep run` gives the same bytes, and bad input is
 //! refused with errors naming it.
 
-use std::path::{Path, PathBuf};
-use std::process::{Command, Output, Stdio};
-use std::time::{Duration, Instant};
+mod sweep_common;
 
-fn oac2() -> Command {
-    Command::new(env!("CARGO_BIN_EXE_oac2"))
-}
+use std::path::{Path, PathBuf};
+use std::process::{Output, Stdio};
+use std::time::{Duration, Instant};
+use sweep_common::{CELLS, has_checkpoint, oac2, read, text};
 
 fn spec_text(total_steps: u64) -> String {
     format!(
@@ -18,13 +17,6 @@ fn spec_text(total_steps: u64) -> String {
          [base.sac]\nhidden = [32, 32]\n"
     )
 }
-
-const CELLS: [&str; 4] = [
-    "Pendulum-v1_sac_s0",
-    "Pendulum-v1_sac_s1",
-    "Pendulum-v1_oac2_s0",
-    "Pendulum-v1_oac2_s1",
-];
 
 fn write_spec(dir: &Path, name: &str, text: &str) -> PathBuf {
     let p = dir.join(name);
@@ -41,18 +33,6 @@ fn sweep_run(spec: &Path, out: &Path, extra: &[&str]) -> Output {
         .args(extra)
         .output()
         .unwrap()
-}
-
-fn text(o: &Output) -> String {
-    format!(
-        "{}{}",
-        String::from_utf8_lossy(&o.stdout),
-        String::from_utf8_lossy(&o.stderr)
-    )
-}
-
-fn read(p: &Path) -> String {
-    std::fs::read_to_string(p).unwrap_or_else(|e| panic!("{}: {e}", p.display()))
 }
 
 #[test]
@@ -134,9 +114,7 @@ fn local_sweep_finishes_every_cell_once_and_matches_plain_train() {
         .unwrap();
     // Wait until some cell has a checkpoint, then interrupt the sweep (not its children).
     let t0 = Instant::now();
-    while !CELLS.iter().any(|c| {
-        std::fs::read_dir(cut.join(c).join("checkpoint")).is_ok_and(|mut d| d.next().is_some())
-    }) {
+    while !CELLS.iter().any(|c| has_checkpoint(&cut.join(c))) {
         assert!(
             t0.elapsed() < Duration::from_secs(120),
             "no checkpoint appeared"

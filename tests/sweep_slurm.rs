@@ -6,25 +6,12 @@
 //! `scripts/slurm-single-node.sh start` (root, Debian's packages). Without one the test fails
 //! when `CI=true` and is skipped with a message otherwise.
 
+mod sweep_common;
+
 use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
+use std::process::Command;
 use std::time::{Duration, Instant};
-
-fn oac2() -> Command {
-    Command::new(env!("CARGO_BIN_EXE_oac2"))
-}
-
-fn text(o: &Output) -> String {
-    format!(
-        "{}{}",
-        String::from_utf8_lossy(&o.stdout),
-        String::from_utf8_lossy(&o.stderr)
-    )
-}
-
-fn read(p: &Path) -> String {
-    std::fs::read_to_string(p).unwrap_or_else(|e| panic!("{}: {e}", p.display()))
-}
+use sweep_common::{CELLS, has_checkpoint, oac2, read, text};
 
 /// Whether a Slurm controller answers with an idle or busy node.
 fn slurm_up() -> bool {
@@ -39,13 +26,6 @@ fn slurm_up() -> bool {
             }
         })
 }
-
-const CELLS: [&str; 4] = [
-    "Pendulum-v1_sac_s0",
-    "Pendulum-v1_sac_s1",
-    "Pendulum-v1_oac2_s0",
-    "Pendulum-v1_oac2_s1",
-];
 
 /// 10 epochs of 200 steps with the paper's networks: long enough to requeue a task mid-run.
 const SPEC: &str = "envs = [\"Pendulum-v1\"]\nalgos = [\"sac\", \"oac2\"]\nseeds = 2\n\
@@ -70,10 +50,6 @@ fn submit(spec: &Path, out: &Path) -> String {
         text(&o)
     );
     id
-}
-
-fn has_checkpoint(run: &Path) -> bool {
-    std::fs::read_dir(run.join("checkpoint")).is_ok_and(|mut d| d.next().is_some())
 }
 
 fn wait_for(what: &str, timeout: Duration, mut done: impl FnMut() -> bool) {
