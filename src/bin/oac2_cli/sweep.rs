@@ -139,10 +139,13 @@ fn run(args: RunArgs) -> Result<ExitCode, SweepError> {
             let dir = slurm::absolute(&args.out)?;
             let mut todo = unfinished(&dir, &cells);
             if !args.retry_failed {
-                let failed = status::statuses(&dir, &todo, &in_use);
-                todo.retain(|c| {
-                    !matches!(failed[todo_pos(&failed, c)].state, CellState::Failed(_))
-                });
+                let states = status::statuses(&dir, &todo, &in_use);
+                todo = todo
+                    .into_iter()
+                    .zip(states)
+                    .filter(|(_, st)| !matches!(st.state, CellState::Failed(_)))
+                    .map(|(c, _)| c)
+                    .collect();
             }
             if todo.is_empty() {
                 eprintln!("every cell is done (or failed: --retry-failed); nothing to submit");
@@ -161,10 +164,6 @@ fn run(args: RunArgs) -> Result<ExitCode, SweepError> {
     }
 }
 
-fn todo_pos(rows: &[status::CellStatus], c: &Cell) -> usize {
-    rows.iter().position(|r| r.index == c.index).unwrap_or(0)
-}
-
 /// The cells without `summary.json`.
 fn unfinished(dir: &Path, cells: &[Cell]) -> Vec<Cell> {
     cells
@@ -176,18 +175,16 @@ fn unfinished(dir: &Path, cells: &[Cell]) -> Vec<Cell> {
 
 /// Trains or resumes cell `index`; a failure is recorded for `sweep status`.
 fn task(dir: &Path, index: usize) -> ExitCode {
-    let (cells, cell) = match sweep::open(dir).and_then(|(_, cells)| {
+    let cell = match sweep::open(dir).and_then(|(_, cells)| {
         let n = cells.len();
-        let cell = cells
+        cells
             .get(index)
             .cloned()
-            .ok_or(SweepError::NoSuchCell { index, cells: n })?;
-        Ok((cells, cell))
+            .ok_or(SweepError::NoSuchCell { index, cells: n })
     }) {
-        Ok(x) => x,
+        Ok(cell) => cell,
         Err(e) => return super::report_error::<SweepError>(Err(e)),
     };
-    let _ = cells;
     let run = status::run_dir(dir, &cell);
     if run.join("summary.json").is_file() {
         eprintln!("cell {index} {} is already finished", cell.name());
