@@ -39,7 +39,9 @@ class Solution:
     method_used: NDArray[np.str_]
     """``"oac"`` (the closed form of eq. 10, ``Sigma_E = Sigma_T``) or ``"oac2"``, ``(N,)``."""
     concave: NDArray[np.bool_]
-    """Whether ``hess`` was negative definite (``False`` without one), ``(N,)``."""
+    """Whether ``hess`` was negative definite (``False`` without one), ``(N,)``. Always
+    ``False`` for ``method="oac"``, which does not test it (eq. 10 does not use ``hess``; the
+    JSON answer of ``oac2 explore`` says ``null`` there)."""
     lambda_: NDArray[np.float64]
     """KL multiplier ``lambda >= 0``, ``(N,)``."""
     omega: NDArray[np.float64]

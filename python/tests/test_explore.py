@@ -69,7 +69,11 @@ def check_against_cli(sol: Solution, k: int, ans: dict[str, Any], single: bool) 
         assert_bits(at(getattr(sol, name)), ans[name], name)
     assert_bits(at(sol.lambda_), ans["lambda"], "lambda")
     assert str(at(sol.method_used)) == ans["method_used"]
-    assert bool(at(sol.concave)) == ans["concave"]
+    if ans["concave"] is None:
+        # "oac" does not test concavity: null in JSON, False in the arrays.
+        assert not bool(at(sol.concave))
+    else:
+        assert bool(at(sol.concave)) == ans["concave"]
     assert bool(at(sol.fallback)) == (ans["fallback"] == "entropy-infeasible")
 
 
