@@ -68,7 +68,6 @@ fn explore_answers_every_line_and_reports_bad_lines() {
         "mean",
         "cov",
         "method_used",
-        "fallback",
         "concave",
         "lambda",
         "omega",
