@@ -10,18 +10,23 @@ const PW_BLOCKSIZE: usize = 128;
 
 /// `np.sum` of `n` values given by `x(i)`, in NumPy's order.
 pub(crate) fn np_sum(n: usize, x: &impl Fn(usize) -> f64) -> f64 {
-    0.0 + pairwise(0, n, x)
+    0.0 + pairwise(0.0, 0, n, x)
 }
 
-fn pairwise(start: usize, n: usize, x: &impl Fn(usize) -> f64) -> f64 {
+/// NumPy's pairwise sum of `x(start..start + n)` in the arithmetic of `T` (float64 or float32
+/// arrays); `zero` is `T`'s `0.0`.
+fn pairwise<T>(zero: T, start: usize, n: usize, x: &impl Fn(usize) -> T) -> T
+where
+    T: Copy + std::ops::Add<Output = T> + std::ops::AddAssign,
+{
     if n < 8 {
-        let mut res = 0.0;
+        let mut res = zero;
         for i in 0..n {
             res += x(start + i);
         }
         res
     } else if n <= PW_BLOCKSIZE {
-        let mut r = [0.0f64; 8];
+        let mut r = [zero; 8];
         for (j, rj) in r.iter_mut().enumerate() {
             *rj = x(start + j);
         }
@@ -41,7 +46,7 @@ fn pairwise(start: usize, n: usize, x: &impl Fn(usize) -> f64) -> f64 {
     } else {
         let mut n2 = n / 2;
         n2 -= n2 % 8;
-        pairwise(start, n2, x) + pairwise(start + n2, n - n2, x)
+        pairwise(zero, start, n2, x) + pairwise(zero, start + n2, n - n2, x)
     }
 }
 
@@ -53,42 +58,11 @@ pub(crate) fn np_sum_squares(a: &[f64]) -> f64 {
 /// `np.sum(np.square(a))` of a float32 array (`a` holds its values widened): squares, partial
 /// sums and the result in f32, in the same pairwise order as [`np_sum`].
 pub(crate) fn np_sum_squares_f32(a: &[f64]) -> f32 {
-    fn pairwise(start: usize, n: usize, x: &impl Fn(usize) -> f32) -> f32 {
-        if n < 8 {
-            let mut res = 0.0f32;
-            for i in 0..n {
-                res += x(start + i);
-            }
-            res
-        } else if n <= PW_BLOCKSIZE {
-            let mut r = [0.0f32; 8];
-            for (j, rj) in r.iter_mut().enumerate() {
-                *rj = x(start + j);
-            }
-            let mut i = 8;
-            while i < n - n % 8 {
-                for (j, rj) in r.iter_mut().enumerate() {
-                    *rj += x(start + i + j);
-                }
-                i += 8;
-            }
-            let mut res = ((r[0] + r[1]) + (r[2] + r[3])) + ((r[4] + r[5]) + (r[6] + r[7]));
-            while i < n {
-                res += x(start + i);
-                i += 1;
-            }
-            res
-        } else {
-            let mut n2 = n / 2;
-            n2 -= n2 % 8;
-            pairwise(start, n2, x) + pairwise(start + n2, n - n2, x)
-        }
-    }
     let sq = |i: usize| {
         let v = a[i] as f32;
         v * v
     };
-    0.0f32 + pairwise(0, a.len(), &sq)
+    0.0f32 + pairwise(0.0f32, 0, a.len(), &sq)
 }
 
 /// Gymnasium's control cost `weight * np.sum(np.square(action))`. With a float32 action (the
