@@ -57,14 +57,20 @@ pub trait Real:
     fn is_finite(self) -> bool;
     /// `s` as `f32`s if `Self` is `f32` (lets kernels take an f32-only SIMD path).
     fn as_f32s(s: &[Self]) -> Option<&[f32]>;
+    /// [`Real::as_f32s`] for a mutable slice.
+    fn as_f32s_mut(s: &mut [Self]) -> Option<&mut [f32]>;
 }
 
 macro_rules! impl_real {
-    ($t:ty, $s:ident => $as_f32s:expr) => {
+    ($t:ty, $s:ident => $as_f32s:expr, $m:ident => $as_f32s_mut:expr) => {
         impl Real for $t {
             #[inline(always)]
             fn as_f32s($s: &[Self]) -> Option<&[f32]> {
                 $as_f32s
+            }
+            #[inline(always)]
+            fn as_f32s_mut($m: &mut [Self]) -> Option<&mut [f32]> {
+                $as_f32s_mut
             }
             const ZERO: Self = 0.0;
             const ONE: Self = 1.0;
@@ -111,9 +117,12 @@ macro_rules! impl_real {
         }
     };
 }
-impl_real!(f32, s => Some(s));
+impl_real!(f32, s => Some(s), m => Some(m));
 impl_real!(f64, s => {
     let _ = s;
+    None
+}, m => {
+    let _ = m;
     None
 });
 

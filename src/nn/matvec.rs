@@ -13,8 +13,11 @@
 //! multiplies and adds (no fused multiply–add), so the bits are the same for every instruction
 //! set: the code is compiled three times — AVX-512, AVX2 and the baseline — and the widest one
 //! the CPU has is chosen at run time; LLVM vectorises the fixed lane structure but may not
-//! reorder it. The order differs from faer's matmuls, so results agree with the tape's to
-//! rounding, not to the bit.
+//! reorder it. For f32 the AVX-512 and AVX2 builds of the hot kernels are written with
+//! intrinsics (the portable 16-lane value spills its accumulators to the stack when compiled
+//! for AVX2's 16 registers of 8 lanes; the intrinsics keep them in registers: one `h + H` row,
+//! HalfCheetah dims, 16.2 → 11.4 µs on Zen 3). The order differs from faer's matmuls, so
+//! results agree with the tape's to rounding, not to the bit.
 
 // The kernels index several buffers with the same offsets.
 #![allow(clippy::needless_range_loop)]
@@ -87,6 +90,14 @@ pub fn dot_cols<T: Real>(isa: Isa, w: &[T], x: &[T], bias: &[T], y: &mut [T]) {
     {
         // SAFETY: `detect` found AVX-512F on this CPU.
         unsafe { dot_cols_f32_avx512(w, x, b, |j, v| y[j] = T::from_f64(v as f64)) };
+        return;
+    }
+    #[cfg(target_arch = "x86_64")]
+    if isa == Isa::Avx2
+        && let (Some(w), Some(x), Some(b)) = (T::as_f32s(w), T::as_f32s(x), T::as_f32s(bias))
+    {
+        // SAFETY: `detect` found AVX2 on this CPU.
+        unsafe { dot_cols_f32_avx2(w, x, b, |j, v| y[j] = T::from_f64(v as f64)) };
         return;
     }
     let _ = isa;
@@ -264,6 +275,22 @@ pub fn dot_axpy_cols<T: Real>(
         }
         return;
     }
+    #[cfg(target_arch = "x86_64")]
+    if isa == Isa::Avx2
+        && x.len().is_multiple_of(AVX2_AXPY_ROWS)
+        && let (Some(wf), Some(xf), Some(bf), Some(vf), Some(xbf)) = (
+            T::as_f32s(w),
+            T::as_f32s(x),
+            T::as_f32s(bias),
+            T::as_f32s(v),
+            T::as_f32s_mut(xbar),
+        )
+    {
+        let mut put = |j: usize, val: f32| z[j] = T::from_f64(val as f64);
+        // SAFETY: `detect` found AVX2 on this CPU.
+        unsafe { dot_axpy_f32_avx2(wf, xf, bf, relu, vf, &mut put, xbf) };
+        return;
+    }
     let _ = isa;
     dot_cols(Isa::Baseline, w, x, bias, z);
     for j in 0..out {
@@ -358,6 +385,194 @@ fn dot_axpy_regs_f32_avx512<const NC: usize>(
         unsafe { _mm512_storeu_ps(r.as_mut_ptr(), *a) };
     }
     Some(res)
+}
+
+/// [`V::reduce`]'s halving tree on lanes 0–7 (`a0`) and 8–15 (`a1`) of a dot product:
+/// `(l, l+8)`, `(l, l+4)`, `(l, l+2)`, `(0, 1)`, in registers.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,avx")]
+#[inline]
+fn reduce_avx2(a0: std::arch::x86_64::__m256, a1: std::arch::x86_64::__m256) -> f32 {
+    use std::arch::x86_64::*;
+    let b = _mm256_add_ps(a0, a1);
+    let c = _mm_add_ps(_mm256_castps256_ps128(b), _mm256_extractf128_ps::<1>(b));
+    let e = _mm_add_ps(c, _mm_movehl_ps(c, c));
+    _mm_cvtss_f32(_mm_add_ss(e, _mm_shuffle_ps::<1>(e, e)))
+}
+
+/// [`dot_cols`] for f32 with AVX2 intrinsics: the same sums — lane `l` of the 16 (two
+/// registers of 8) takes `W[i, j] x_i` for `i ≡ l mod 16`, a multiply then an add, the
+/// partial chunk only in its `rem` lanes (the others kept by a blend), then [`reduce_avx2`]
+/// and the bias — four
+/// columns at a time (eight accumulators and the two registers of `x`, so nothing spills,
+/// which the portable path compiled for AVX2 does). Writes through `put(j, y_j)`.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,avx")]
+#[inline]
+fn dot_cols_f32_avx2(w: &[f32], x: &[f32], bias: &[f32], mut put: impl FnMut(usize, f32)) {
+    use std::arch::x86_64::*;
+    let n = x.len();
+    let out = bias.len();
+    assert_eq!(w.len(), n * out, "dot_cols: weight length");
+    let full = n / LANES * LANES;
+    let rem = n - full;
+    let (wp, xp) = (w.as_ptr(), x.as_ptr());
+    // Every full-chunk load is at `c·n + o` of `w` (`c < out`) or `o` of `x`, with
+    // `o + 16 ≤ full ≤ n`: 8 entries at `o` and 8 at `o + 8`, inside both slices; a partial
+    // chunk's load of `w` at `o` only where `o + 16 ≤ w.len()`.
+    // SAFETY (for the `unsafe` blocks below): the offsets are in bounds as just argued.
+    let ld_w = |o: usize| unsafe { _mm256_loadu_ps(wp.add(o)) };
+    let ld_x = |o: usize| unsafe { _mm256_loadu_ps(xp.add(o)) };
+    // The partial chunk: lane `l < rem` gets `W[full + l, c] · x[full + l]` added (a multiply,
+    // then an add, as the portable path), the other lanes are kept by a bitwise blend. `x`'s
+    // chunk is copied once into 16 zero-padded lanes; a column's chunk is loaded in place while
+    // its 16 entries lie inside `w` (the lanes past `rem` belong to the next column and are
+    // masked to `+0` before the multiply), else copied padded.
+    let mut pad = [0.0f32; LANES];
+    pad[..rem].copy_from_slice(&x[full..]);
+    let mut keep = [0u32; LANES];
+    keep[..rem].fill(u32::MAX);
+    // SAFETY: `pad` and `keep` hold 16 entries of 4 bytes, 8 at offset 0 and 8 at offset 8.
+    let (xt0, xt1, m0, m1) = unsafe {
+        let kp = keep.as_ptr().cast::<f32>();
+        (
+            _mm256_loadu_ps(pad.as_ptr()),
+            _mm256_loadu_ps(pad.as_ptr().add(8)),
+            _mm256_loadu_ps(kp),
+            _mm256_loadu_ps(kp.add(8)),
+        )
+    };
+    let blend = |a: __m256, w: __m256, xt: __m256, m: __m256| {
+        let p = _mm256_mul_ps(_mm256_and_ps(w, m), xt);
+        _mm256_or_ps(
+            _mm256_and_ps(m, _mm256_add_ps(a, p)),
+            _mm256_andnot_ps(m, a),
+        )
+    };
+    let tail = |a0: &mut __m256, a1: &mut __m256, c: usize| {
+        let o = c * n + full;
+        let (w0, w1) = if o + LANES <= w.len() {
+            (ld_w(o), ld_w(o + 8))
+        } else {
+            let mut wt = [0.0f32; LANES];
+            wt[..rem].copy_from_slice(&w[o..o + rem]);
+            // SAFETY: `wt` holds 16 f32, 8 at offset 0 and 8 at offset 8.
+            unsafe {
+                (
+                    _mm256_loadu_ps(wt.as_ptr()),
+                    _mm256_loadu_ps(wt.as_ptr().add(8)),
+                )
+            }
+        };
+        *a0 = blend(*a0, w0, xt0, m0);
+        *a1 = blend(*a1, w1, xt1, m1);
+    };
+    const G: usize = 4;
+    let mut j = 0;
+    while j < out {
+        let g = (out - j).min(G);
+        let mut a0 = [_mm256_setzero_ps(); G];
+        let mut a1 = [_mm256_setzero_ps(); G];
+        let mut o = 0;
+        while o < full {
+            let (x0, x1) = (ld_x(o), ld_x(o + 8));
+            for k in 0..g {
+                let b = (j + k) * n + o;
+                a0[k] = _mm256_add_ps(a0[k], _mm256_mul_ps(ld_w(b), x0));
+                a1[k] = _mm256_add_ps(a1[k], _mm256_mul_ps(ld_w(b + 8), x1));
+            }
+            o += LANES;
+        }
+        for k in 0..g {
+            if rem > 0 {
+                tail(&mut a0[k], &mut a1[k], j + k);
+            }
+            put(j + k, reduce_avx2(a0[k], a1[k]) + bias[j + k]);
+        }
+        j += g;
+    }
+}
+
+/// Rows of `x̄` that [`dot_axpy_f32_avx2`] holds in registers at a time (eight of 8 lanes).
+#[cfg(target_arch = "x86_64")]
+const AVX2_AXPY_ROWS: usize = 64;
+
+/// [`dot_axpy_cols`] for f32 with AVX2 when `n` is a multiple of 64: in blocks of 16 columns,
+/// their dot products ([`dot_cols_f32_avx2`]), then the scaled adds of the block's columns
+/// with `z̄_j ≠ 0`, in increasing `j`, each a multiply then an add (the order of
+/// [`axpy_cols`]), while the block's 16 KB are still in L1 — 64 rows of `x̄` at a time held in
+/// eight registers, so `x̄` is read and written once per block, not once per column.
+/// `xbar` must hold `n` zeros on entry.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,avx")]
+#[allow(clippy::too_many_arguments)]
+fn dot_axpy_f32_avx2(
+    w: &[f32],
+    x: &[f32],
+    bias: &[f32],
+    relu: bool,
+    v: &[f32],
+    mut put: impl FnMut(usize, f32),
+    xbar: &mut [f32],
+) {
+    use std::arch::x86_64::*;
+    const ROWS: usize = AVX2_AXPY_ROWS;
+    let n = x.len();
+    let out = bias.len();
+    assert!(
+        n.is_multiple_of(ROWS),
+        "dot_axpy_cols: input length {n} not a multiple of {ROWS}"
+    );
+    assert_eq!(w.len(), n * out, "dot_axpy_cols: weight length");
+    assert_eq!(v.len(), out, "dot_axpy_cols: adjoint length");
+    assert_eq!(xbar.len(), n, "dot_axpy_cols: input adjoint length");
+    let wp = w.as_ptr();
+    let xbp = xbar.as_mut_ptr();
+    // Loads of `w` at `c·n + r + 8q` (`c < out`, `r + 64 ≤ n`, `q < 8`) and loads and stores
+    // of `x̄` at `r + 8q`: 8 entries each, inside `w` (`n·out` entries) and `x̄` (`n`).
+    // SAFETY (for the `unsafe` blocks below): the offsets are in bounds as just argued, and
+    // `x̄` is not otherwise borrowed while `xbp` is used.
+    let ld_w = |o: usize| unsafe { _mm256_loadu_ps(wp.add(o)) };
+    const BLK: usize = 16;
+    let mut zs = [0.0f32; BLK];
+    let mut act = [(0usize, 0.0f32); BLK];
+    let mut j = 0;
+    while j < out {
+        let g = (out - j).min(BLK);
+        dot_cols_f32_avx2(&w[j * n..(j + g) * n], x, &bias[j..j + g], |k, val| {
+            zs[k] = val
+        });
+        let mut na = 0;
+        for k in 0..g {
+            let zj = zs[k];
+            put(j + k, zj);
+            let zb = if relu && zj <= 0.0 { 0.0 } else { v[j + k] };
+            act[na] = (j + k, zb);
+            na += usize::from(zb != 0.0);
+        }
+        if na > 0 {
+            let mut r = 0;
+            while r < n {
+                let mut acc = [_mm256_setzero_ps(); ROWS / 8];
+                for (q, a) in acc.iter_mut().enumerate() {
+                    // SAFETY: as argued above.
+                    *a = unsafe { _mm256_loadu_ps(xbp.add(r + 8 * q)) };
+                }
+                for &(c, zb) in &act[..na] {
+                    let s = _mm256_set1_ps(zb);
+                    for (q, a) in acc.iter_mut().enumerate() {
+                        *a = _mm256_add_ps(*a, _mm256_mul_ps(ld_w(c * n + r + 8 * q), s));
+                    }
+                }
+                for (q, a) in acc.iter().enumerate() {
+                    // SAFETY: as argued above.
+                    unsafe { _mm256_storeu_ps(xbp.add(r + 8 * q), *a) };
+                }
+                r += ROWS;
+            }
+        }
+        j += g;
+    }
 }
 
 /// `x̄_i = Σ_j W[lo + i, j] ȳ_j` for `i < x̄.len()` (`W` column-major `in × out` with
@@ -547,6 +762,7 @@ pub(crate) mod tests {
             (128, 3),
             (256, 2),
             (150, 2),
+            (192, 21),
         ];
         let mut active = Vec::new();
         for (k, &(n, out)) in shapes.iter().enumerate() {
@@ -580,17 +796,27 @@ pub(crate) mod tests {
                 (z, xbar)
             };
             let want_fused = [fused(Isa::Baseline, false), fused(Isa::Baseline, true)];
+            // Bits, not values: a `-0` for a `+0` would be a different result.
+            let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
             for isa in runnable() {
                 let mut y = vec![f32::NAN; out];
                 dot_cols(isa, &w, &x, &b, &mut y);
-                assert_eq!(y, y0, "dot_cols {n}×{out} {isa:?}");
+                assert_eq!(bits(&y), bits(&y0), "dot_cols {n}×{out} {isa:?}");
                 for (&(lo, m), want) in ranges.iter().zip(&want_axpy) {
                     let got = axpy(isa, lo, m, &mut active);
-                    assert_eq!(&got, want, "axpy_cols {n}×{out} rows {lo}+{m} {isa:?}");
+                    assert_eq!(
+                        bits(&got),
+                        bits(want),
+                        "axpy_cols {n}×{out} rows {lo}+{m} {isa:?}"
+                    );
                 }
                 for (relu, want) in [false, true].into_iter().zip(&want_fused) {
                     let got = fused(isa, relu);
-                    assert_eq!(&got, want, "dot_axpy_cols {n}×{out} relu {relu} {isa:?}");
+                    assert_eq!(
+                        (bits(&got.0), bits(&got.1)),
+                        (bits(&want.0), bits(&want.1)),
+                        "dot_axpy_cols {n}×{out} relu {relu} {isa:?}"
+                    );
                 }
             }
             // The fused kernel is the two separate ones (a check the comparison above relies
