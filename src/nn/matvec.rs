@@ -403,9 +403,8 @@ fn reduce_avx2(a0: std::arch::x86_64::__m256, a1: std::arch::x86_64::__m256) -> 
 /// [`dot_cols`] for f32 with AVX2 intrinsics: the same sums — lane `l` of the 16 (two
 /// registers of 8) takes `W[i, j] x_i` for `i ≡ l mod 16`, a multiply then an add, the
 /// partial chunk only in its `rem` lanes (the others kept by a blend), then [`reduce_avx2`]
-/// and the bias — four
-/// columns at a time (eight accumulators and the two registers of `x`, so nothing spills,
-/// which the portable path compiled for AVX2 does). Writes through `put(j, y_j)`.
+/// and the bias — four columns at a time (eight accumulators and the two registers of `x`, so
+/// nothing spills, which the portable path compiled for AVX2 does). Writes through `put`.
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,avx")]
 #[inline]
