@@ -140,14 +140,6 @@ fn dot_cols_f32_avx512(w: &[f32], x: &[f32], bias: &[f32], mut put: impl FnMut(u
     // SAFETY (for the `unsafe` blocks below): the offsets are in bounds as just argued.
     let ld_w = |o: usize| unsafe { _mm512_loadu_ps(wp.add(o)) };
     let ld_w_rem = |o: usize| unsafe { _mm512_maskz_loadu_ps(mask, wp.add(o)) };
-    // The halving tree of `V::reduce`: (l, l+8), (l, l+4), (l, l+2), (0, 1).
-    let reduce = |a: __m512| -> f32 {
-        let hi = _mm512_shuffle_f32x4::<0b11_10_11_10>(a, a);
-        let b = _mm256_add_ps(_mm512_castps512_ps256(a), _mm512_castps512_ps256(hi));
-        let c = _mm_add_ps(_mm256_castps256_ps128(b), _mm256_extractf128_ps::<1>(b));
-        let e = _mm_add_ps(c, _mm_movehl_ps(c, c));
-        _mm_cvtss_f32(_mm_add_ss(e, _mm_shuffle_ps::<1>(e, e)))
-    };
     const G: usize = 8;
     let mut j = 0;
     while j + G <= out {
@@ -171,7 +163,7 @@ fn dot_cols_f32_avx512(w: &[f32], x: &[f32], bias: &[f32], mut put: impl FnMut(u
             }
         }
         for (k, &a) in acc.iter().enumerate() {
-            put(j + k, reduce(a) + bias[j + k]);
+            put(j + k, reduce_avx512(a) + bias[j + k]);
         }
         j += G;
     }
@@ -191,7 +183,7 @@ fn dot_cols_f32_avx512(w: &[f32], x: &[f32], bias: &[f32], mut put: impl FnMut(u
             let p = _mm512_mul_ps(ld_w_rem(base + full), xv);
             a = _mm512_mask_add_ps(a, mask, a, p);
         }
-        put(j, reduce(a) + bias[j]);
+        put(j, reduce_avx512(a) + bias[j]);
         j += 1;
     }
 }
@@ -335,13 +327,6 @@ fn dot_axpy_regs_f32_avx512<const NC: usize>(
     // SAFETY (for the `unsafe` blocks below): the offsets are in bounds as just argued.
     let ld_w = |o: usize| unsafe { _mm512_loadu_ps(wp.add(o)) };
     let ld_x = |q: usize| unsafe { _mm512_loadu_ps(xp.add(q * LANES)) };
-    let reduce = |a: __m512| -> f32 {
-        let hi = _mm512_shuffle_f32x4::<0b11_10_11_10>(a, a);
-        let b = _mm256_add_ps(_mm512_castps512_ps256(a), _mm512_castps512_ps256(hi));
-        let c = _mm_add_ps(_mm256_castps256_ps128(b), _mm256_extractf128_ps::<1>(b));
-        let e = _mm_add_ps(c, _mm_movehl_ps(c, c));
-        _mm_cvtss_f32(_mm_add_ss(e, _mm_shuffle_ps::<1>(e, e)))
-    };
     let mut xs = [_mm512_setzero_ps(); NC];
     for (q, r) in xs.iter_mut().enumerate() {
         *r = ld_x(q);
@@ -351,7 +336,7 @@ fn dot_axpy_regs_f32_avx512<const NC: usize>(
         for (q, &xv) in xs.iter().enumerate() {
             a = _mm512_add_ps(a, _mm512_mul_ps(ld_w(c * n + q * LANES), xv));
         }
-        reduce(a) + bias[c]
+        reduce_avx512(a) + bias[c]
     };
     let mut xb = [_mm512_setzero_ps(); NC];
     const BLK: usize = 16;
@@ -398,6 +383,16 @@ fn reduce_avx2(a0: std::arch::x86_64::__m256, a1: std::arch::x86_64::__m256) -> 
     let c = _mm_add_ps(_mm256_castps256_ps128(b), _mm256_extractf128_ps::<1>(b));
     let e = _mm_add_ps(c, _mm_movehl_ps(c, c));
     _mm_cvtss_f32(_mm_add_ss(e, _mm_shuffle_ps::<1>(e, e)))
+}
+
+/// [`reduce_avx2`] on the two 8-lane halves of one AVX-512 register (the same tree).
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+#[inline]
+fn reduce_avx512(a: std::arch::x86_64::__m512) -> f32 {
+    use std::arch::x86_64::*;
+    let hi = _mm512_shuffle_f32x4::<0b11_10_11_10>(a, a);
+    reduce_avx2(_mm512_castps512_ps256(a), _mm512_castps512_ps256(hi))
 }
 
 /// [`dot_cols`] for f32 with AVX2 intrinsics: the same sums — lane `l` of the 16 (two
