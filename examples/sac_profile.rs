@@ -33,20 +33,30 @@ fn main() {
     let mut batch = Batch::default();
     let mut sample_rng = rng::stream(0, Purpose::ReplaySample, 0);
     let mut noise = rng::stream(0, Purpose::UpdateNoise, 0);
-    let (mut best, mut total) = (f64::INFINITY, 0.0);
+    let mut times = Vec::with_capacity(updates);
     for _ in 0..updates {
         replay
             .sample_into(256, &mut sample_rng, &mut batch)
             .expect("sample");
         let t = std::time::Instant::now();
         sac.update(&batch, &mut noise).expect("update");
-        let e = t.elapsed().as_secs_f64();
-        best = best.min(e);
-        total += e;
+        times.push(t.elapsed().as_secs_f64());
     }
+    let total: f64 = times.iter().sum();
+    times.sort_by(f64::total_cmp);
+    let best = times.first().copied().unwrap_or(f64::NAN);
+    let at = |q: f64| {
+        times
+            .get((q * (times.len().max(1) - 1) as f64) as usize)
+            .copied()
+            .unwrap_or(f64::NAN)
+            * 1e3
+    };
     println!(
-        "{task}: {updates} updates, min {:.3} ms, mean {:.3} ms, parameters sha256 {}",
+        "{task}: {updates} updates, min {:.3} ms, median {:.3} ms, p90 {:.3} ms, mean {:.3} ms, parameters sha256 {}",
         best * 1e3,
+        at(0.5),
+        at(0.9),
         total / updates as f64 * 1e3,
         sac.params_sha256()
     );

@@ -23,16 +23,20 @@ struct Case<T> {
 }
 
 fn case<T: Real>(o: usize, d: usize, b: usize, hidden: usize, seed: u64) -> Case<T> {
+    case_with(o, d, b, hidden, seed, Activation::Relu)
+}
+
+fn case_with<T: Real>(
+    o: usize,
+    d: usize,
+    b: usize,
+    hidden: usize,
+    seed: u64,
+    act: Activation,
+) -> Case<T> {
     let mut g = rng::stream(seed, Purpose::Testing, 0);
     let mut net = |sizes: &[usize]| {
-        Mlp::<T>::new(
-            sizes,
-            Activation::Relu,
-            Activation::Identity,
-            Init::TorchDefault,
-            &mut g,
-        )
-        .unwrap()
+        Mlp::<T>::new(sizes, act, Activation::Identity, Init::TorchDefault, &mut g).unwrap()
     };
     let mut policy = net(&[o, hidden, hidden, 2 * d]);
     // Push two log σ outputs outside [−20, 2] so the clamp's zero gradient is exercised.
@@ -198,6 +202,23 @@ fn kernel_matches_the_tape_losses_and_gradients_in_f64() {
         assert_close(&got, &want, 1e-11, &format!("B={b} β={beta}"));
         // Buffers are reused: a second call gives the same values.
         assert_eq!(kernel_out(&c, &mut k, 0.3, beta), got);
+    }
+}
+
+#[test]
+fn kernel_matches_the_tape_with_other_hidden_activations() {
+    // ReLU layers are activated in place; the others keep z for their derivative, and the
+    // identity adds the bias in place: each path against the tape.
+    for act in [
+        Activation::Tanh,
+        Activation::Elu,
+        Activation::Silu,
+        Activation::Identity,
+    ] {
+        let c = case_with::<f64>(5, 3, 70, 16, 3, act);
+        let got = kernel_out(&c, &mut SacKernel::new(), 0.3, 0.7);
+        let want = tape_out(&c, 0.3, 0.7);
+        assert_close(&got, &want, 1e-11, &format!("{act:?}"));
     }
 }
 

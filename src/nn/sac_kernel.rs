@@ -75,7 +75,8 @@ pub struct KernelLosses {
 /// Per-layer buffers of one MLP pass over `rows` rows (column-major `rows × width`).
 #[derive(Default)]
 struct Pass<T> {
-    /// Pre-activations `z_l`.
+    /// Pre-activations `z_l`, kept only where the activation's derivative needs them
+    /// ([`keeps_pre`]); ReLU layers are activated in place (their mask `z > 0` is `h > 0`).
     z: Vec<Vec<T>>,
     /// Activations `h_l = act(z_l)`.
     h: Vec<Vec<T>>,
@@ -89,9 +90,9 @@ impl<T: Real> Pass<T> {
         for v in [&mut self.z, &mut self.h, &mut self.dh] {
             v.resize_with(n, Vec::new);
         }
-        for (l, layer) in net.layers().iter().enumerate() {
+        for (l, (layer, act)) in net.layers().iter().zip(net.activations()).enumerate() {
             let len = rows * layer.out_dim();
-            self.z[l].resize(len, T::ZERO);
+            self.z[l].resize(if keeps_pre(act.unary()) { len } else { 0 }, T::ZERO);
             self.h[l].resize(len, T::ZERO);
             self.dh[l].resize(len, T::ZERO);
         }
@@ -99,6 +100,12 @@ impl<T: Real> Pass<T> {
     fn out(&self) -> &[T] {
         self.h.last().expect("an MLP has a layer")
     }
+}
+
+/// Whether a layer with activation `u` stores its pre-activation apart from `h`: not for the
+/// identity (`h = z`) nor ReLU (`h > 0 ⇔ z > 0`, so `h` carries the mask).
+fn keeps_pre(u: Option<Unary>) -> bool {
+    u.is_some_and(|f| f != Unary::Relu)
 }
 
 /// Buffers of the actor's pass back through one critic for a subset of rows.
@@ -487,9 +494,7 @@ fn mm<T: Real>(dst: MatMut<'_, T>, add: bool, a: MatRef<'_, T>, b: MatRef<'_, T>
 fn obs_part<T: Real>(q: &Mlp<T>, s: MatRef<'_, T>, out: &mut [T], rows: usize) {
     let l = &q.layers()[0];
     let m = l.out_dim();
-    for (c, &bc) in l.bias().iter().enumerate() {
-        out[c * rows..(c + 1) * rows].fill(bc);
-    }
+    fill_columns(&mut out[..rows * m], l.bias(), rows);
     mm(
         cm_mut(out, rows, m),
         true,
@@ -498,9 +503,25 @@ fn obs_part<T: Real>(q: &Mlp<T>, s: MatRef<'_, T>, out: &mut [T], rows: usize) {
     );
 }
 
+/// What a layer adds to its GEMM product `x·W` before the activation.
+#[derive(Clone, Copy)]
+enum Offset<'a, T> {
+    /// The bias `b`, one value per column.
+    Bias(&'a [T]),
+    /// A precomputed `rows × m` block (a critic's `b₀ + s·W₀[0..o]`).
+    Pre(&'a [T]),
+    /// Already in the GEMM's destination.
+    Added,
+}
+
 /// Forward pass. The input is the column blocks `parts` (e.g. `[s', a']`); with
 /// `pre = Some((p, o))` the first layer starts from the precomputed `p = b₀ + s·W₀[0..o]` and
 /// `parts` are the remaining columns.
+///
+/// A layer with one input block writes `x·W` (GEMM without accumulation) and adds the bias or
+/// `p` in the activation's pass: the same sum as adding `x·W` to a destination filled with the
+/// bias (faer's GEMM adds its `k`-sum to the destination once, and `+` commutes), without the
+/// fill, the copy of `p` and the destination read. Several blocks accumulate onto the bias.
 fn mlp_forward<T: Real>(
     net: &Mlp<T>,
     parts: &[MatRef<'_, T>],
@@ -509,59 +530,118 @@ fn mlp_forward<T: Real>(
     rows: usize,
 ) {
     for (l, (layer, &act)) in net.layers().iter().zip(net.activations()).enumerate() {
-        let m = layer.out_dim();
+        let (k, m) = (layer.in_dim(), layer.out_dim());
+        let u = act.unary();
         let (done, rest) = pass.h.split_at_mut(l);
+        let h = &mut rest[0];
         let z = &mut pass.z[l];
+        // The GEMM writes the activation's input: `z`, or `h` itself where it is activated in
+        // place.
+        let dst = if keeps_pre(u) { &mut *z } else { &mut *h };
         let w = layer.weight_mat();
-        if l == 0 {
-            let mut off = 0;
+        // The input blocks with their rows of `W`, and what is added to their product.
+        let prev;
+        let (blocks, first_row, start): (&[MatRef<'_, T>], usize, Offset<'_, T>) = if l > 0 {
+            prev = [cm(&done[l - 1], rows, k)];
+            (&prev, 0, Offset::Bias(layer.bias()))
+        } else {
             match pre {
-                Some((p, o)) => {
-                    z.copy_from_slice(&p[..rows * m]);
-                    off = o;
-                }
-                None => {
-                    for (c, &bc) in layer.bias().iter().enumerate() {
-                        z[c * rows..(c + 1) * rows].fill(bc);
-                    }
-                }
+                Some((p, o)) => (parts, o, Offset::Pre(&p[..rows * m])),
+                None => (parts, 0, Offset::Bias(layer.bias())),
             }
-            for x in parts {
+        };
+        // faer's matrix–vector product (m = 1) accumulates onto its destination, so it and
+        // several blocks start from the offset instead.
+        let offset = if let ([x], true) = (blocks, m > 1) {
+            mm(
+                cm_mut(dst, rows, m),
+                false,
+                *x,
+                w.subrows(first_row, x.ncols()),
+            );
+            start
+        } else {
+            match start {
+                Offset::Pre(p) => dst.copy_from_slice(p),
+                Offset::Bias(b) => fill_columns(dst, b, rows),
+                Offset::Added => {}
+            }
+            let mut off = first_row;
+            for x in blocks {
                 let n = x.ncols();
-                mm(cm_mut(z, rows, m), true, *x, w.subrows(off, n));
+                mm(cm_mut(dst, rows, m), true, *x, w.subrows(off, n));
                 off += n;
             }
-        } else {
-            for (c, &bc) in layer.bias().iter().enumerate() {
-                z[c * rows..(c + 1) * rows].fill(bc);
+            Offset::Added
+        };
+        match u {
+            None => add_offset(h, offset, rows),
+            Some(Unary::Relu) => super::wide(|| relu_offset(h, offset, rows)),
+            Some(f) => {
+                add_offset(z, offset, rows);
+                ops::forward(f, z, h);
             }
-            let x = cm(&done[l - 1], rows, layer.in_dim());
-            mm(cm_mut(z, rows, m), true, x, w);
         }
-        activate(act.unary(), z, &mut rest[0]);
     }
 }
 
-fn activate<T: Real>(u: Option<Unary>, z: &[T], h: &mut [T]) {
-    match u {
-        None => h.copy_from_slice(z),
-        Some(Unary::Relu) => super::wide(|| relu(z, h)),
-        Some(f) => ops::forward(f, z, h),
+/// Each column `c` of the column-major `x` (`rows` long) set to `v[c]`.
+fn fill_columns<T: Real>(x: &mut [T], v: &[T], rows: usize) {
+    for (col, &vc) in x.chunks_exact_mut(rows).zip(v) {
+        col.fill(vc);
     }
 }
 
+/// `x ← x + offset`.
+fn add_offset<T: Real>(x: &mut [T], offset: Offset<'_, T>, rows: usize) {
+    match offset {
+        Offset::Bias(b) => {
+            for (col, &bc) in x.chunks_exact_mut(rows).zip(b) {
+                for v in col {
+                    *v += bc;
+                }
+            }
+        }
+        Offset::Pre(p) => {
+            for (v, &pv) in x.iter_mut().zip(p) {
+                *v += pv;
+            }
+        }
+        Offset::Added => {}
+    }
+}
+
+/// `h ← relu(h + offset)` in place.
 #[inline(always)]
-fn relu<T: Real>(z: &[T], h: &mut [T]) {
-    for (h, &z) in h.iter_mut().zip(z) {
-        *h = if z > T::ZERO { z } else { T::ZERO };
+fn relu_offset<T: Real>(h: &mut [T], offset: Offset<'_, T>, rows: usize) {
+    let relu = |s: T| if s > T::ZERO { s } else { T::ZERO };
+    match offset {
+        Offset::Bias(b) => {
+            for (col, &bc) in h.chunks_exact_mut(rows).zip(b) {
+                for v in col {
+                    *v = relu(*v + bc);
+                }
+            }
+        }
+        Offset::Pre(p) => {
+            for (v, &pv) in h.iter_mut().zip(p) {
+                *v = relu(*v + pv);
+            }
+        }
+        Offset::Added => {
+            for v in h {
+                *v = relu(*v);
+            }
+        }
     }
 }
 
-/// `dz ← dh ⊙ act'(z)` (in place).
+/// `dz ← dh ⊙ act'(z)` (in place); ReLU reads its mask from `h` (`z` is not kept, see
+/// [`keeps_pre`]).
 fn d_activate<T: Real>(u: Option<Unary>, z: &[T], h: &[T], dh: &mut [T]) {
     match u {
         None => {}
-        Some(Unary::Relu) => super::wide(|| d_relu(z, dh)),
+        Some(Unary::Relu) => super::wide(|| d_relu(h, dh)),
         Some(f) => {
             for ((g, &z), &h) in dh.iter_mut().zip(z).zip(h) {
                 *g *= ops::d1(f, z, h);
@@ -570,11 +650,12 @@ fn d_activate<T: Real>(u: Option<Unary>, z: &[T], h: &[T], dh: &mut [T]) {
     }
 }
 
-/// `dh ⊙ 1[z > 0]` as a select (no branch: the mask is random).
+/// `dh ⊙ 1[h > 0]` (`h = relu(z)`, so the mask of `z > 0`) as a select (no branch: the mask is
+/// random).
 #[inline(always)]
-fn d_relu<T: Real>(z: &[T], dh: &mut [T]) {
-    for (g, &z) in dh.iter_mut().zip(z) {
-        *g = if z > T::ZERO { *g } else { T::ZERO };
+fn d_relu<T: Real>(h: &[T], dh: &mut [T]) {
+    for (g, &h) in dh.iter_mut().zip(h) {
+        *g = if h > T::ZERO { *g } else { T::ZERO };
     }
 }
 
@@ -721,13 +802,13 @@ fn action_grad_half<T: Real>(
         for l in (0..n).rev() {
             let layer = &q.layers()[l];
             let (kin, m) = (layer.in_dim(), layer.out_dim());
-            // dz_l = dh_l ⊙ act'(z_l) on the gathered rows (ReLU needs z only, identity
+            // dz_l = dh_l ⊙ act'(z_l) on the gathered rows (ReLU needs h only, identity
             // nothing).
             let act = q.activations()[l].unary();
-            if act.is_some() {
+            if keeps_pre(act) {
                 gather(&pass.z[l], rows, m, &g.sel, &mut g.z);
             }
-            if act.is_some_and(|f| f != Unary::Relu) {
+            if act.is_some() {
                 gather(&pass.h[l], rows, m, &g.sel, &mut g.h);
             }
             d_activate(act, &g.z, &g.h, &mut g.dh);
