@@ -4,14 +4,31 @@
   for a batch of states, on NumPy arrays.
 - :func:`oac2.envs.make_vec` — Hopper, HalfCheetah, Ant, Walker2d and InvertedPendulum v5 as a
   ``gymnasium.vector.VectorEnv`` stepped in parallel by the Rust core.
+- :func:`oac2.train` / :func:`oac2.resume` — SAC, OAC and OAC2 training runs (the loop of
+  ``oac2 train``, same run folder, same numbers); :func:`oac2.load_policy` — a run's policy on
+  NumPy observations.
 
-Errors are :class:`ExploreError` and :class:`EnvError`, both ``ValueError`` subclasses whose
-attributes (``state``/``index``, ``field``, ``kind``) say where the problem is.
+Errors are :class:`ExploreError`, :class:`EnvError` and :class:`TrainError`, all ``ValueError``
+subclasses whose attributes (``state``/``index``/``path``, ``field``, ``kind``) say where the
+problem is.
 """
 
 from __future__ import annotations
 
-from ._native import EnvError, ExploreError, __version__
-from . import envs, explore
+from ._native import EnvError, ExploreError, TrainError, __version__
+from . import envs, explore, runs
+from .runs import Policy, load_policy, resume, train
 
-__all__ = ["EnvError", "ExploreError", "__version__", "envs", "explore"]
+__all__ = [
+    "EnvError",
+    "ExploreError",
+    "Policy",
+    "TrainError",
+    "__version__",
+    "envs",
+    "explore",
+    "load_policy",
+    "resume",
+    "runs",
+    "train",
+]

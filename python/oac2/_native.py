@@ -32,6 +32,7 @@ except ImportError as first:
 
 ExploreError = _oac2.ExploreError
 EnvError = _oac2.EnvError
+TrainError = _oac2.TrainError
 __version__: str = _oac2.__version__
 
-__all__ = ["EnvError", "ExploreError", "MUJOCO_VERSION", "__version__", "_oac2"]
+__all__ = ["EnvError", "ExploreError", "MUJOCO_VERSION", "TrainError", "__version__", "_oac2"]

@@ -4,10 +4,12 @@
 //! float64, converted otherwise), the work runs with the GIL released, and each Rust error enum
 //! becomes one `ValueError` subclass (`ExploreError`, `EnvError`) whose attributes name the
 //! state or instance index and the field. The Python package `python/oac2/` wraps this module
-//! in the public API (`oac2.explore.solve`, `oac2.envs.make_vec`) and checks shapes there.
+//! in the public API (`oac2.explore.solve`, `oac2.envs.make_vec`, `oac2.train`,
+//! `oac2.load_policy`) and checks shapes there.
 
 mod envs;
 mod explore;
+mod train;
 
 use numpy::{PyArrayDyn, PyArrayMethods, PyReadonlyArrayDyn, PyUntypedArrayMethods};
 use pyo3::exceptions::{PyTypeError, PyValueError};
@@ -19,6 +21,13 @@ pyo3::create_exception!(
     PyValueError,
     "An exploration problem that cannot be solved; `state`, `field`, `index` and `kind` say \
      where and why."
+);
+pyo3::create_exception!(
+    _oac2,
+    TrainError,
+    PyValueError,
+    "A training run that cannot start or go on: a bad configuration, a run folder that exists \
+     or is in use, a missing checkpoint; `field`, `path` and `kind` say where and why."
 );
 pyo3::create_exception!(
     _oac2,
@@ -87,9 +96,14 @@ fn _oac2(m: &Bound<'_, PyModule>) -> PyResult<()> {
     let py = m.py();
     m.add("ExploreError", py.get_type::<ExploreError>())?;
     m.add("EnvError", py.get_type::<EnvError>())?;
+    m.add("TrainError", py.get_type::<TrainError>())?;
     m.add("__version__", env!("CARGO_PKG_VERSION"))?;
     m.add_function(wrap_pyfunction!(explore::explore_solve, m)?)?;
     m.add_class::<envs::PyBatchEnv>()?;
+    m.add_function(wrap_pyfunction!(train::resolve_config_toml, m)?)?;
+    m.add_function(wrap_pyfunction!(train::train_run, m)?)?;
+    m.add_function(wrap_pyfunction!(train::resume_run, m)?)?;
+    m.add_class::<train::PyPolicy>()?;
     m.add("TASK_IDS", crate::env::mujoco::TASK_IDS.to_vec())?;
     Ok(())
 }

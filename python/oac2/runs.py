@@ -1,0 +1,240 @@
+"""Training runs from Python: :func:`train`, :func:`resume`, :func:`load_policy`.
+
+``oac2.train("runs/hopper_oac2", env="Hopper-v5", algo="oac2", total_steps=100_000)`` runs the
+same loop as ``oac2 train`` (the same run folder: ``config.toml``, ``metrics.csv``,
+``timing.csv``, ``events.jsonl``, checkpoints, ``summary.json``; the same numbers bit for bit)
+on the calling thread with the GIL released. Ctrl-C writes a checkpoint, then raises
+``KeyboardInterrupt``; :func:`resume` continues the run exactly where it stopped.
+:func:`load_policy` reads a run's newest checkpoint and gives its deterministic policy on NumPy
+observations.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import pathlib
+import sys
+from collections.abc import Callable, Mapping
+from typing import Any
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from ._native import TrainError, _oac2
+
+__all__ = ["Policy", "ProgressCallback", "TrainError", "load_policy", "resolve_config", "resume", "train"]
+
+ProgressCallback = Callable[[dict[str, Any]], object]
+"""Called after every epoch with ``env_steps``, ``total_steps``, ``epoch``, ``epochs`` and
+``eval_return_mean``; an exception it raises stops the run after a checkpoint."""
+
+PathLike = str | os.PathLike[str]
+
+
+def _print_progress(p: dict[str, Any]) -> None:
+    print(
+        f"oac2: epoch {p['epoch']}/{p['epochs']}, {p['env_steps']}/{p['total_steps']} steps, "
+        f"eval return {p['eval_return_mean']:.1f}",
+        file=sys.stderr,
+        flush=True,
+    )
+
+
+def _callback(progress: bool | ProgressCallback) -> ProgressCallback | None:
+    if progress is True:
+        return _print_progress
+    if progress is False:
+        return None
+    if not callable(progress):
+        raise TypeError(f"progress must be a bool or a callable, got {type(progress).__name__}")
+    return progress
+
+
+def resolve_config(config: PathLike | Mapping[str, Any] | None = None, **settings: Any) -> str:
+    """The configuration :func:`train` would run, as the TOML text of its ``config.toml``.
+
+    ``config`` is a TOML file (as ``oac2 train --config``) or a dict with the same keys
+    (``{"env": "Hopper-v5", "sac": {"lr": 3e-4}}``); ``settings`` override it key by key
+    (``env=``, ``algo=``, ``seed=``, ``total_steps=``, ``sac={...}``, ``explore={...}``,
+    ``env_options={...}``, or a dotted key as ``**{"sac.lr": 1e-3}``). Unknown keys and bad
+    values raise :class:`TrainError` naming them.
+    """
+    base: str | None = None
+    origin = "<oac2.train config>"
+    overrides: dict[str, Any] = {}
+    if isinstance(config, Mapping):
+        overrides = _merged({}, dict(config))
+    elif config is not None:
+        path = pathlib.Path(config)
+        try:
+            base = path.read_text(encoding="utf-8")
+        except OSError as e:
+            err = TrainError(f"cannot read configuration {path}: {e}")
+            err.field, err.path, err.kind = None, str(path), "read"
+            raise err from e
+        origin = str(path)
+    for key, value in settings.items():
+        _merged(overrides, _nested(key, value))
+    return _oac2.resolve_config_toml(base, origin, overrides)
+
+
+def _nested(key: str, value: Any) -> dict[str, Any]:
+    """``"sac.lr", 1e-3`` as ``{"sac": {"lr": 1e-3}}``."""
+    out: dict[str, Any] = {}
+    at = out
+    parts = key.split(".")
+    for p in parts[:-1]:
+        at[p] = {}
+        at = at[p]
+    at[parts[-1]] = value
+    return out
+
+
+def _merged(into: dict[str, Any], over: Mapping[str, Any]) -> dict[str, Any]:
+    """``over`` merged into ``into`` (tables key by key; dotted keys split), in place."""
+    for k, v in over.items():
+        if "." in k:
+            _merged(into, _nested(k, v))
+            continue
+        if isinstance(v, Mapping) and isinstance(into.get(k), dict):
+            _merged(into[k], v)
+        elif isinstance(v, Mapping):
+            into[k] = _merged({}, v)
+        else:
+            into[k] = v
+    return into
+
+
+def train(
+    run_dir: PathLike,
+    config: PathLike | Mapping[str, Any] | None = None,
+    *,
+    force: bool = False,
+    progress: bool | ProgressCallback = True,
+    **settings: Any,
+) -> dict[str, Any]:
+    """Trains an agent into the run folder ``run_dir``, as ``oac2 train --out run_dir`` does.
+
+    The configuration is the defaults (the paper's settings), then ``config`` (a TOML file or a
+    dict), then ``settings`` (see :func:`resolve_config`). A folder that already holds files is
+    refused unless ``force``. ``progress`` prints one line per epoch to stderr (``True``), nothing
+    (``False``), or calls a function with a dict per epoch. The number of threads is rayon's
+    (``RAYON_NUM_THREADS``); the results do not depend on it.
+
+    Returns the run's ``summary.json`` as a dict. Ctrl-C, or an exception from ``progress``,
+    stops the run after a checkpoint and is raised then; :func:`resume` continues it. Raises
+    :class:`TrainError` for a bad configuration or run folder.
+    """
+    text = resolve_config(config, **settings)
+    summary = _oac2.train_run(text, os.fspath(run_dir), force, _callback(progress))
+    result: dict[str, Any] = json.loads(summary)
+    return result
+
+
+def resume(run_dir: PathLike, *, progress: bool | ProgressCallback = True) -> dict[str, Any]:
+    """Continues the run in ``run_dir`` from its newest checkpoint, exactly where it stopped
+    (as ``oac2 resume``); returns its ``summary.json`` as a dict. Raises :class:`TrainError`
+    when there is no checkpoint or the run has finished."""
+    summary = _oac2.resume_run(os.fspath(run_dir), _callback(progress))
+    result: dict[str, Any] = json.loads(summary)
+    return result
+
+
+class Policy:
+    """The deterministic policy of a run's newest checkpoint; build it with :func:`load_policy`.
+
+    ``act(obs)`` maps observations (``(obs_dim,)`` or ``(N, obs_dim)``) to ``tanh(μ_T)`` scaled
+    to the task's action bounds — the action oac2's evaluation takes.
+    """
+
+    def __init__(self, native: _oac2.Policy) -> None:
+        self._native = native
+
+    @property
+    def env(self) -> str:
+        """The task id, e.g. ``Hopper-v5``."""
+        return self._native.env
+
+    @property
+    def algo(self) -> str:
+        """The exploration rule the run trained with (``sac``, ``oac``, ``oac2``, …)."""
+        return self._native.algo
+
+    @property
+    def seed(self) -> int:
+        """The run's seed."""
+        return self._native.seed
+
+    @property
+    def obs_dim(self) -> int:
+        """Observation width."""
+        return self._native.obs_dim
+
+    @property
+    def act_dim(self) -> int:
+        """Action width."""
+        return self._native.act_dim
+
+    @property
+    def action_low(self) -> NDArray[np.float64]:
+        """Lower action bounds of the task."""
+        return np.asarray(self._native.action_low, dtype=np.float64)
+
+    @property
+    def action_high(self) -> NDArray[np.float64]:
+        """Upper action bounds of the task."""
+        return np.asarray(self._native.action_high, dtype=np.float64)
+
+    @property
+    def config_toml(self) -> str:
+        """The run's configuration (its ``config.toml``)."""
+        return self._native.config_toml
+
+    @property
+    def params_sha256(self) -> str:
+        """SHA-256 of every network parameter (``summary.json`` records it at the end)."""
+        return self._native.params_sha256
+
+    def act(self, obs: ArrayLike, *, scaled: bool = True) -> NDArray[np.float64]:
+        """Deterministic actions for ``obs`` (``(obs_dim,)`` → ``(act_dim,)``, ``(N, obs_dim)``
+        → ``(N, act_dim)``), float64; in ``[-1, 1]`` when not ``scaled``. The network runs in
+        float32 (a lone row on the one-state path, so its last bits may differ from the same row
+        in a batch). Raises :class:`TrainError` for a wrong width or non-finite observations."""
+        a = np.asarray(obs)
+        if a.dtype not in (np.float32, np.float64):
+            a = a.astype(np.float64)
+        single = a.ndim == 1
+        rows = a.reshape(1, -1) if single else a
+        if rows.ndim != 2 or rows.shape[1] != self.obs_dim:
+            err = TrainError(f"obs has shape {a.shape}: expected ({self.obs_dim},) or (N, {self.obs_dim})")
+            err.field, err.path, err.kind = "obs", None, "shape"
+            raise err
+        if not np.all(np.isfinite(rows)):
+            bad = int(np.argwhere(~np.isfinite(rows))[0][0])
+            err = TrainError(f"obs row {bad} is not finite")
+            err.field, err.path, err.kind = "obs", None, "non_finite"
+            raise err
+        out = self._native.act(rows, rows.shape[0], scaled)
+        return out[0] if single else out
+
+    def evaluate(self, episodes: int = 10, *, seed: int | None = None) -> dict[str, Any]:
+        """Runs ``episodes`` evaluation episodes (as ``oac2 eval``; ``seed`` defaults to the
+        run's): ``{"mean": …, "std": …, "returns": [...]}``."""
+        mean, std, returns = self._native.evaluate(episodes, self.seed if seed is None else seed)
+        return {"mean": mean, "std": std, "returns": returns}
+
+    def export(self, path: PathLike, *, force: bool = False) -> dict[str, int]:
+        """Writes the actor as a safetensors file (as ``oac2 export``); an existing file is
+        kept unless ``force``. Returns the counts of tensors, parameters and bytes."""
+        tensors, parameters, size = self._native.export(os.fspath(path), force)
+        return {"tensors": tensors, "parameters": parameters, "bytes": size}
+
+    def __repr__(self) -> str:
+        return f"Policy(env={self.env!r}, algo={self.algo!r}, seed={self.seed})"
+
+
+def load_policy(run_dir: PathLike) -> Policy:
+    """The policy of the newest checkpoint in ``run_dir`` (reads only). Raises
+    :class:`TrainError` when the folder has no checkpoint."""
+    return Policy(_oac2.Policy(os.fspath(run_dir)))

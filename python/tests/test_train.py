@@ -1,0 +1,231 @@
+"""oac2.train / oac2.resume / oac2.load_policy: the same runs as the command-line tool, bit for
+bit; Ctrl-C-style stops resume exactly; bad configurations raise TrainError naming the key."""
+
+from __future__ import annotations
+
+import json
+import pathlib
+import re
+import signal
+import struct
+import subprocess
+import sys
+import time
+from typing import Any
+
+import numpy as np
+import pytest
+from numpy.typing import NDArray
+
+import oac2
+
+# A small Pendulum run: 5 epochs of 100 steps after a 200-step warm-up, small networks.
+SMALL: dict[str, Any] = {
+    "env": "Pendulum-v1",
+    "algo": "oac2",
+    "seed": 3,
+    "total_steps": 700,
+    "warmup": 200,
+    "epoch_steps": 100,
+    "eval_episodes": 2,
+    "checkpoint_every": 1,
+    "replay_capacity": 1000,
+    "sac": {"hidden": [32, 32], "batch_size": 64},
+}
+
+
+@pytest.fixture(scope="module")
+def reference_run(tmp_path_factory: pytest.TempPathFactory) -> pathlib.Path:
+    """One uninterrupted Python run of SMALL."""
+    run = tmp_path_factory.mktemp("train") / "ref"
+    summary = oac2.train(run, SMALL, progress=False)
+    assert summary["env_steps"] == 700
+    assert summary["epochs"] == 5
+    return run
+
+
+def test_train_gives_the_command_line_tools_run(
+    reference_run: pathlib.Path, oac2_bin: pathlib.Path, tmp_path: pathlib.Path
+) -> None:
+    cfg = tmp_path / "config.toml"
+    cfg.write_text(oac2.runs.resolve_config(SMALL))
+    cli_run = tmp_path / "cli"
+    subprocess.run(
+        [str(oac2_bin), "train", "--config", str(cfg), "--out", str(cli_run)],
+        check=True,
+        capture_output=True,
+    )
+    for name in ["config.toml", "metrics.csv", "summary.json"]:
+        assert (reference_run / name).read_bytes() == (cli_run / name).read_bytes(), name
+
+
+def test_progress_callback_sees_every_epoch(tmp_path: pathlib.Path) -> None:
+    seen: list[dict[str, Any]] = []
+    oac2.train(tmp_path / "run", SMALL, progress=seen.append)
+    assert [p["epoch"] for p in seen] == [1, 2, 3, 4, 5]
+    assert [p["env_steps"] for p in seen] == [300, 400, 500, 600, 700]
+    assert all(p["epochs"] == 5 and np.isfinite(p["eval_return_mean"]) for p in seen)
+
+
+def test_a_stop_from_python_checkpoints_and_resumes_exactly(
+    reference_run: pathlib.Path, tmp_path: pathlib.Path
+) -> None:
+    run = tmp_path / "stopped"
+
+    def interrupt_at_epoch_2(p: dict[str, Any]) -> None:
+        if p["epoch"] == 2:
+            raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        oac2.train(run, SMALL, progress=interrupt_at_epoch_2)
+    assert not (run / "summary.json").exists()
+    assert len((run / "metrics.csv").read_text().splitlines()) < 6
+    summary = oac2.resume(run, progress=False)
+    want = json.loads((reference_run / "summary.json").read_text())
+    assert summary["params_sha256"] == want["params_sha256"]
+    assert (run / "metrics.csv").read_bytes() == (reference_run / "metrics.csv").read_bytes()
+    with pytest.raises(oac2.TrainError) as e:
+        oac2.resume(run, progress=False)
+    assert e.value.kind == "already_finished"
+
+
+def test_ctrl_c_checkpoints_then_raises_keyboard_interrupt(tmp_path: pathlib.Path) -> None:
+    run = tmp_path / "sigint"
+    long = {**SMALL, "total_steps": 200 + 100 * 400}
+    script = f"import oac2; oac2.train({str(run)!r}, {long!r}, progress=False)"
+    proc = subprocess.Popen([sys.executable, "-c", script], stderr=subprocess.PIPE, text=True)
+    metrics = run / "metrics.csv"
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline and (not metrics.exists() or len(metrics.read_text().splitlines()) < 3):
+        time.sleep(0.05)
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode != 0 and "KeyboardInterrupt" in err, err
+    assert not (run / "summary.json").exists()
+    epochs_done = len(metrics.read_text().splitlines()) - 1
+    assert 2 <= epochs_done < 400
+    assert any((run / "checkpoint").iterdir())
+    # The run goes on from its checkpoint (exactness: the test above).
+    assert oac2.load_policy(run).seed == 3
+
+
+def test_a_callback_error_stops_the_run_and_is_raised(tmp_path: pathlib.Path) -> None:
+    def fail(p: dict[str, Any]) -> None:
+        raise RuntimeError(f"callback failed at epoch {p['epoch']}")
+
+    with pytest.raises(RuntimeError, match="epoch 1"):
+        oac2.train(tmp_path / "run", SMALL, progress=fail)
+    assert any((tmp_path / "run" / "checkpoint").iterdir())
+
+
+@pytest.mark.parametrize(
+    ("settings", "needle"),
+    [
+        ({"total_step": 100}, "total_step"),
+        ({"sac": {"lr": "fast"}}, "lr"),
+        ({"sac.hidden": [64, 0]}, "sac.hidden"),
+        ({"epoch_steps": 0}, "epoch_steps"),
+        ({"env": "NoSuchTask-v0"}, "NoSuchTask-v0"),
+        ({"algo": "ppo"}, "ppo"),
+        ({"explore": {"delta": -1.0}}, "delta"),
+    ],
+)
+def test_bad_configurations_name_the_key(settings: dict[str, Any], needle: str, tmp_path: pathlib.Path) -> None:
+    with pytest.raises(oac2.TrainError) as e:
+        oac2.train(tmp_path / "run", SMALL, progress=False, **settings)
+    assert needle in str(e.value)
+    # Nothing was written for a configuration that does not start.
+    assert not (tmp_path / "run").exists()
+
+
+def test_values_python_cannot_write_as_toml_are_type_errors() -> None:
+    with pytest.raises(TypeError, match="sac.lr"):
+        oac2.runs.resolve_config(SMALL, sac={"lr": object()})
+
+
+def test_a_folder_with_a_run_is_kept_unless_forced(reference_run: pathlib.Path, tmp_path: pathlib.Path) -> None:
+    before = (reference_run / "metrics.csv").read_bytes()
+    with pytest.raises(oac2.TrainError) as e:
+        oac2.train(reference_run, SMALL, progress=False)
+    assert e.value.kind == "run_folder_exists"
+    assert e.value.path is not None and pathlib.Path(e.value.path) == reference_run
+    assert (reference_run / "metrics.csv").read_bytes() == before
+    copy = tmp_path / "copy"
+    oac2.train(copy, SMALL, progress=False)
+    summary = oac2.train(copy, SMALL, progress=False, force=True)
+    assert summary["params_sha256"] == json.loads((reference_run / "summary.json").read_text())["params_sha256"]
+
+
+def _read_safetensors(path: pathlib.Path) -> dict[str, NDArray[np.float32]]:
+    """A safetensors file by its format (8-byte little-endian header length, JSON header,
+    raw little-endian data), without the safetensors package."""
+    raw = path.read_bytes()
+    (n,) = struct.unpack("<Q", raw[:8])
+    header = json.loads(raw[8 : 8 + n])
+    data = raw[8 + n :]
+    out = {}
+    for name, t in header.items():
+        if name == "__metadata__":
+            continue
+        assert t["dtype"] == "F32"
+        lo, hi = t["data_offsets"]
+        out[name] = np.frombuffer(data[lo:hi], dtype="<f4").reshape(t["shape"])
+    return out
+
+
+def test_policy_acts_as_its_exported_network(reference_run: pathlib.Path, tmp_path: pathlib.Path) -> None:
+    policy = oac2.load_policy(reference_run)
+    assert (policy.env, policy.algo, policy.seed, policy.obs_dim, policy.act_dim) == ("Pendulum-v1", "oac2", 3, 3, 1)
+    assert policy.params_sha256 == json.loads((reference_run / "summary.json").read_text())["params_sha256"]
+    info = policy.export(tmp_path / "policy.safetensors")
+    assert info["tensors"] == 6
+    w = _read_safetensors(tmp_path / "policy.safetensors")
+    obs = np.random.default_rng(0).uniform(-1.0, 1.0, (50, 3))
+    h = obs.astype(np.float32)
+    for i in range(3):
+        h = h @ w[f"policy.layer{i}.weight"].T + w[f"policy.layer{i}.bias"]
+        if i < 2:
+            h = np.maximum(h, 0)
+    want = np.tanh(h[:, :1].astype(np.float64))
+    got = policy.act(obs, scaled=False)
+    assert got.shape == (50, 1) and got.dtype == np.float64
+    np.testing.assert_allclose(got, want, rtol=1e-5, atol=1e-6)
+    # Scaled to Pendulum's [-2, 2] (low + ½(a + 1)(high − low)); one row in, one action out;
+    # float32 input as well.
+    scaled = -2.0 + 0.5 * (got + 1.0) * 4.0
+    np.testing.assert_array_equal(policy.act(obs), scaled)
+    # A lone row takes the one-state f32 path: the same action up to f32 rounding.
+    np.testing.assert_allclose(policy.act(obs[7]), scaled[7], rtol=1e-6, atol=1e-7)
+    np.testing.assert_array_equal(policy.act(obs.astype(np.float32)), policy.act(obs.astype(np.float32).astype(np.float64)))
+
+
+def test_policy_rejects_bad_observations(reference_run: pathlib.Path) -> None:
+    policy = oac2.load_policy(reference_run)
+    with pytest.raises(oac2.TrainError) as e:
+        policy.act(np.zeros((4, 5)))
+    assert e.value.field == "obs" and "(N, 3)" in str(e.value)
+    bad = np.zeros((4, 3))
+    bad[2, 1] = np.nan
+    with pytest.raises(oac2.TrainError, match="row 2"):
+        policy.act(bad)
+
+
+def test_policy_evaluates_as_the_command_line_tool(reference_run: pathlib.Path, oac2_bin: pathlib.Path) -> None:
+    result = oac2.load_policy(reference_run).evaluate(3, seed=11)
+    assert len(result["returns"]) == 3
+    assert result["mean"] == pytest.approx(float(np.mean(result["returns"])))
+    out = subprocess.run(
+        [str(oac2_bin), "eval", str(reference_run), "--episodes", "3", "--seed", "11"],
+        check=True,
+        capture_output=True,
+        text=True,
+    ).stdout
+    m = re.search(r"return (-?[0-9.]+) ± ([0-9.]+)", out)
+    assert m is not None, out
+    assert f"{result['mean']:.2f}" == m.group(1) and f"{result['std']:.2f}" == m.group(2)
+
+
+def test_load_policy_needs_a_checkpoint(tmp_path: pathlib.Path) -> None:
+    with pytest.raises(oac2.TrainError) as e:
+        oac2.load_policy(tmp_path)
+    assert e.value.kind in ("no_checkpoint", "checkpoint")
