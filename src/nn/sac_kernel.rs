@@ -592,48 +592,41 @@ fn fill_columns<T: Real>(x: &mut [T], v: &[T], rows: usize) {
     }
 }
 
-/// `x ← x + offset`.
-fn add_offset<T: Real>(x: &mut [T], offset: Offset<'_, T>, rows: usize) {
+/// `x ← f(x + offset)` elementwise (`f` the identity or ReLU: the pass that finishes a layer).
+#[inline(always)]
+fn offset_then<T: Real>(x: &mut [T], offset: Offset<'_, T>, rows: usize, f: impl Fn(T) -> T) {
     match offset {
         Offset::Bias(b) => {
             for (col, &bc) in x.chunks_exact_mut(rows).zip(b) {
                 for v in col {
-                    *v += bc;
+                    *v = f(*v + bc);
                 }
             }
         }
         Offset::Pre(p) => {
             for (v, &pv) in x.iter_mut().zip(p) {
-                *v += pv;
+                *v = f(*v + pv);
             }
         }
-        Offset::Added => {}
+        Offset::Added => {
+            for v in x {
+                *v = f(*v);
+            }
+        }
+    }
+}
+
+/// `x ← x + offset`.
+fn add_offset<T: Real>(x: &mut [T], offset: Offset<'_, T>, rows: usize) {
+    if !matches!(offset, Offset::Added) {
+        offset_then(x, offset, rows, |s| s);
     }
 }
 
 /// `h ← relu(h + offset)` in place.
 #[inline(always)]
 fn relu_offset<T: Real>(h: &mut [T], offset: Offset<'_, T>, rows: usize) {
-    let relu = |s: T| if s > T::ZERO { s } else { T::ZERO };
-    match offset {
-        Offset::Bias(b) => {
-            for (col, &bc) in h.chunks_exact_mut(rows).zip(b) {
-                for v in col {
-                    *v = relu(*v + bc);
-                }
-            }
-        }
-        Offset::Pre(p) => {
-            for (v, &pv) in h.iter_mut().zip(p) {
-                *v = relu(*v + pv);
-            }
-        }
-        Offset::Added => {
-            for v in h {
-                *v = relu(*v);
-            }
-        }
-    }
+    offset_then(h, offset, rows, |s| if s > T::ZERO { s } else { T::ZERO });
 }
 
 /// `dz ← dh ⊙ act'(z)` (in place); ReLU reads its mask from `h` (`z` is not kept, see
