@@ -12,7 +12,8 @@
 #                                        and appends each pause to the run's pauses.csv, which
 #                                        the report takes out of the run's wall clock. A pause
 #                                        changes no number of a run, only its clock.
-#                                        PAUSE_ONLY=ours pauses ours and leaves SB3's running.
+#                                        PAUSE_ONLY=ours pauses ours and leaves SB3's running;
+#                                        PAUSE_CELLS=<regex> only the cells whose name matches.
 #
 # RUNS defaults to $HOME/oac2-runs/reproduction: run folders live outside the checkout (it may be
 # laid anew), and every run of ours resumes exactly from its newest checkpoint, so `run` can be
@@ -188,6 +189,9 @@ pause)
                 d = substr($i, length(runs) + 1); sub(/\/.*/, "", d); print $1, runs d; break
             }
         }' | while read -r pid dir; do
+        # PAUSE_CELLS=<regex> pauses only the cells whose name matches (e.g. one of the two, to
+        # free one core for a one-thread benchmark).
+        if [[ -n ${PAUSE_CELLS:-} && ! $(basename "$dir") =~ $PAUSE_CELLS ]]; then continue; fi
         # Already paused by an earlier call: keep its first record.
         if [[ -f $paused ]] && grep -q "^$pid " "$paused"; then continue; fi
         echo "$pid $dir $(steps_of "$dir") $(date +%s.%N)" >>"$paused"
