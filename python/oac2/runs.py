@@ -15,6 +15,7 @@ import json
 import os
 import pathlib
 import sys
+import time
 from collections.abc import Callable, Mapping
 from typing import Any
 
@@ -32,18 +33,40 @@ ProgressCallback = Callable[[dict[str, Any]], object]
 PathLike = str | os.PathLike[str]
 
 
-def _print_progress(p: dict[str, Any]) -> None:
-    print(
-        f"oac2: epoch {p['epoch']}/{p['epochs']}, {p['env_steps']}/{p['total_steps']} steps, "
-        f"eval return {p['eval_return_mean']:.1f}",
-        file=sys.stderr,
-        flush=True,
-    )
+def _duration(seconds: float) -> str:
+    """``42 s``, ``17 min``, ``3.2 h``."""
+    if seconds < 90:
+        return f"{seconds:.0f} s"
+    if seconds < 90 * 60:
+        return f"{seconds / 60:.0f} min"
+    return f"{seconds / 3600:.1f} h"
+
+
+class _EpochPrinter:
+    """``progress=True``: one line per epoch on stderr, with the speed since the first epoch
+    of this call and the time left at that speed."""
+
+    def __init__(self) -> None:
+        self._start: tuple[float, int] | None = None
+
+    def __call__(self, p: dict[str, Any]) -> None:
+        now, steps = time.monotonic(), int(p["env_steps"])
+        line = (
+            f"oac2: epoch {p['epoch']}/{p['epochs']}, {steps}/{p['total_steps']} steps, "
+            f"eval return {p['eval_return_mean']:.1f}"
+        )
+        if self._start is None:
+            self._start = (now, steps)
+        elif now > self._start[0] and steps > self._start[1]:
+            rate = (steps - self._start[1]) / (now - self._start[0])
+            left = (int(p["total_steps"]) - steps) / rate
+            line += f", {rate:.1f} steps/s, {_duration(left)} left"
+        print(line, file=sys.stderr, flush=True)
 
 
 def _callback(progress: bool | ProgressCallback) -> ProgressCallback | None:
     if progress is True:
-        return _print_progress
+        return _EpochPrinter()
     if progress is False:
         return None
     if not callable(progress):

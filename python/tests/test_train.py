@@ -67,6 +67,14 @@ def test_progress_callback_sees_every_epoch(tmp_path: pathlib.Path) -> None:
     assert all(p["epochs"] == 5 and np.isfinite(p["eval_return_mean"]) for p in seen)
 
 
+def test_progress_true_prints_a_line_per_epoch(tmp_path: pathlib.Path, capsys: pytest.CaptureFixture[str]) -> None:
+    oac2.train(tmp_path / "run", SMALL)
+    lines = capsys.readouterr().err.splitlines()
+    assert len(lines) == 5 and lines[0].startswith("oac2: epoch 1/5, 300/700 steps, eval return ")
+    # From the second epoch on: the speed and the time left.
+    assert all(re.search(r"[0-9.]+ steps/s, [0-9.]+ (s|min|h) left$", l) for l in lines[1:]), lines
+
+
 def test_a_stop_from_python_checkpoints_and_resumes_exactly(
     reference_run: pathlib.Path, tmp_path: pathlib.Path
 ) -> None:
