@@ -205,6 +205,9 @@ def test_policy_acts_as_its_exported_network(reference_run: pathlib.Path, tmp_pa
     # A lone row takes the one-state f32 path: the same action up to f32 rounding.
     np.testing.assert_allclose(policy.act(obs[7]), scaled[7], rtol=1e-6, atol=1e-7)
     np.testing.assert_array_equal(policy.act(obs.astype(np.float32)), policy.act(obs.astype(np.float32).astype(np.float64)))
+    # Any memory order: a Fortran-ordered copy and a strided view give the same actions.
+    np.testing.assert_array_equal(policy.act(np.asfortranarray(obs)), policy.act(obs))
+    np.testing.assert_array_equal(policy.act(np.repeat(obs, 2, axis=0)[::2]), policy.act(obs))
 
 
 def test_policy_rejects_bad_observations(reference_run: pathlib.Path) -> None:
