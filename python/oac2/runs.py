@@ -33,6 +33,13 @@ ProgressCallback = Callable[[dict[str, Any]], object]
 PathLike = str | os.PathLike[str]
 
 
+def _error(message: str, kind: str, *, field: str | None = None, path: str | None = None) -> TrainError:
+    """A :class:`TrainError` with its attributes set, as the extension raises them."""
+    err = TrainError(message)
+    err.field, err.path, err.kind = field, path, kind
+    return err
+
+
 def _duration(seconds: float) -> str:
     """``42 s``, ``17 min``, ``3.2 h``."""
     if seconds < 90:
@@ -93,9 +100,7 @@ def resolve_config(config: PathLike | Mapping[str, Any] | None = None, **setting
         try:
             base = path.read_text(encoding="utf-8")
         except OSError as e:
-            err = TrainError(f"cannot read configuration {path}: {e}")
-            err.field, err.path, err.kind = None, str(path), "read"
-            raise err from e
+            raise _error(f"cannot read configuration {path}: {e}", "read", path=str(path)) from e
         origin = str(path)
     for key, value in settings.items():
         _merged(overrides, _nested(key, value))
@@ -230,14 +235,10 @@ class Policy:
         single = a.ndim == 1
         rows = a.reshape(1, -1) if single else a
         if rows.ndim != 2 or rows.shape[1] != self.obs_dim:
-            err = TrainError(f"obs has shape {a.shape}: expected ({self.obs_dim},) or (N, {self.obs_dim})")
-            err.field, err.path, err.kind = "obs", None, "shape"
-            raise err
+            raise _error(f"obs has shape {a.shape}: expected ({self.obs_dim},) or (N, {self.obs_dim})", "shape", field="obs")
         if not np.all(np.isfinite(rows)):
             bad = int(np.argwhere(~np.isfinite(rows))[0][0])
-            err = TrainError(f"obs row {bad} is not finite")
-            err.field, err.path, err.kind = "obs", None, "non_finite"
-            raise err
+            raise _error(f"obs row {bad} is not finite", "non_finite", field="obs")
         out = self._native.act(rows, rows.shape[0], scaled)
         return out[0] if single else out
 

@@ -11,9 +11,7 @@ use super::{TrainError as PyTrainError, f64_input, with_attrs};
 use crate::agent::explore::Explorer;
 use crate::agent::policy::scale_action;
 use crate::agent::sac::Sac;
-use crate::env::{self, EnvOptions};
 use crate::export::{self, ExportError};
-use crate::rng::Purpose;
 use crate::train::{self, Hooks, Outcome, Progress, RunOptions, TrainConfig, TrainError};
 use numpy::{PyArray2, PyArrayMethods};
 use pyo3::exceptions::PyTypeError;
@@ -269,6 +267,7 @@ pub(super) struct PyPolicy {
     config: TrainConfig,
     sac: Sac,
     explorer: std::sync::Mutex<Explorer>,
+    meta: export::PolicyMeta,
     low: Vec<f64>,
     high: Vec<f64>,
 }
@@ -278,26 +277,21 @@ impl PyPolicy {
     /// Reads the newest checkpoint of `run_dir` (reads only).
     #[new]
     fn new(py: Python<'_>, run_dir: PathBuf) -> PyResult<Self> {
-        let (config, sac, (low, high)) = py
-            .detach(|| -> Result<_, TrainError> {
-                let (config, sac) = train::load_policy(&run_dir)?;
-                let env = env::make(
-                    &config.env,
-                    1,
-                    &EnvOptions {
-                        purpose: Purpose::EvalEnvReset,
-                        overrides: config.env_options.clone(),
-                    },
-                )?;
-                let (l, h) = env.action_bounds();
-                Ok((config, sac, (l.to_vec(), h.to_vec())))
-            })
+        let (config, sac) = py
+            .detach(|| train::load_policy(&run_dir))
             .map_err(|e| to_py(py, &e))?;
+        // The export metadata carries the task's action bounds (one instance built to read
+        // them); `act` scales with them and `export` writes them.
+        let meta = py
+            .detach(|| export::meta_from_config(&config))
+            .map_err(|e| export_to_py(py, &e))?;
+        let (low, high) = meta.action_bounds.clone().unwrap_or_default();
         let explorer = Explorer::new(config.algo, config.explore);
         Ok(PyPolicy {
             config,
             sac,
             explorer: std::sync::Mutex::new(explorer),
+            meta,
             low,
             high,
         })
@@ -385,8 +379,7 @@ impl PyPolicy {
         path: PathBuf,
         force: bool,
     ) -> PyResult<(usize, usize, usize)> {
-        let meta = export::meta_from_config(&self.config).map_err(|e| export_to_py(py, &e))?;
-        let info = export::export_policy(&self.sac, &meta, &path, force)
+        let info = export::export_policy(&self.sac, &self.meta, &path, force)
             .map_err(|e| export_to_py(py, &e))?;
         Ok((info.tensors, info.parameters, info.bytes))
     }
