@@ -178,7 +178,7 @@ fn compare_as(
     mut tape: impl FnMut() + Send,
     mut bare: impl FnMut() + Send,
 ) -> f64 {
-    let t = compare_on(name, labels, n, &mut tape, &mut bare);
+    let [t, _] = compare_on(name, labels, n, &mut tape, &mut bare);
     let one = rayon::ThreadPoolBuilder::new()
         .num_threads(1)
         .build()
@@ -192,17 +192,18 @@ fn compare_as(
             &mut bare,
         )
     });
-    t
+    t.0
 }
 
-/// Interleaves tape and bare runs (so both see the same machine load) and prints the ratio.
+/// Interleaves tape and bare runs (so both see the same machine load), prints the ratio and
+/// returns `(minimum, median)` in seconds of each side.
 fn compare_on(
     name: &str,
     labels: (&str, &str),
     n: usize,
     mut tape: impl FnMut(),
     mut bare: impl FnMut(),
-) -> f64 {
+) -> [(f64, f64); 2] {
     let (mut t, mut b) = ((f64::INFINITY, 0.0), (f64::INFINITY, 0.0));
     let mut tm = Vec::new();
     let mut bm = Vec::new();
@@ -229,7 +230,7 @@ fn compare_on(
         t.0 / b.0,
         (t.0 / b.0 - 1.0) * 100.0
     );
-    t.0
+    [t, b]
 }
 
 /// Reads every parameter once (the row path's floor if it were bound by moving the weights
@@ -249,8 +250,9 @@ fn read_weights(params: &[&[f32]]) -> f32 {
     sum64(params)
 }
 
-/// Sums `p` with 16 independent AVX-512 accumulators (256 lanes), so neither an add chain nor
-/// the loop limits it: the rate the cache hierarchy delivers a buffer to one core.
+/// Sums `p` with 16 independent AVX-512 accumulators (256 lanes; 12 AVX2 ones where the CPU has
+/// no AVX-512), so neither an add chain nor the loop limits it: the rate the cache hierarchy
+/// delivers a buffer to one core.
 fn read_l2(p: &[f32]) -> f32 {
     #[cfg(target_arch = "x86_64")]
     {
@@ -275,9 +277,34 @@ fn read_l2(p: &[f32]) -> f32 {
             }
             _mm512_reduce_add_ps(s)
         }
+        #[target_feature(enable = "avx2,avx")]
+        fn avx2(p: &[f32]) -> f32 {
+            use std::arch::x86_64::*;
+            const K: usize = 12;
+            let mut a = [_mm256_setzero_ps(); K];
+            let mut it = p.chunks_exact(8 * K);
+            for c in &mut it {
+                for (k, acc) in a.iter_mut().enumerate() {
+                    // SAFETY: `c` holds 8·K entries, so 8 at `8·k` are in bounds.
+                    let v = unsafe { _mm256_loadu_ps(c.as_ptr().add(8 * k)) };
+                    *acc = _mm256_add_ps(*acc, v);
+                }
+            }
+            let s = a
+                .iter()
+                .fold(_mm256_setzero_ps(), |s, &v| _mm256_add_ps(s, v));
+            let mut lanes = [0.0f32; 8];
+            // SAFETY: `lanes` holds 8 entries.
+            unsafe { _mm256_storeu_ps(lanes.as_mut_ptr(), s) };
+            lanes.iter().sum::<f32>() + it.remainder().iter().sum::<f32>()
+        }
         if std::arch::is_x86_feature_detected!("avx512f") {
             // SAFETY: the CPU has AVX-512F.
             return unsafe { wide(p) };
+        }
+        if std::arch::is_x86_feature_detected!("avx2") {
+            // SAFETY: the CPU has AVX2.
+            return unsafe { avx2(p) };
         }
     }
     sum64(&[p])
@@ -404,7 +431,7 @@ fn qub_benches(c: &mut Criterion) {
                     let flat: Vec<f32> = params.iter().flat_map(|p| p.iter().copied()).collect();
                     let one: Vec<f32> = q1.params().into_iter().flatten().copied().collect();
                     for (what, buf) in [("both critics", &flat), ("one critic", &one)] {
-                        compare_on(
+                        let [_, (_, read)] = compare_on(
                             &format!(
                                 "{id} row path vs L2 read ceiling ({what}, {} KB)",
                                 buf.len() * 4 / 1024
@@ -416,6 +443,11 @@ fn qub_benches(c: &mut Criterion) {
                                 black_box(read_l2(black_box(buf)));
                             },
                         );
+                        if what == "one critic" {
+                            // The row path's floor on two cores (each reads one critic's
+                            // weights), for bench-peers' ceiling column.
+                            println!("bench-record {id}/l2_read_one_critic_us {}", read * 1e6);
+                        }
                     }
                 }
             }

@@ -200,17 +200,30 @@ pub struct Line {
     pub goal: Option<f64>,
     /// `ratio` is a share (of a peak), printed without `×`.
     pub share: bool,
+    /// The highest `ratio` this machine allows, from a bound measured in the same row (the
+    /// row's notes say which); `None` where no bound is measured.
+    pub ceiling: Option<f64>,
 }
 
+/// The table's header and rule, one column per field of [`Line::markdown`].
+pub const TABLE_HEAD: &str = "| row | ours | peer | ratio | ceiling here | goal | |\n\
+                              |---|---|---|---|---|---|---|\n";
+
 impl Line {
-    /// `| what | ours | peer | ratio | goal | met |`.
+    /// `| what | ours | peer | ratio | ceiling | goal | verdict |`; the verdict of a missed
+    /// goal says whether the measured ceiling leaves room for it ("not met") or not ("above
+    /// the ceiling").
     pub fn markdown(&self) -> String {
         let x = if self.share { "" } else { "×" };
-        let ratio = if self.ratio.is_finite() {
-            format!("{}{x}", fmt_sig(self.ratio))
-        } else {
-            "--".into()
+        let shown = |v: f64| {
+            if v.is_finite() {
+                format!("{}{x}", fmt_sig(v))
+            } else {
+                "--".into()
+            }
         };
+        let ratio = shown(self.ratio);
+        let ceiling = self.ceiling.map_or("—".into(), shown);
         let (goal, met) = match self.goal {
             None => ("—".to_string(), "—"),
             Some(g) => (
@@ -219,13 +232,15 @@ impl Line {
                     "--"
                 } else if self.ratio >= g {
                     "met"
+                } else if self.ceiling.is_some_and(|c| c < g) {
+                    "not met: above the ceiling"
                 } else {
                     "not met"
                 },
             ),
         };
         format!(
-            "| {} | {} | {} | {ratio} | {goal} | {met} |",
+            "| {} | {} | {} | {ratio} | {ceiling} | {goal} | {met} |",
             self.what, self.ours, self.peer
         )
     }
@@ -545,6 +560,9 @@ fn row_sac(ctx: &Ctx) -> Result<Section, String> {
         let o = median(&ours[id]);
         let jax = peer_median(&peer, &format!("{env}/jax_jit_scan10"))?;
         let torch = peer_median(&peer, &format!("{env}/pytorch_tuned"))?;
+        let flops = records.get(&format!("sac_update_flops/{short}")).copied();
+        // Updates/s if the update's GEMM FLOPs ran at the FMA peak on both cores.
+        let at_peak = flops.zip(peak).map(|(f, g)| 2.0 * g * 1e9 / f);
         lines.push(Line {
             what: format!("SAC update, {env}: vs JAX jit + scan10 (updates/s)"),
             ours: fmt_sig(o),
@@ -552,6 +570,7 @@ fn row_sac(ctx: &Ctx) -> Result<Section, String> {
             ratio: o / jax,
             goal: Some(1.5),
             share: false,
+            ceiling: at_peak.map(|u| u / jax),
         });
         lines.push(Line {
             what: format!("SAC update, {env}: vs PyTorch eager-tuned (updates/s)"),
@@ -560,8 +579,8 @@ fn row_sac(ctx: &Ctx) -> Result<Section, String> {
             ratio: o / torch,
             goal: None,
             share: false,
+            ceiling: None,
         });
-        let flops = records.get(&format!("sac_update_flops/{short}")).copied();
         let share = |ups: f64| match (flops, peak) {
             (Some(f), Some(g)) => ups * f / (2.0 * g * 1e9),
             _ => f64::NAN,
@@ -573,6 +592,7 @@ fn row_sac(ctx: &Ctx) -> Result<Section, String> {
             ratio: share(o),
             goal: Some(0.75),
             share: true,
+            ceiling: None,
         });
     }
     let mut notes = vec![flag_note(&peer)];
@@ -580,7 +600,8 @@ fn row_sac(ctx: &Ctx) -> Result<Section, String> {
         Some(g) => format!(
             "FMA peak (benches/sac.rs probe, one core): {} GFLOP/s; share = updates/s × GEMM \
              FLOPs per update / (2 × peak), both sides on 2 threads; the ratio column of the \
-             share lines is ours",
+             share lines is ours; the ceiling of the JAX lines is the update's GEMM FLOPs at \
+             that peak on both cores (nothing else costing time) over JAX's updates/s",
             fmt_sig(g)
         ),
         None => "no FMA peak: the CPU has neither AVX-512 nor AVX2 + FMA".into(),
@@ -606,11 +627,14 @@ fn row_qub(ctx: &Ctx) -> Result<Section, String> {
         ("Ant", "ant", 256, 1.5),
     ];
     let mut ours: BTreeMap<String, Vec<f64>> = BTreeMap::new();
+    let mut records: BTreeMap<String, Vec<f64>> = BTreeMap::new();
     let mut peer = PeerSamples::new();
     let mut commands = Vec::new();
     for p in 0..ctx.passes() {
         let cmd = ctx.cargo_bench("tape", Some("^qub/h_and_H/(halfcheetah|ant)/B(1|256)$"));
-        cmd.run(ctx)?;
+        for (k, v) in parse_records(&cmd.run(ctx)?) {
+            records.entry(k).or_default().push(v);
+        }
         commands.push(cmd.shown(ctx));
         for (_, id, b, _) in CASES {
             let key = format!("qub/h_and_H/{id}/B{b}");
@@ -625,6 +649,11 @@ fn row_qub(ctx: &Ctx) -> Result<Section, String> {
     for (env, id, b, goal) in CASES {
         let o = median(&ours[&format!("qub/h_and_H/{id}/B{b}")]);
         let j = peer_median(&peer, &format!("{env}/B{b}"))?;
+        // One state: each core reads one critic's weights once per call, at best at the
+        // rate its cache delivers them.
+        let read = records
+            .get(&format!("qub/h_and_H/{id}/B{b}/l2_read_one_critic_us"))
+            .map(|v| median(v));
         lines.push(Line {
             what: format!("h + H, {env}, B = {b}: vs JAX jit(vmap(grad, hessian)) (µs)"),
             ours: fmt_sig(o),
@@ -632,13 +661,20 @@ fn row_qub(ctx: &Ctx) -> Result<Section, String> {
             ratio: j / o,
             goal: Some(goal),
             share: false,
+            ceiling: read.map(|r| j / r),
         });
     }
     Ok(Section {
         title: "2. `h + H` of Q_UB (OAC2's gradient and Hessian in the action)".into(),
         lines,
         commands,
-        notes: vec![flag_note(&peer)],
+        notes: vec![
+            flag_note(&peer),
+            "the ceiling at B = 1: JAX's time over the time one core takes to read one \
+             critic's weights from its cache (benches/tape.rs, the median of the L2 read \
+             measured beside the row path): with a critic per core, no call can take less"
+                .into(),
+        ],
         date: String::new(),
         load_before: 0.0,
         load_after: 0.0,
@@ -682,6 +718,7 @@ fn row_solve(ctx: &Ctx) -> Result<Section, String> {
         ratio: slsqp / o,
         goal: Some(1000.0),
         share: false,
+        ceiling: None,
     })
     .collect();
     Ok(Section {
@@ -741,6 +778,7 @@ fn row_physics(ctx: &Ctx) -> Result<Section, String> {
             ratio: ours / roll,
             goal: Some(1.0),
             share: false,
+            ceiling: None,
         });
         lines.push(Line {
             what: format!("physics, {env}, N = 64: vs two independent raw mj_step threads"),
@@ -749,6 +787,7 @@ fn row_physics(ctx: &Ctx) -> Result<Section, String> {
             ratio: of_raw2,
             goal: Some(0.95),
             share: false,
+            ceiling: None,
         });
     }
     Ok(Section {
@@ -869,6 +908,18 @@ fn row_e2e(ctx: &Ctx) -> Result<Section, String> {
             ])
             .args(["--threads", "1"])
     };
+    // One update per environment step: a one-thread run cannot step faster than its updates
+    // alone run (the row's ceiling). Measured after each of our runs, in the same window.
+    let update_cmd = Cmd::new(
+        &ctx.root,
+        ctx.root
+            .join("target/release/examples/sac_profile")
+            .display()
+            .to_string(),
+    )
+    .env("RAYON_NUM_THREADS", "1")
+    .args(["hopper", if ctx.quick { "50" } else { "400" }]);
+    let mut update_ms = Vec::new();
     let mut commands = Vec::new();
     let mut rate = BTreeMap::new();
     for who in ["sac", "sb3", "sbx", "oac2"] {
@@ -880,7 +931,15 @@ fn row_e2e(ctx: &Ctx) -> Result<Section, String> {
             let p = dir.join(format!("ours-{who}/timing.csv"));
             let text = std::fs::read_to_string(&p)
                 .map_err(|e| format!("cannot read {}: {e}", p.display()))?;
-            ours_timing_rate(&text, from, to).map_err(|e| format!("{}: {e}", p.display()))?
+            let r =
+                ours_timing_rate(&text, from, to).map_err(|e| format!("{}: {e}", p.display()))?;
+            let key = "sac_update_median_ms/hopper";
+            let ms = *parse_records(&update_cmd.run(ctx)?)
+                .get(key)
+                .ok_or(format!("sac_profile printed no `bench-record {key}`"))?;
+            commands.push(update_cmd.shown(ctx));
+            update_ms.push(ms);
+            r
         } else {
             let cmd = peer_cmd(who);
             cmd.run(ctx)?;
@@ -897,6 +956,11 @@ fn row_e2e(ctx: &Ctx) -> Result<Section, String> {
         );
         rate.insert(who, r);
     }
+    let updates_per_s = 1e3 / median(&update_ms);
+    eprintln!(
+        "bench-peers: Sac::update alone on one thread: {} updates/s",
+        fmt_sig(updates_per_s)
+    );
     let mut lines = Vec::new();
     for (ours, name) in [("sac", "SAC"), ("oac2", "OAC2")] {
         for (peer, pname, goal) in [("sb3", "SB3", 3.0), ("sbx", "SBX", 1.5)] {
@@ -909,6 +973,7 @@ fn row_e2e(ctx: &Ctx) -> Result<Section, String> {
                 ratio: rate[ours] / rate[peer],
                 goal: Some(goal),
                 share: false,
+                ceiling: Some(updates_per_s / rate[peer]),
             });
         }
     }
@@ -927,6 +992,14 @@ fn row_e2e(ctx: &Ctx) -> Result<Section, String> {
                     "{from} (no checkpoint written: `--checkpoint-every 1000`); the peers: the \
                      difference of `sac_train.py`'s cumulative `wall_s` at steps {from} and {to}"
                 ),
+            format!(
+                "the ceiling: `Sac::update` alone on one thread (`examples/sac_profile`, Hopper \
+                 dims, the median of {} updates after each of our runs: {} updates/s) over the \
+                 peer's env steps/s — one update per environment step, so no run of ours can \
+                 step faster than that, even if acting, physics and evaluation took no time",
+                if ctx.quick { 50 } else { 400 },
+                fmt_sig(updates_per_s)
+            ),
         ],
         date: String::new(),
         load_before: 0.0,
@@ -1017,7 +1090,7 @@ pub fn combine(files: &[(String, Written)]) -> Result<String, String> {
     }
     s.pop();
     s.push_str(" (each section says when it was measured).\n\n");
-    s.push_str("| row | ours | peer | ratio | goal | |\n|---|---|---|---|---|---|\n");
+    s.push_str(TABLE_HEAD);
     for (_, table, _) in rows.values() {
         for l in table {
             s.push_str(l);
@@ -1101,7 +1174,14 @@ pub fn run(args: &[&str], lib: &Path, root: &Path) -> Result<bool, String> {
     if opts.rows.contains(&5) {
         Cmd::new(root, &ctx.cargo)
             .env("MUJOCO_DYNAMIC_LINK_DIR", lib.display().to_string())
-            .args(["build", "--release", "--bin", "oac2"])
+            .args([
+                "build",
+                "--release",
+                "--bin",
+                "oac2",
+                "--example",
+                "sac_profile",
+            ])
             .run(&ctx)?;
     }
     let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
@@ -1219,8 +1299,7 @@ fn render(h: &Header, sections: &[Section]) -> String {
         "- load average (1 min) at the start: {:.2}; whole run {:.0} s\n",
         h.start_load, h.total_secs
     );
-    let _ = writeln!(s, "| row | ours | peer | ratio | goal | |");
-    let _ = writeln!(s, "|---|---|---|---|---|---|");
+    s.push_str(TABLE_HEAD);
     for sec in sections {
         let n = sec.title.split('.').next().unwrap_or("?");
         for l in &sec.lines {
@@ -1301,6 +1380,7 @@ mod tests {
                 ratio,
                 goal: Some(1.5),
                 share: false,
+                ceiling: None,
             }],
             commands: vec!["cargo bench --bench sac".into()],
             notes: vec!["a note".into()],
@@ -1335,7 +1415,7 @@ mod tests {
         );
         assert!(a.contains("**Warning: measured under load**"), "{a}");
         assert!(
-            a.contains("| 1. update A | 2 | 1 | 2.00× | ≥ 1.50× | met |"),
+            a.contains("| 1. update A | 2 | 1 | 2.00× | — | ≥ 1.50× | met |"),
             "{a}"
         );
         let wa = parse_written(&a).unwrap();
@@ -1347,7 +1427,10 @@ mod tests {
         let wb = parse_written(&b).unwrap();
         assert_eq!(
             wb.table,
-            [(3, "| 3. solve B | 2 | 1 | 1.60× | ≥ 1.50× | met |".into())]
+            [(
+                3,
+                "| 3. solve B | 2 | 1 | 1.60× | — | ≥ 1.50× | met |".into()
+            )]
         );
         let c = combine(&[("a.md".into(), wa), ("b.md".into(), wb)]).unwrap();
         assert!(
@@ -1408,7 +1491,7 @@ mod tests {
     }
 
     #[test]
-    fn table_line_states_ratio_goal_and_verdict() {
+    fn table_line_states_ratio_ceiling_goal_and_verdict() {
         let mut l = Line {
             what: "x".into(),
             ours: "103".into(),
@@ -1416,23 +1499,37 @@ mod tests {
             ratio: 103.0 / 97.6,
             goal: Some(1.5),
             share: false,
+            ceiling: None,
         };
         assert_eq!(
             l.markdown(),
-            "| x | 103 | 97.6 | 1.06× | ≥ 1.50× | not met |"
+            "| x | 103 | 97.6 | 1.06× | — | ≥ 1.50× | not met |"
+        );
+        l.ceiling = Some(2.31);
+        assert_eq!(
+            l.markdown(),
+            "| x | 103 | 97.6 | 1.06× | 2.31× | ≥ 1.50× | not met |"
+        );
+        l.ceiling = Some(1.2);
+        assert!(
+            l.markdown()
+                .ends_with("| 1.20× | ≥ 1.50× | not met: above the ceiling |"),
+            "{}",
+            l.markdown()
         );
         l.ratio = 1.5;
         assert!(l.markdown().ends_with("| met |"), "{}", l.markdown());
         l.goal = None;
+        l.ceiling = None;
         assert!(
-            l.markdown().ends_with("| 1.50× | — | — |"),
+            l.markdown().ends_with("| 1.50× | — | — | — |"),
             "{}",
             l.markdown()
         );
         l.ratio = f64::NAN;
         l.goal = Some(1.0);
         assert!(
-            l.markdown().ends_with("| -- | ≥ 1.00× | -- |"),
+            l.markdown().ends_with("| -- | — | ≥ 1.00× | -- |"),
             "{}",
             l.markdown()
         );
@@ -1440,9 +1537,15 @@ mod tests {
         l.ratio = 0.5;
         l.goal = Some(0.75);
         assert!(
-            l.markdown().ends_with("| 0.500 | ≥ 0.750 | not met |"),
+            l.markdown().ends_with("| 0.500 | — | ≥ 0.750 | not met |"),
             "{}",
             l.markdown()
+        );
+        // Every line has the header's number of columns.
+        let columns = |t: &str| t.matches('|').count();
+        assert_eq!(
+            columns(&l.markdown()),
+            columns(TABLE_HEAD.lines().next().unwrap())
         );
     }
 
