@@ -30,7 +30,8 @@
 //! one-instance loops reach within their 0.5 s); then `R` rounds (default 7) each run
 //!
 //! ```text
-//! base, BatchEnv N=64, base, BatchEnv N=256        (base = raw_episodes, then raw_2_threads)
+//! base, BatchEnv N=64, base, BatchEnv N=256, base, BatchEnv N=64 rollout's workload
+//!                                                  (base = raw_episodes, then raw_2_threads)
 //! ```
 //!
 //! and one closing `base`, so every `BatchEnv` measurement sits between two baseline
@@ -41,7 +42,10 @@
 //! `raw_episodes`'s, summed over the rounds; 1.0 = no overhead, meaningful even when other
 //! processes compete for the cores) and the load average before and after.
 //! `OAC2_PHYSICS_ROUNDS` (≥ 1) and `OAC2_PHYSICS_ROUND_MS` change `R` and the measurement
-//! length.
+//! length. The third `BatchEnv` case runs the workload of the peer's `mujoco.rollout` figure
+//! (nothing terminates, episodes of 1000 physics steps from reset states), so that
+//! `cargo xtask bench-peers` can compare the same physics with it; its ratios to the raw
+//! loops (a different workload) are printed but are no goal.
 //!
 //! **The per-N table (criterion).** Every case, N ∈ {1, 16, 64, 256} and `raw_continuous`,
 //! one after another, criterion's samples (defaults: 1 s warm-up, 2 s measurement per case;
@@ -645,8 +649,35 @@ fn env_number(name: &str, default: u64) -> u64 {
     }
 }
 
-/// Sizes of `BatchEnv` in the rounds (the goal is stated for N ≥ 64).
-const ROUND_SIZES: [usize; 2] = [64, 256];
+/// The `BatchEnv` cases of the rounds: (what the table calls it, its `bench-record` key,
+/// configuration, N). The goals are stated for N ≥ 64 of the task's own configuration; the
+/// third case runs `mujoco.rollout`'s workload (see [`rollout_workload`]).
+fn round_cases(config: &MujocoConfig) -> [(&'static str, &'static str, MujocoConfig, usize); 3] {
+    [
+        ("BatchEnv N=64", "batch_env_n64", config.clone(), 64),
+        ("BatchEnv N=256", "batch_env_n256", config.clone(), 256),
+        (
+            "BatchEnv N=64, rollout's workload",
+            "batch_env_n64_rollout_workload",
+            rollout_workload(config),
+            64,
+        ),
+    ]
+}
+
+/// `config` with nothing ending an episode but a limit of 1000 physics steps: what the
+/// peer's `mujoco.rollout` figure runs (64 reset states × 1000 physics steps, random controls
+/// held for `frame_skip` steps, no termination), so its ratio compares the same physics.
+fn rollout_workload(config: &MujocoConfig) -> MujocoConfig {
+    let mut c = config.clone();
+    match &mut c.task {
+        TaskConfig::Hopper(t) => t.terminate_when_unhealthy = false,
+        TaskConfig::Ant(t) => t.terminate_when_unhealthy = false,
+        _ => {}
+    }
+    c.max_episode_steps = (1000 / c.frame_skip) as u32;
+    c
+}
 
 /// Goals of issue #5 at N = 64 on the two cores: physics steps/s.
 fn rate_goal(id: &str) -> f64 {
@@ -683,10 +714,8 @@ fn rounds(id: &str) -> Vec<String> {
         RawEpisodes::new(&model, &task, 11),
         RawEpisodes::new(&model, &task, 12),
     ]));
-    let mut batches: Vec<Case> = ROUND_SIZES
-        .iter()
-        .map(|&n| batch_case(&config, n))
-        .collect();
+    let specs = round_cases(&config);
+    let mut batches: Vec<Case> = specs.iter().map(|(_, _, c, n)| batch_case(c, *n)).collect();
     let raw_steps = raw.warm_up(warm, round, &task);
     let raw2_steps = raw2.warm_up(warm, round, &task);
     let batch_steps: Vec<u64> = batches
@@ -694,7 +723,7 @@ fn rounds(id: &str) -> Vec<String> {
         .map(|b| b.warm_up(warm, round, &task))
         .collect();
 
-    // base, B(64), base, B(256), base, B(64), …, base.
+    // base, B(64), base, B(256), base, B(64, rollout's workload), base, B(64), …, base.
     let mut base: Vec<(Sample, Sample)> = Vec::new();
     let mut measure_base = |base: &mut Vec<(Sample, Sample)>| {
         let a = raw.measure(raw_steps, &task);
@@ -702,7 +731,7 @@ fn rounds(id: &str) -> Vec<String> {
         base.push((a, b));
     };
     // Per batch size: (sample, index of the base measurement before it).
-    let mut batch: Vec<Vec<(Sample, usize)>> = vec![Vec::new(); ROUND_SIZES.len()];
+    let mut batch: Vec<Vec<(Sample, usize)>> = vec![Vec::new(); specs.len()];
     for _ in 0..r_count {
         for (k, b) in batches.iter_mut().enumerate() {
             measure_base(&mut base);
@@ -761,7 +790,7 @@ fn rounds(id: &str) -> Vec<String> {
         "bench-record physics/{id}/raw_episodes_2_threads {}",
         summary(&raw2_rates).0
     )];
-    for (k, &n) in ROUND_SIZES.iter().enumerate() {
+    for (k, &(label, key, _, n)) in specs.iter().enumerate() {
         let rates: Vec<f64> = batch[k].iter().map(|(s, _)| s.rate()).collect();
         // Against the mean of the baseline measurements on either side.
         let ratio: Vec<f64> = batch[k]
@@ -774,7 +803,7 @@ fn rounds(id: &str) -> Vec<String> {
             .collect();
         let t = total(&mut batch[k].iter().map(|(s, _)| *s));
         lines.push(format!(
-            "| BatchEnv N={n} | {} | {} | {} | {:.0} | {:.2} |",
+            "| {label} | {} | {} | {} | {:.0} | {:.2} |",
             fmt(summary(&rates), 0),
             fmt(summary(&ratio), 2),
             fmt(summary(&of_ceiling), 2),
@@ -785,13 +814,17 @@ fn rounds(id: &str) -> Vec<String> {
         let (rm, rlo, rhi) = summary(&ratio);
         // Machine-readable for `cargo xtask bench-peers` (`bench-record <key> <value>`).
         records.push(format!(
-            "bench-record physics/{id}/batch_env_n{n} {}",
+            "bench-record physics/{id}/{key} {}",
             summary(&rates).0
         ));
         records.push(format!(
-            "bench-record physics/{id}/batch_env_n{n}_of_raw_2_threads {}",
+            "bench-record physics/{id}/{key}_of_raw_2_threads {}",
             summary(&of_ceiling).0
         ));
+        if key != "batch_env_n64" && key != "batch_env_n256" {
+            // Another workload than the raw loops': its ratios to them are not goals.
+            continue;
+        }
         if n == 64 {
             let (m, lo, hi) = summary(&rates);
             let g = rate_goal(id);

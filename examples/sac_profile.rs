@@ -1,8 +1,8 @@
 //! A steady loop of `Sac::update` (batch 256, [256, 256]) for profilers (`perf record`) and
 //! instruction counters (`valgrind --tool=callgrind`): `cargo run --profile bench --example
 //! sac_profile -- [hopper|halfcheetah|ant] [updates]` (defaults `hopper`, 300). Prints the
-//! SHA-256 of the final parameters (for checking a change keeps them), the per-update minimum,
-//! median, p90 and mean, and a `bench-record` line of the median for `cargo xtask bench-peers`.
+//! SHA-256 of the final parameters (for checking a change keeps them) and the per-update
+//! minimum, median, p90 and mean.
 //! The benchmark with baselines is `benches/sac.rs`; run it with `RAYON_NUM_THREADS=1` for a
 //! one-core profile.
 
@@ -61,6 +61,4 @@ fn main() {
         total / updates as f64 * 1e3,
         sac.params_sha256()
     );
-    // For `cargo xtask bench-peers` (row 5's ceiling: a run cannot step faster than it updates).
-    println!("bench-record sac_update_median_ms/{task} {}", at(0.5));
 }

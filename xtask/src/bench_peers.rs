@@ -285,6 +285,16 @@ impl Cmd {
         self.args.extend(a.into_iter().map(Into::into));
         self
     }
+    /// The same command run by `taskset -c <cpu>`: on that one core only.
+    fn pinned(self, cpu: usize) -> Cmd {
+        let mut args = vec!["-c".to_string(), cpu.to_string(), self.program];
+        args.extend(self.args);
+        Cmd {
+            program: "taskset".into(),
+            args,
+            ..self
+        }
+    }
     /// Shell form, run from the workspace root: paths relative to it, the peers' Python as
     /// `$PY`, cargo as `cargo`, and without the variables `.cargo/config.toml` sets anyway.
     fn shown(&self, ctx: &Ctx) -> String {
@@ -771,11 +781,24 @@ fn row_physics(ctx: &Ctx) -> Result<Section, String> {
         let roll = peer_median(&peer, &format!("{env}/rollout_2_threads"))?;
         let raw2 = get(&format!("physics/{env}/raw_episodes_2_threads"))?;
         let of_raw2 = get(&format!("physics/{env}/batch_env_n64_of_raw_2_threads"))?;
+        let same = get(&format!("physics/{env}/batch_env_n64_rollout_workload"))?;
         lines.push(Line {
             what: format!("physics, {env}, N = 64: vs mujoco.rollout 2 threads (physics steps/s)"),
             ours: fmt_sig(ours),
             peer: fmt_sig(roll),
             ratio: ours / roll,
+            goal: Some(1.0),
+            share: false,
+            ceiling: None,
+        });
+        lines.push(Line {
+            what: format!(
+                "physics, {env}, N = 64, rollout's workload (no termination, 1000-step \
+                 episodes): vs mujoco.rollout 2 threads"
+            ),
+            ours: fmt_sig(same),
+            peer: fmt_sig(roll),
+            ratio: same / roll,
             goal: Some(1.0),
             share: false,
             ceiling: None,
@@ -798,8 +821,11 @@ fn row_physics(ctx: &Ctx) -> Result<Section, String> {
             flag_note(&peer),
             "the raw-thread ratio is the median over rounds of `BatchEnv` over the two-thread \
              raw loop measured on either side of it (benches/physics.rs); mujoco.rollout runs \
-             64 states × 1000 steps without resets, ours auto-resets (Hopper episodes ≈ 22 \
-             steps), so the rollout figure favours the peer"
+             64 states × 1000 physics steps without resets, while the first line's `BatchEnv` \
+             runs the task as training does (auto-resets; Hopper's random-action episodes last \
+             ≈ 22 steps); the rollout-workload line runs `BatchEnv` on the peer's workload \
+             (`terminate_when_unhealthy = false`, a time limit of 1000 physics steps, reset \
+             states and uniform random actions), the like-for-like comparison"
                 .into(),
         ],
         date: String::new(),
@@ -807,6 +833,15 @@ fn row_physics(ctx: &Ctx) -> Result<Section, String> {
         load_after: 0.0,
         secs: 0.0,
     })
+}
+
+/// The highest-numbered CPU this process may run on, from `Cpus_allowed_list` of
+/// `/proc/self/status` (`0-1`, `0,2-5`, …).
+pub fn last_allowed_cpu(status: &str) -> Option<usize> {
+    let list = status
+        .lines()
+        .find_map(|l| l.strip_prefix("Cpus_allowed_list:"))?;
+    list.trim().rsplit([',', '-']).next()?.trim().parse().ok()
 }
 
 /// The data lines of a CSV and the indices of its `env_steps` and `wall_s` columns.
@@ -867,6 +902,41 @@ pub fn ours_timing_rate(csv: &str, from: u64, to: u64) -> Result<f64, String> {
     Ok((to - from) as f64 / secs)
 }
 
+/// The environment steps per second that the updates alone allow over the epochs ending in
+/// `(from, to]` of our `timing.csv` (`updates_per_s` is per second spent updating): with one
+/// update per environment step (one environment), each epoch spent its steps over that rate
+/// updating.
+pub fn ours_update_bound(csv: &str, from: u64, to: u64) -> Result<f64, String> {
+    let (lines, si, _) = steps_and_wall_columns(csv)?;
+    let header: Vec<&str> = csv.lines().next().unwrap_or("").split(',').collect();
+    let ui = header
+        .iter()
+        .position(|h| h.trim() == "updates_per_s")
+        .ok_or("no column \"updates_per_s\"")?;
+    let (mut secs, mut prev, mut last) = (0.0, None, from);
+    for l in lines {
+        let f: Vec<&str> = l.split(',').collect();
+        let num = |i: usize| f.get(i).and_then(|s| s.trim().parse::<f64>().ok());
+        let (Some(steps), Some(ups)) = (num(si), num(ui)) else {
+            return Err(format!("bad row {l:?}"));
+        };
+        let steps = steps as u64;
+        if steps > from && steps <= to {
+            let start: u64 = prev.ok_or(format!("no epoch ends at env_steps {from}"))?;
+            if ups <= 0.0 {
+                return Err(format!("updates_per_s {ups} at env_steps {steps}"));
+            }
+            secs += (steps - start) as f64 / ups;
+            last = steps;
+        }
+        prev = Some(steps);
+    }
+    if last != to || secs <= 0.0 {
+        return Err(format!("timing.csv does not reach env_steps {to}"));
+    }
+    Ok((to - from) as f64 / secs)
+}
+
 /// Row 5: end to end, Hopper-v5 SAC and OAC2 training steps/s vs SB3 and SBX, one thread each.
 fn row_e2e(ctx: &Ctx) -> Result<Section, String> {
     let (from, to) = if ctx.quick {
@@ -908,40 +978,28 @@ fn row_e2e(ctx: &Ctx) -> Result<Section, String> {
             ])
             .args(["--threads", "1"])
     };
-    // One update per environment step: a one-thread run cannot step faster than its updates
-    // alone run (the row's ceiling). Measured after each of our runs, in the same window.
-    let update_cmd = Cmd::new(
-        &ctx.root,
-        ctx.root
-            .join("target/release/examples/sac_profile")
-            .display()
-            .to_string(),
-    )
-    .env("RAYON_NUM_THREADS", "1")
-    .args(["hopper", if ctx.quick { "50" } else { "400" }]);
-    let mut update_ms = Vec::new();
+    // Every run on the same one core (JAX dispatches its work to a thread of its own, which a
+    // free second core would run in parallel: `--threads 1` alone gives SBX ≈ 1.4 cores).
+    let status = std::fs::read_to_string("/proc/self/status").unwrap_or_default();
+    let cpu =
+        last_allowed_cpu(&status).ok_or("cannot read Cpus_allowed_list of /proc/self/status")?;
+    let mut bound = BTreeMap::new();
     let mut commands = Vec::new();
     let mut rate = BTreeMap::new();
     for who in ["sac", "sb3", "sbx", "oac2"] {
         let t = Instant::now();
         let r = if who == "sac" || who == "oac2" {
-            let cmd = ours_cmd(who);
+            let cmd = ours_cmd(who).pinned(cpu);
             cmd.run(ctx)?;
             commands.push(cmd.shown(ctx));
             let p = dir.join(format!("ours-{who}/timing.csv"));
             let text = std::fs::read_to_string(&p)
                 .map_err(|e| format!("cannot read {}: {e}", p.display()))?;
-            let r =
-                ours_timing_rate(&text, from, to).map_err(|e| format!("{}: {e}", p.display()))?;
-            let key = "sac_update_median_ms/hopper";
-            let ms = *parse_records(&update_cmd.run(ctx)?)
-                .get(key)
-                .ok_or(format!("sac_profile printed no `bench-record {key}`"))?;
-            commands.push(update_cmd.shown(ctx));
-            update_ms.push(ms);
-            r
+            let at = |e: String| format!("{}: {e}", p.display());
+            bound.insert(who, ours_update_bound(&text, from, to).map_err(at)?);
+            ours_timing_rate(&text, from, to).map_err(at)?
         } else {
-            let cmd = peer_cmd(who);
+            let cmd = peer_cmd(who).pinned(cpu);
             cmd.run(ctx)?;
             commands.push(cmd.shown(ctx));
             let p = dir.join(format!("{who}.csv"));
@@ -956,11 +1014,6 @@ fn row_e2e(ctx: &Ctx) -> Result<Section, String> {
         );
         rate.insert(who, r);
     }
-    let updates_per_s = 1e3 / median(&update_ms);
-    eprintln!(
-        "bench-peers: Sac::update alone on one thread: {} updates/s",
-        fmt_sig(updates_per_s)
-    );
     let mut lines = Vec::new();
     for (ours, name) in [("sac", "SAC"), ("oac2", "OAC2")] {
         for (peer, pname, goal) in [("sb3", "SB3", 3.0), ("sbx", "SBX", 1.5)] {
@@ -973,7 +1026,7 @@ fn row_e2e(ctx: &Ctx) -> Result<Section, String> {
                 ratio: rate[ours] / rate[peer],
                 goal: Some(goal),
                 share: false,
-                ceiling: Some(updates_per_s / rate[peer]),
+                ceiling: Some(bound[ours] / rate[peer]),
             });
         }
     }
@@ -993,12 +1046,13 @@ fn row_e2e(ctx: &Ctx) -> Result<Section, String> {
                      difference of `sac_train.py`'s cumulative `wall_s` at steps {from} and {to}"
                 ),
             format!(
-                "the ceiling: `Sac::update` alone on one thread (`examples/sac_profile`, Hopper \
-                 dims, the median of {} updates after each of our runs: {} updates/s) over the \
-                 peer's env steps/s — one update per environment step, so no run of ours can \
-                 step faster than that, even if acting, physics and evaluation took no time",
-                if ctx.quick { 50 } else { 400 },
-                fmt_sig(updates_per_s)
+                "every run pinned to CPU {cpu} (`taskset -c {cpu}`): one core each, whatever \
+                 threads a library starts; the ceiling: the environment steps per second our \
+                 run's updates alone allowed (its `timing.csv`: `updates_per_s` is per second \
+                 spent updating, one update per step; SAC {} and OAC2 {} steps/s) over the \
+                 peer's — what ours would reach if acting, physics and evaluation took no time",
+                fmt_sig(bound["sac"]),
+                fmt_sig(bound["oac2"])
             ),
         ],
         date: String::new(),
@@ -1581,5 +1635,29 @@ mod tests {
                     1,10000,9.0,1,1\n2,15000,40.0,1,1\n3,20000,60.0,1,1\n";
         assert_eq!(ours_timing_rate(ours, 10_000, 20_000).unwrap(), 100.0);
         assert!(ours_timing_rate(ours, 10_000, 25_000).is_err());
+        // Updates alone: 5000 steps at 125/s and 5000 at 500/s take 40 + 10 s.
+        let ours = "epoch,env_steps,wall_s,env_steps_per_s,updates_per_s\n\
+                    1,10000,9.0,1,90\n2,15000,41.0,1,125\n3,20000,11.0,1,500\n";
+        assert_eq!(ours_update_bound(ours, 10_000, 20_000).unwrap(), 200.0);
+        assert!(
+            ours_update_bound(ours, 5_000, 20_000).is_err(),
+            "no epoch ends at 5000"
+        );
+        assert!(ours_update_bound(ours, 10_000, 25_000).is_err());
+        let zero = ours.replace(",500\n", ",0\n");
+        assert!(ours_update_bound(&zero, 10_000, 20_000).is_err());
+    }
+
+    #[test]
+    fn the_last_cpu_the_process_may_use() {
+        let status =
+            |list: &str| format!("Name:\tx\nCpus_allowed:\t3\nCpus_allowed_list:\t{list}\n");
+        assert_eq!(last_allowed_cpu(&status("0-1")), Some(1));
+        assert_eq!(last_allowed_cpu(&status("0,2-5")), Some(5));
+        assert_eq!(last_allowed_cpu(&status("7")), Some(7));
+        assert_eq!(last_allowed_cpu(&status("3,9")), Some(9));
+        assert_eq!(last_allowed_cpu("Name:\tx\n"), None);
+        let own = std::fs::read_to_string("/proc/self/status").unwrap();
+        assert!(last_allowed_cpu(&own).is_some(), "{own}");
     }
 }
