@@ -905,7 +905,8 @@ pub fn ours_timing_rate(csv: &str, from: u64, to: u64) -> Result<f64, String> {
 /// The environment steps per second that the updates alone allow over the epochs ending in
 /// `(from, to]` of our `timing.csv` (`updates_per_s` is per second spent updating): with one
 /// update per environment step (one environment), each epoch spent its steps over that rate
-/// updating.
+/// updating. An epoch starts where the previous row ended, the first one in the window at
+/// `from` (the warm-up has no row).
 pub fn ours_update_bound(csv: &str, from: u64, to: u64) -> Result<f64, String> {
     let (lines, si, _) = steps_and_wall_columns(csv)?;
     let header: Vec<&str> = csv.lines().next().unwrap_or("").split(',').collect();
@@ -922,7 +923,8 @@ pub fn ours_update_bound(csv: &str, from: u64, to: u64) -> Result<f64, String> {
         };
         let steps = steps as u64;
         if steps > from && steps <= to {
-            let start: u64 = prev.ok_or(format!("no epoch ends at env_steps {from}"))?;
+            // The first epoch after the warm-up starts at `from` (no row before it).
+            let start: u64 = prev.filter(|&p| p >= from).unwrap_or(from);
             if ups <= 0.0 {
                 return Err(format!("updates_per_s {ups} at env_steps {steps}"));
             }
@@ -1639,11 +1641,14 @@ mod tests {
         let ours = "epoch,env_steps,wall_s,env_steps_per_s,updates_per_s\n\
                     1,10000,9.0,1,90\n2,15000,41.0,1,125\n3,20000,11.0,1,500\n";
         assert_eq!(ours_update_bound(ours, 10_000, 20_000).unwrap(), 200.0);
-        assert!(
-            ours_update_bound(ours, 5_000, 20_000).is_err(),
-            "no epoch ends at 5000"
-        );
         assert!(ours_update_bound(ours, 10_000, 25_000).is_err());
+        // As `oac2 train` writes it: the first row is the first epoch after the warm-up.
+        let after_warmup = "epoch,env_steps,wall_s,env_steps_per_s,updates_per_s\n\
+                            1,15000,41.0,1,125\n2,20000,11.0,1,500\n";
+        assert_eq!(
+            ours_update_bound(after_warmup, 10_000, 20_000).unwrap(),
+            200.0
+        );
         let zero = ours.replace(",500\n", ",0\n");
         assert!(ours_update_bound(&zero, 10_000, 20_000).is_err());
     }
