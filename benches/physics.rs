@@ -30,8 +30,8 @@
 //! one-instance loops reach within their 0.5 s); then `R` rounds (default 7) each run
 //!
 //! ```text
-//! base, BatchEnv N=64, base, BatchEnv N=256, base, BatchEnv N=64 rollout's workload
-//!                                                  (base = raw_episodes, then raw_2_threads)
+//! base, BatchEnv N=64, base, BatchEnv N=256, base, BatchEnv N=64 rollout's workload,
+//! [base, the same without contact forces (Ant)]    (base = raw_episodes, then raw_2_threads)
 //! ```
 //!
 //! and one closing `base`, so every `BatchEnv` measurement sits between two baseline
@@ -44,7 +44,8 @@
 //! `OAC2_PHYSICS_ROUNDS` (≥ 1) and `OAC2_PHYSICS_ROUND_MS` change `R` and the measurement
 //! length. The third `BatchEnv` case runs the workload of the peer's `mujoco.rollout` figure
 //! (nothing terminates, episodes of 1000 physics steps from reset states), so that
-//! `cargo xtask bench-peers` can compare the same physics with it; its ratios to the raw
+//! `cargo xtask bench-peers` can compare the same physics with it; for Ant a fourth drops the
+//! contact forces rollout does not compute (`mj_rnePostConstraint`); their ratios to the raw
 //! loops (a different workload) are printed but are no goal.
 //!
 //! **The per-N table (criterion).** Every case, N ∈ {1, 16, 64, 256} and `raw_continuous`,
@@ -651,18 +652,33 @@ fn env_number(name: &str, default: u64) -> u64 {
 
 /// The `BatchEnv` cases of the rounds: (what the table calls it, its `bench-record` key,
 /// configuration, N). The goals are stated for N ≥ 64 of the task's own configuration; the
-/// third case runs `mujoco.rollout`'s workload (see [`rollout_workload`]).
-fn round_cases(config: &MujocoConfig) -> [(&'static str, &'static str, MujocoConfig, usize); 3] {
-    [
+/// third case runs `mujoco.rollout`'s workload (see [`rollout_workload`]), and for a task that
+/// reads contact forces (Ant) a fourth runs it without them: rollout computes no
+/// `mj_rnePostConstraint`, which Ant-v5's observation and contact cost need after every step.
+fn round_cases(config: &MujocoConfig) -> Vec<(&'static str, &'static str, MujocoConfig, usize)> {
+    let rollout = rollout_workload(config);
+    let mut cases = vec![
         ("BatchEnv N=64", "batch_env_n64", config.clone(), 64),
         ("BatchEnv N=256", "batch_env_n256", config.clone(), 256),
         (
             "BatchEnv N=64, rollout's workload",
             "batch_env_n64_rollout_workload",
-            rollout_workload(config),
+            rollout.clone(),
             64,
         ),
-    ]
+    ];
+    let mut bare = rollout;
+    if let TaskConfig::Ant(b) = &mut bare.task {
+        b.include_cfrc_ext_in_observation = false;
+        b.contact_cost_weight = 0.0;
+        cases.push((
+            "BatchEnv N=64, rollout's workload, no contact forces",
+            "batch_env_n64_rollout_workload_no_cfrc",
+            bare,
+            64,
+        ));
+    }
+    cases
 }
 
 /// `config` with nothing ending an episode but a limit of 1000 physics steps: what the
@@ -723,7 +739,8 @@ fn rounds(id: &str) -> Vec<String> {
         .map(|b| b.warm_up(warm, round, &task))
         .collect();
 
-    // base, B(64), base, B(256), base, B(64, rollout's workload), base, B(64), …, base.
+    // base, B(64), base, B(256), base, B(64, rollout's workload), [base, B(64, rollout's
+    // workload, no contact forces),] base, B(64), …, base.
     let mut base: Vec<(Sample, Sample)> = Vec::new();
     let mut measure_base = |base: &mut Vec<(Sample, Sample)>| {
         let a = raw.measure(raw_steps, &task);

@@ -803,6 +803,24 @@ fn row_physics(ctx: &Ctx) -> Result<Section, String> {
             share: false,
             ceiling: None,
         });
+        // Ant only: the same without the contact forces its observation needs (rollout
+        // computes none), to show what they cost; reported, no goal.
+        if let Ok(bare) = get(&format!(
+            "physics/{env}/batch_env_n64_rollout_workload_no_cfrc"
+        )) {
+            lines.push(Line {
+                what: format!(
+                    "physics, {env}, N = 64, rollout's workload without the contact forces \
+                     (`mj_rnePostConstraint`, which rollout skips): vs mujoco.rollout 2 threads"
+                ),
+                ours: fmt_sig(bare),
+                peer: fmt_sig(roll),
+                ratio: bare / roll,
+                goal: None,
+                share: false,
+                ceiling: None,
+            });
+        }
         lines.push(Line {
             what: format!("physics, {env}, N = 64: vs two independent raw mj_step threads"),
             ours: fmt_sig(ours),
