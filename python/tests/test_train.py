@@ -100,7 +100,13 @@ def test_a_stop_from_python_checkpoints_and_resumes_exactly(
 def test_ctrl_c_checkpoints_then_raises_keyboard_interrupt(tmp_path: pathlib.Path) -> None:
     run = tmp_path / "sigint"
     long = {**SMALL, "total_steps": 200 + 100 * 400}
-    script = f"import oac2; oac2.train({str(run)!r}, {long!r}, progress=False)"
+    # The child takes Ctrl-C as Python does by default even when this test was started with
+    # SIGINT ignored (a background job of a shell without job control passes that on, and
+    # Python then installs no handler).
+    script = (
+        "import signal; signal.signal(signal.SIGINT, signal.default_int_handler); "
+        f"import oac2; oac2.train({str(run)!r}, {long!r}, progress=False)"
+    )
     proc = subprocess.Popen([sys.executable, "-c", script], stderr=subprocess.PIPE, text=True)
     metrics = run / "metrics.csv"
     deadline = time.monotonic() + 120
