@@ -807,7 +807,8 @@ fn rounds(id: &str) -> Vec<String> {
         "bench-record physics/{id}/raw_episodes_2_threads {}",
         summary(&raw2_rates).0
     )];
-    for (k, &(label, key, _, n)) in specs.iter().enumerate() {
+    for (k, (label, key, case_config, n)) in specs.iter().enumerate() {
+        let n = *n;
         let rates: Vec<f64> = batch[k].iter().map(|(s, _)| s.rate()).collect();
         // Against the mean of the baseline measurements on either side.
         let ratio: Vec<f64> = batch[k]
@@ -838,7 +839,7 @@ fn rounds(id: &str) -> Vec<String> {
             "bench-record physics/{id}/{key}_of_raw_2_threads {}",
             summary(&of_ceiling).0
         ));
-        if key != "batch_env_n64" && key != "batch_env_n256" {
+        if *case_config != config {
             // Another workload than the raw loops': its ratios to them are not goals.
             continue;
         }

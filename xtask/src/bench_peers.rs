@@ -782,44 +782,35 @@ fn row_physics(ctx: &Ctx) -> Result<Section, String> {
         let raw2 = get(&format!("physics/{env}/raw_episodes_2_threads"))?;
         let of_raw2 = get(&format!("physics/{env}/batch_env_n64_of_raw_2_threads"))?;
         let same = get(&format!("physics/{env}/batch_env_n64_rollout_workload"))?;
-        lines.push(Line {
-            what: format!("physics, {env}, N = 64: vs mujoco.rollout 2 threads (physics steps/s)"),
-            ours: fmt_sig(ours),
-            peer: fmt_sig(roll),
-            ratio: ours / roll,
-            goal: Some(1.0),
-            share: false,
-            ceiling: None,
-        });
-        lines.push(Line {
+        // One line against rollout: `case` names the workload, `goal` None for reported only.
+        let vs_rollout = |case: &str, o: f64, goal: Option<f64>| Line {
             what: format!(
-                "physics, {env}, N = 64, rollout's workload (no termination, 1000-step \
-                 episodes): vs mujoco.rollout 2 threads"
+                "physics, {env}, N = 64{case}: vs mujoco.rollout 2 threads (physics steps/s)"
             ),
-            ours: fmt_sig(same),
+            ours: fmt_sig(o),
             peer: fmt_sig(roll),
-            ratio: same / roll,
-            goal: Some(1.0),
+            ratio: o / roll,
+            goal,
             share: false,
             ceiling: None,
-        });
+        };
+        lines.push(vs_rollout("", ours, Some(1.0)));
+        lines.push(vs_rollout(
+            ", rollout's workload (no termination, 1000-step episodes)",
+            same,
+            Some(1.0),
+        ));
         // Ant only: the same without the contact forces its observation needs (rollout
         // computes none), to show what they cost; reported, no goal.
         if let Ok(bare) = get(&format!(
             "physics/{env}/batch_env_n64_rollout_workload_no_cfrc"
         )) {
-            lines.push(Line {
-                what: format!(
-                    "physics, {env}, N = 64, rollout's workload without the contact forces \
-                     (`mj_rnePostConstraint`, which rollout skips): vs mujoco.rollout 2 threads"
-                ),
-                ours: fmt_sig(bare),
-                peer: fmt_sig(roll),
-                ratio: bare / roll,
-                goal: None,
-                share: false,
-                ceiling: None,
-            });
+            lines.push(vs_rollout(
+                ", rollout's workload without the contact forces (`mj_rnePostConstraint`, \
+                 which rollout skips)",
+                bare,
+                None,
+            ));
         }
         lines.push(Line {
             what: format!("physics, {env}, N = 64: vs two independent raw mj_step threads"),
@@ -862,23 +853,27 @@ pub fn last_allowed_cpu(status: &str) -> Option<usize> {
     list.trim().rsplit([',', '-']).next()?.trim().parse().ok()
 }
 
-/// The data lines of a CSV and the indices of its `env_steps` and `wall_s` columns.
-fn steps_and_wall_columns(csv: &str) -> Result<(std::str::Lines<'_>, usize, usize), String> {
+/// The data lines of a CSV and the indices of the columns `names`, in that order.
+fn csv_columns<'a, const N: usize>(
+    csv: &'a str,
+    names: [&str; N],
+) -> Result<(std::str::Lines<'a>, [usize; N]), String> {
     let mut lines = csv.lines();
     let header: Vec<&str> = lines.next().ok_or("empty CSV")?.split(',').collect();
-    let col = |n: &str| {
-        header
+    let mut cols = [0; N];
+    for (c, n) in cols.iter_mut().zip(names) {
+        *c = header
             .iter()
             .position(|h| h.trim() == n)
-            .ok_or(format!("no column {n:?}"))
-    };
-    Ok((lines, col("env_steps")?, col("wall_s")?))
+            .ok_or(format!("no column {n:?}"))?;
+    }
+    Ok((lines, cols))
 }
 
 /// Environment steps per second between the metrics rows at `from` and `to` of a peer CSV
 /// (`env_steps, …, wall_s` cumulative).
 pub fn peer_csv_rate(csv: &str, from: u64, to: u64) -> Result<f64, String> {
-    let (lines, si, wi) = steps_and_wall_columns(csv)?;
+    let (lines, [si, wi]) = csv_columns(csv, ["env_steps", "wall_s"])?;
     let mut at = BTreeMap::new();
     for l in lines {
         let f: Vec<&str> = l.split(',').collect();
@@ -897,7 +892,7 @@ pub fn peer_csv_rate(csv: &str, from: u64, to: u64) -> Result<f64, String> {
 /// Environment steps per second over the epochs ending in `(from, to]` of our `timing.csv`
 /// (`epoch, env_steps, wall_s, …`, seconds per epoch, evaluation included).
 pub fn ours_timing_rate(csv: &str, from: u64, to: u64) -> Result<f64, String> {
-    let (lines, si, wi) = steps_and_wall_columns(csv)?;
+    let (lines, [si, wi]) = csv_columns(csv, ["env_steps", "wall_s"])?;
     let (mut secs, mut last) = (0.0, from);
     for l in lines {
         let f: Vec<&str> = l.split(',').collect();
@@ -926,12 +921,7 @@ pub fn ours_timing_rate(csv: &str, from: u64, to: u64) -> Result<f64, String> {
 /// updating. An epoch starts where the previous row ended, the first one in the window at
 /// `from` (the warm-up has no row).
 pub fn ours_update_bound(csv: &str, from: u64, to: u64) -> Result<f64, String> {
-    let (lines, si, _) = steps_and_wall_columns(csv)?;
-    let header: Vec<&str> = csv.lines().next().unwrap_or("").split(',').collect();
-    let ui = header
-        .iter()
-        .position(|h| h.trim() == "updates_per_s")
-        .ok_or("no column \"updates_per_s\"")?;
+    let (lines, [si, ui]) = csv_columns(csv, ["env_steps", "updates_per_s"])?;
     let (mut secs, mut prev, mut last) = (0.0, None, from);
     for l in lines {
         let f: Vec<&str> = l.split(',').collect();
@@ -1248,14 +1238,7 @@ pub fn run(args: &[&str], lib: &Path, root: &Path) -> Result<bool, String> {
     if opts.rows.contains(&5) {
         Cmd::new(root, &ctx.cargo)
             .env("MUJOCO_DYNAMIC_LINK_DIR", lib.display().to_string())
-            .args([
-                "build",
-                "--release",
-                "--bin",
-                "oac2",
-                "--example",
-                "sac_profile",
-            ])
+            .args(["build", "--release", "--bin", "oac2"])
             .run(&ctx)?;
     }
     let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
