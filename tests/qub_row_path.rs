@@ -224,17 +224,36 @@ fn matvec_kernels_give_the_same_bits_on_every_instruction_set_and_match_f64() {
         (33, 12),
         (128, 20),
         (64, 9),
+        (29, 7),
     ]
     .iter()
     .enumerate()
     {
         let s = 50 * k as u64;
         let (w, x, b) = (f32_vec(s, n * out), f32_vec(s + 1, n), f32_vec(s + 2, out));
+        let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
         let mut y_fast = vec![0.0f32; out];
         let mut y_base = vec![0.0f32; out];
         matvec::dot_cols(isa, &w, &x, &b, &mut y_fast);
         matvec::dot_cols(Isa::Baseline, &w, &x, &b, &mut y_base);
-        assert_eq!(y_fast, y_base, "dot_cols {n}×{out}: {isa:?} vs baseline");
+        assert_eq!(
+            bits(&y_fast),
+            bits(&y_base),
+            "dot_cols {n}×{out}: {isa:?} vs baseline"
+        );
+        // Signed zeros: x = ±0 and a bias of −0 give sums of zeros whose signs must agree too.
+        let xz: Vec<f32> = (0..n)
+            .map(|i| if i % 2 == 0 { -0.0 } else { 0.0 })
+            .collect();
+        let bz = vec![-0.0f32; out];
+        let (mut zf, mut zb) = (vec![1.0f32; out], vec![1.0f32; out]);
+        matvec::dot_cols(isa, &w, &xz, &bz, &mut zf);
+        matvec::dot_cols(Isa::Baseline, &w, &xz, &bz, &mut zb);
+        assert_eq!(
+            bits(&zf),
+            bits(&zb),
+            "dot_cols {n}×{out} at ±0: {isa:?} vs baseline"
+        );
         let want = dot_ref(&w, &x, &b);
         for j in 0..out {
             let scale: f64 = (0..n)

@@ -397,7 +397,7 @@ fn reduce_avx512(a: std::arch::x86_64::__m512) -> f32 {
 
 /// [`dot_cols`] for f32 with AVX2 intrinsics: the same sums — lane `l` of the 16 (two
 /// registers of 8) takes `W[i, j] x_i` for `i ≡ l mod 16`, a multiply then an add, the
-/// partial chunk only in its `rem` lanes (the others kept by a blend), then [`reduce_avx2`]
+/// partial chunk only in its `rem` lanes (`+0` added to the others), then [`reduce_avx2`]
 /// and the bias — four columns at a time (eight accumulators and the two registers of `x`, so
 /// nothing spills, which the portable path compiled for AVX2 does). Writes through `put`.
 #[cfg(target_arch = "x86_64")]
@@ -418,10 +418,12 @@ fn dot_cols_f32_avx2(w: &[f32], x: &[f32], bias: &[f32], mut put: impl FnMut(usi
     let ld_w = |o: usize| unsafe { _mm256_loadu_ps(wp.add(o)) };
     let ld_x = |o: usize| unsafe { _mm256_loadu_ps(xp.add(o)) };
     // The partial chunk: lane `l < rem` gets `W[full + l, c] · x[full + l]` added (a multiply,
-    // then an add, as the portable path), the other lanes are kept by a bitwise blend. `x`'s
-    // chunk is copied once into 16 zero-padded lanes; a column's chunk is loaded in place while
-    // its 16 entries lie inside `w` (the lanes past `rem` belong to the next column and are
-    // masked to `+0` before the multiply), else copied padded.
+    // then an add, as the portable path); every other lane gets `+0` added, which leaves it as
+    // it is: a lane starts at `+0` and only ever has products added, so it is never `−0`, and
+    // `a + (+0) = a` for every other `a` (NaN included). `x`'s chunk is copied once into 16
+    // zero-padded lanes; a column's chunk is loaded in place while its 16 entries lie inside
+    // `w` (the lanes past `rem` belong to the next column and are masked to `+0` before the
+    // multiply, so whatever they hold the product there is `+0 · +0`), else copied padded.
     let mut pad = [0.0f32; LANES];
     pad[..rem].copy_from_slice(&x[full..]);
     let mut keep = [0u32; LANES];
@@ -436,12 +438,8 @@ fn dot_cols_f32_avx2(w: &[f32], x: &[f32], bias: &[f32], mut put: impl FnMut(usi
             _mm256_loadu_ps(kp.add(8)),
         )
     };
-    let blend = |a: __m256, w: __m256, xt: __m256, m: __m256| {
-        let p = _mm256_mul_ps(_mm256_and_ps(w, m), xt);
-        _mm256_or_ps(
-            _mm256_and_ps(m, _mm256_add_ps(a, p)),
-            _mm256_andnot_ps(m, a),
-        )
+    let add_masked = |a: __m256, w: __m256, xt: __m256, m: __m256| {
+        _mm256_add_ps(a, _mm256_mul_ps(_mm256_and_ps(w, m), xt))
     };
     let tail = |a0: &mut __m256, a1: &mut __m256, c: usize| {
         let o = c * n + full;
@@ -458,8 +456,11 @@ fn dot_cols_f32_avx2(w: &[f32], x: &[f32], bias: &[f32], mut put: impl FnMut(usi
                 )
             }
         };
-        *a0 = blend(*a0, w0, xt0, m0);
-        *a1 = blend(*a1, w1, xt1, m1);
+        *a0 = add_masked(*a0, w0, xt0, m0);
+        if rem > 8 {
+            // Else all of lanes 8–15 would get `+0`.
+            *a1 = add_masked(*a1, w1, xt1, m1);
+        }
     };
     const G: usize = 4;
     let mut j = 0;
