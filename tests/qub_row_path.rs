@@ -291,13 +291,17 @@ fn matvec_kernels_give_the_same_bits_on_every_instruction_set_and_match_f64() {
         // ranges (≤ 16 rows: the action rows of a first layer).
         let mut fast = vec![0.0f32; n];
         matvec::axpy_cols(isa, &w, &ybar, 0, &mut fast, &mut active);
-        assert_eq!(fast, xb, "axpy_cols {n}×{out}: {isa:?} vs baseline");
+        assert_eq!(
+            bits(&fast),
+            bits(&xb),
+            "axpy_cols {n}×{out}: {isa:?} vs baseline"
+        );
         for (lo, len) in [(0, n.min(16)), (n / 3, (n - n / 3).min(7)), (n - 1, 1)] {
             let mut fast = vec![0.0f32; len];
             matvec::axpy_cols(isa, &w, &ybar, lo, &mut fast, &mut active);
             assert_eq!(
-                &fast[..],
-                &xb[lo..lo + len],
+                bits(&fast),
+                bits(&xb[lo..lo + len]),
                 "axpy_cols rows {lo}..{}: {isa:?}",
                 lo + len
             );

@@ -577,7 +577,8 @@ fn dot_axpy_f32_avx2(
 /// `active` is scratch for the indices of the non-zero `ȳ_j` (listed without branching on
 /// the values: about half the units of a ReLU layer are off, in no predictable pattern).
 /// `isa` must come from [`detect`]; f32 on AVX-512 with at most 16 rows (the action rows of
-/// the first layer) runs [`axpy_cols_short_f32_avx512`], the same sums.
+/// the first layer) runs [`axpy_cols_short_f32_avx512`], on AVX2
+/// [`axpy_cols_short_f32_avx2`], the same sums.
 #[inline(always)]
 pub fn axpy_cols<T: Real>(
     isa: Isa,
@@ -607,6 +608,18 @@ pub fn axpy_cols<T: Real>(
     {
         // SAFETY: `detect` found AVX-512F on this CPU.
         let acc = unsafe { axpy_cols_short_f32_avx512(wf, yf, n, lo, m, active) };
+        for (o, &a) in xbar.iter_mut().zip(&acc) {
+            *o = T::from_f64(a as f64);
+        }
+        return;
+    }
+    #[cfg(target_arch = "x86_64")]
+    if isa == Isa::Avx2
+        && m <= LANES
+        && let (Some(wf), Some(yf)) = (T::as_f32s(w), T::as_f32s(ybar))
+    {
+        // SAFETY: `detect` found AVX2 on this CPU.
+        let acc = unsafe { axpy_cols_short_f32_avx2(wf, yf, n, lo, m, active) };
         for (o, &a) in xbar.iter_mut().zip(&acc) {
             *o = T::from_f64(a as f64);
         }
@@ -681,6 +694,62 @@ fn axpy_cols_short_f32_avx512(
     let mut r = [0.0f32; LANES];
     // SAFETY: `r` holds 16 f32.
     unsafe { _mm512_storeu_ps(r.as_mut_ptr(), a) };
+    r
+}
+
+/// [`axpy_cols`] for f32 with AVX2 and `m ≤ 16` rows: lanes 0–7 and 8–15 of two registers
+/// (the second only if `m > 8`), the active columns added in increasing `j`, each a multiply
+/// then an add, from `+0`; the lanes past `m` are masked to `+0` before the multiply (they hold
+/// the next column's entries, or a padded copy's zeros at the end of `w`) and not returned.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,avx")]
+fn axpy_cols_short_f32_avx2(
+    w: &[f32],
+    ybar: &[f32],
+    n: usize,
+    lo: usize,
+    m: usize,
+    active: &[usize],
+) -> [f32; LANES] {
+    use std::arch::x86_64::*;
+    assert!(m <= LANES && lo + m <= n && w.len() == n * ybar.len());
+    let mut keep = [0u32; LANES];
+    keep[..m].fill(u32::MAX);
+    // SAFETY: `keep` holds 16 entries of 4 bytes, 8 at offset 0 and 8 at offset 8.
+    let (m0, m1) = unsafe {
+        let kp = keep.as_ptr().cast::<f32>();
+        (_mm256_loadu_ps(kp), _mm256_loadu_ps(kp.add(8)))
+    };
+    let wp = w.as_ptr();
+    let (mut a0, mut a1) = (_mm256_setzero_ps(), _mm256_setzero_ps());
+    for &j in active {
+        let o = j * n + lo;
+        let (c0, c1) = if o + LANES <= w.len() {
+            // SAFETY: 16 entries at `o`, inside `w` as just checked.
+            unsafe { (_mm256_loadu_ps(wp.add(o)), _mm256_loadu_ps(wp.add(o + 8))) }
+        } else {
+            let mut pad = [0.0f32; LANES];
+            pad[..m].copy_from_slice(&w[o..o + m]);
+            // SAFETY: `pad` holds 16 f32, 8 at offset 0 and 8 at offset 8.
+            unsafe {
+                (
+                    _mm256_loadu_ps(pad.as_ptr()),
+                    _mm256_loadu_ps(pad.as_ptr().add(8)),
+                )
+            }
+        };
+        let s = _mm256_set1_ps(ybar[j]);
+        a0 = _mm256_add_ps(a0, _mm256_mul_ps(_mm256_and_ps(c0, m0), s));
+        if m > 8 {
+            a1 = _mm256_add_ps(a1, _mm256_mul_ps(_mm256_and_ps(c1, m1), s));
+        }
+    }
+    let mut r = [0.0f32; LANES];
+    // SAFETY: `r` holds 16 f32, 8 at offset 0 and 8 at offset 8.
+    unsafe {
+        _mm256_storeu_ps(r.as_mut_ptr(), a0);
+        _mm256_storeu_ps(r.as_mut_ptr().add(8), a1);
+    }
     r
 }
 
