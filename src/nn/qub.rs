@@ -378,15 +378,20 @@ impl<T: Real> Block<T> {
         tanh_in_place(&mut self.a);
         let a = &self.a[..];
         let [j1, j2] = &mut self.jobs;
-        let one = |q: &Mlp<T>, job: &mut Job<T>| {
-            if call.row_path {
-                critic_row_dispatch(call.isa, q, obs, a, call.hessian, job);
+        // Each half's closure holds copies of everything it reads (no reference to `call`):
+        // the partner thread then fetches them from the caller's stack in one hop instead of
+        // following a chain of references, each a cache miss from the other core.
+        let (row_path, isa, hessian_wanted) = (call.row_path, call.isa, call.hessian);
+        let one = move |q: &Mlp<T>, job: &mut Job<T>| {
+            if row_path {
+                critic_row_dispatch(isa, q, obs, a, hessian_wanted, job);
             } else {
-                critic_block(q, obs, a, call.hessian, job);
+                critic_block(q, obs, a, hessian_wanted, job);
             }
         };
         let [q1, q2] = call.critics;
-        both(&mut || one(q1, j1), &mut || one(q2, j2));
+        let (jr1, jr2) = (&mut *j1, &mut *j2);
+        both(&mut move || one(q1, jr1), &mut move || one(q2, jr2));
         combine(j1, j2, call.half_beta, d, value, grad, hessian);
         self.outputs_finite = check_finite_slice("Q_UB", value).is_ok()
             && check_finite_slice("h", grad).is_ok()
