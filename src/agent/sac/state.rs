@@ -63,7 +63,15 @@ impl Sac {
                 expected: "both at least 1",
             });
         }
-        if dims(&state.policy) != (o, 2 * d) {
+        // A damaged checkpoint can hold any dimensions: the widths they imply must exist.
+        let (Some(policy_out), Some(critic_in)) = (d.checked_mul(2), o.checked_add(d)) else {
+            return Err(AgentError::InvalidOption {
+                field: "obs_dim/act_dim",
+                value: format!("{o}/{d}"),
+                expected: "dimensions whose sum and 2·act_dim fit in a machine word",
+            });
+        };
+        if dims(&state.policy) != (o, policy_out) {
             return Err(bad("policy", format!("{:?}", dims(&state.policy))));
         }
         for (field, net) in [
@@ -72,7 +80,7 @@ impl Sac {
             ("q1_target", &state.q1_target),
             ("q2_target", &state.q2_target),
         ] {
-            if dims(net) != (o + d, 1) {
+            if dims(net) != (critic_in, 1) {
                 return Err(bad(field, format!("{:?}", dims(net))));
             }
         }
@@ -152,6 +160,27 @@ mod tests {
         }
         assert_eq!(a.params_sha256(), b.params_sha256());
         assert_eq!(a.state(), b.state());
+    }
+
+    #[test]
+    fn dimensions_too_large_for_the_widths_they_imply_are_refused_not_overflowed() {
+        // Found by the checkpoint_decode fuzz target: `2 · act_dim` overflowed.
+        let a = Sac::new(3, 2, SacConfig::default(), 0).unwrap();
+        for (o, d) in [
+            (3, usize::MAX / 2 + 1),
+            (usize::MAX, 2),
+            (usize::MAX - 1, 2),
+        ] {
+            let mut s = a.state();
+            (s.obs_dim, s.act_dim) = (o, d);
+            match Sac::from_state(s) {
+                Err(AgentError::InvalidOption { field, value, .. }) => {
+                    assert_eq!(field, "obs_dim/act_dim");
+                    assert_eq!(value, format!("{o}/{d}"));
+                }
+                other => panic!("{o}/{d}: unexpected {other:?}"),
+            }
+        }
     }
 
     #[test]
