@@ -602,24 +602,16 @@ pub fn axpy_cols<T: Real>(
     active.truncate(na);
     let m = xbar.len();
     #[cfg(target_arch = "x86_64")]
-    if isa == Isa::Avx512
-        && m <= LANES
+    if m <= LANES
         && let (Some(wf), Some(yf)) = (T::as_f32s(w), T::as_f32s(ybar))
-    {
-        // SAFETY: `detect` found AVX-512F on this CPU.
-        let acc = unsafe { axpy_cols_short_f32_avx512(wf, yf, n, lo, m, active) };
-        for (o, &a) in xbar.iter_mut().zip(&acc) {
-            *o = T::from_f64(a as f64);
+        && let Some(acc) = match isa {
+            // SAFETY: `detect` found AVX-512F on this CPU.
+            Isa::Avx512 => Some(unsafe { axpy_cols_short_f32_avx512(wf, yf, n, lo, m, active) }),
+            // SAFETY: `detect` found AVX2 on this CPU.
+            Isa::Avx2 => Some(unsafe { axpy_cols_short_f32_avx2(wf, yf, n, lo, m, active) }),
+            Isa::Baseline => None,
         }
-        return;
-    }
-    #[cfg(target_arch = "x86_64")]
-    if isa == Isa::Avx2
-        && m <= LANES
-        && let (Some(wf), Some(yf)) = (T::as_f32s(w), T::as_f32s(ybar))
     {
-        // SAFETY: `detect` found AVX2 on this CPU.
-        let acc = unsafe { axpy_cols_short_f32_avx2(wf, yf, n, lo, m, active) };
         for (o, &a) in xbar.iter_mut().zip(&acc) {
             *o = T::from_f64(a as f64);
         }
