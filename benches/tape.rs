@@ -11,12 +11,16 @@
 //! as a ratio to the tape's blocked path (`QubEvaluator::tape_only`) and to one read of both
 //! critics' weights (the memory floor), measured in the same run.
 //!
+//! The first layer's two `B = 1` kernels are also printed on their own against their portable
+//! build (`RATIO matvec/…`), in the same run.
+//!
 //! Run: `cargo bench --bench tape -- --warm-up-time 1 --measurement-time 3`
 //! (`OAC2_TAPE_BENCH=b1` runs only the `B = 1` cases, `OAC2_TAPE_BENCH=b256` only the `B = 256`
 //! `h` / `h + H` cases.)
 
 use criterion::{Criterion, criterion_group, criterion_main};
 use faer::{Accum, Mat, MatMut, MatRef, Par};
+use oac2::nn::matvec;
 use oac2::nn::sac_loss::{self, SacLosses};
 use oac2::nn::tanh::tanh_in_place;
 use oac2::nn::{Activation, Adam, AdamConfig, Init, Mlp, QubEvaluator, QubOutput};
@@ -599,6 +603,57 @@ fn sac_bench(c: &mut Criterion) {
     );
 }
 
+/// The first layer's two kernels of the `B = 1` row path — the forward's dot products (whose
+/// last chunk of inputs is partial: 23 = 16 + 7, 113 = 7·16 + 1) and the backward's scaled sums
+/// on the action rows (6 or 8 rows, half the units off as after a ReLU) — on the detected
+/// instruction set against the portable build of the same sums, in the same run.
+fn first_layer_kernel_bench(_c: &mut Criterion) {
+    let isa = matvec::detect();
+    if cases() == Cases::B256 || isa == matvec::Isa::Baseline {
+        return;
+    }
+    let label = format!("{isa:?}");
+    for (env, obs_dim, d) in [("halfcheetah", 17, 6), ("ant", 105, 8)] {
+        let n = obs_dim + d;
+        let (w, x, b) = (buf(n * HIDDEN, 11), buf(n, 12), buf(HIDDEN, 13));
+        let mut ybar = buf(HIDDEN, 14);
+        for v in ybar.iter_mut().step_by(2) {
+            *v = 0.0;
+        }
+        let [mut y1, mut y2] = [vec![0.0f32; HIDDEN], vec![0.0f32; HIDDEN]];
+        compare_on(
+            &format!("matvec/{env}/first_layer forward ({n} × {HIDDEN})"),
+            (&label, "portable"),
+            20_000,
+            || matvec::dot_cols(isa, black_box(&w), &x, &b, &mut y1),
+            || matvec::dot_cols(matvec::Isa::Baseline, black_box(&w), &x, &b, &mut y2),
+        );
+        let [mut a1, mut a2] = [vec![0.0f32; d], vec![0.0f32; d]];
+        let [mut s1, mut s2] = [Vec::new(), Vec::new()];
+        compare_on(
+            &format!("matvec/{env}/first_layer backward ({d} action rows × {HIDDEN})"),
+            (&label, "portable"),
+            20_000,
+            || matvec::axpy_cols(isa, black_box(&w), &ybar, obs_dim, &mut a1, &mut s1),
+            || {
+                let base = matvec::Isa::Baseline;
+                matvec::axpy_cols(base, black_box(&w), &ybar, obs_dim, &mut a2, &mut s2)
+            },
+        );
+        let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+        assert_eq!(
+            bits(&y1),
+            bits(&y2),
+            "{env}: forward bits differ from the portable build"
+        );
+        assert_eq!(
+            bits(&a1),
+            bits(&a2),
+            "{env}: backward bits differ from the portable build"
+        );
+    }
+}
+
 /// The squashing of one HalfCheetah batch (256 × 6 actions): `nn::tanh` against the C
 /// library's `tanh`, in the same run.
 fn tanh_bench(c: &mut Criterion) {
@@ -631,5 +686,11 @@ fn tanh_bench(c: &mut Criterion) {
     );
 }
 
-criterion_group!(benches, qub_benches, sac_bench, tanh_bench);
+criterion_group!(
+    benches,
+    qub_benches,
+    first_layer_kernel_bench,
+    sac_bench,
+    tanh_bench
+);
 criterion_main!(benches);
