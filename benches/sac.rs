@@ -209,6 +209,10 @@ fn bench(c: &mut Criterion) {
         gemm_work * 1e6,
         2.0 * 256f64.powi(3) / gemm_work / 1e9
     );
+    println!(
+        "bench-record gemm_gflops_one_thread {}",
+        2.0 * 256f64.powi(3) / gemm_work / 1e9
+    );
     gemm_shapes();
     println!(
         "baseline: 256×256×256 f32 GEMM (Par::Seq) {:.1} µs = {:.1} GFLOP/s",
@@ -251,6 +255,7 @@ fn bench(c: &mut Criterion) {
         });
         let flops_w = update_flops(o, d, 256, 256);
         println!("bench-record sac_update_flops/{name} {flops_w}");
+        println!("bench-record sac_update_one_thread_secs/{name} {upd_work}");
         println!(
             "sac_update_work/{name}: CPU time on one thread {:.2} ms (tape {:.2} ms: {:.2}×) = {:.1} GFLOP/s = {:.2} of the one-thread GEMM rate; two cores at this efficiency: {:.0} updates/s",
             upd_work * 1e3,

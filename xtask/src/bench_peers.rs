@@ -13,7 +13,10 @@
 //! `docs/benchmarks.md`), `--keep-contended` (the peers re-run no repetition disturbed by other
 //! processes and wait at most 1 s for a quiet machine: for trial runs on a loaded machine),
 //! `--combine A.md B.md …` (measures nothing: merges the rows of files this task wrote, e.g.
-//! rows 1–4 and row 5 taken in separate runs; the last file that has a row wins).
+//! rows 1–4 and row 5 taken in separate runs; the last file that has a row wins), `--windows
+//! A.md B.md …` (measures nothing: every line across several runs of this task on one machine
+//! — windows — with the median ratio, its range and in how many it met its goal; default
+//! output `docs/benchmarks-windows.md`, see [`crate::bench_windows`]).
 //!
 //! Estimated time on 2 idle cores: ≈ 30 min for the whole pass, most of it row 5 (four
 //! training runs of 20 000 steps, one after another).
@@ -33,6 +36,9 @@ pub struct Options {
     pub keep_contended: bool,
     /// `--combine A.md B.md …`: no measurement; the rows of files this task wrote, merged.
     pub combine: Vec<PathBuf>,
+    /// `--windows A.md B.md …`: no measurement; every line across runs of this task
+    /// ([`crate::bench_windows`]).
+    pub windows: Vec<PathBuf>,
 }
 
 /// Parses the arguments after `bench-peers`.
@@ -43,6 +49,7 @@ pub fn parse_args(args: &[&str]) -> Result<Options, String> {
         out: None,
         keep_contended: false,
         combine: Vec::new(),
+        windows: Vec::new(),
     };
     let mut it = args.iter();
     while let Some(&a) = it.next() {
@@ -57,6 +64,15 @@ pub fn parse_args(args: &[&str]) -> Result<Options, String> {
                     return Err("--combine needs the files to merge".into());
                 }
             }
+            "--windows" => {
+                while let Some(f) = it.as_slice().first().filter(|f| !f.starts_with("--")) {
+                    o.windows.push(PathBuf::from(f));
+                    it.next();
+                }
+                if o.windows.len() < 2 {
+                    return Err("--windows needs two or more files written by bench-peers".into());
+                }
+            }
             "--keep-contended" => o.keep_contended = true,
             "--rows" => {
                 let v = it.next().ok_or("--rows needs a value, e.g. `--rows 1,3`")?;
@@ -69,7 +85,7 @@ pub fn parse_args(args: &[&str]) -> Result<Options, String> {
             other => {
                 return Err(format!(
                     "bench-peers: unknown argument {other:?}; expected --rows LIST, --quick, \
-                     --out FILE, --keep-contended or --combine FILE…"
+                     --out FILE, --keep-contended, --combine FILE… or --windows FILE…"
                 ));
             }
         }
@@ -78,7 +94,7 @@ pub fn parse_args(args: &[&str]) -> Result<Options, String> {
 }
 
 /// `1,3` → `[1, 3]`; every entry one of 1–5.
-fn parse_rows(v: &str) -> Result<Vec<u8>, String> {
+pub fn parse_rows(v: &str) -> Result<Vec<u8>, String> {
     let mut rows = Vec::new();
     for part in v.split(',') {
         match part.trim().parse::<u8>() {
@@ -549,11 +565,19 @@ fn row_sac(ctx: &Ctx) -> Result<Section, String> {
     ];
     let mut ours: BTreeMap<&str, Vec<f64>> = BTreeMap::new();
     let mut records = BTreeMap::new();
+    // Per pass: `bench-record` figures that are medians over the passes (one-thread CPU
+    // seconds per update, the one-thread GEMM rate).
+    let mut per_pass: BTreeMap<String, Vec<f64>> = BTreeMap::new();
     let mut peer = PeerSamples::new();
     let mut commands = Vec::new();
     for p in 0..ctx.passes() {
         let cmd = ctx.cargo_bench("sac", Some("^sac_update/"));
         records = parse_records(&cmd.run(ctx)?);
+        for (k, v) in &records {
+            if k.starts_with("sac_update_one_thread_secs/") || k == "gemm_gflops_one_thread" {
+                per_pass.entry(k.clone()).or_default().push(*v);
+            }
+        }
         commands.push(cmd.shown(ctx));
         for (_, id, _) in DIMS {
             ours.entry(id)
@@ -565,6 +589,8 @@ fn row_sac(ctx: &Ctx) -> Result<Section, String> {
         commands.push(shown);
     }
     let peak = records.get("fma_peak_gflops_one_core").copied();
+    let of_passes = |k: &str| per_pass.get(k).map(|v| median(v));
+    let gemm_one = of_passes("gemm_gflops_one_thread");
     let mut lines = Vec::new();
     for (env, id, short) in DIMS {
         let o = median(&ours[id]);
@@ -604,6 +630,25 @@ fn row_sac(ctx: &Ctx) -> Result<Section, String> {
             share: true,
             ceiling: None,
         });
+        // The goal as the issue words it: one core. CPU time of an update on a one-thread
+        // pool; the ceiling is faer's 256³ GEMM on one thread (an update made of nothing but
+        // such GEMMs).
+        let one = of_passes(&format!("sac_update_one_thread_secs/{short}"));
+        let one_share = match (flops, one, peak) {
+            (Some(f), Some(t), Some(g)) => f / t / (g * 1e9),
+            _ => f64::NAN,
+        };
+        lines.push(Line {
+            what: format!(
+                "SAC update, {env}: share of the FMA peak of one core, on one thread (ours)"
+            ),
+            ours: fmt_sig(one_share),
+            peer: "—".into(),
+            ratio: one_share,
+            goal: Some(0.75),
+            share: true,
+            ceiling: gemm_one.zip(peak).map(|(r, g)| r / g),
+        });
     }
     let mut notes = vec![flag_note(&peer)];
     notes.push(match peak {
@@ -611,8 +656,12 @@ fn row_sac(ctx: &Ctx) -> Result<Section, String> {
             "FMA peak (benches/sac.rs probe, one core): {} GFLOP/s; share = updates/s × GEMM \
              FLOPs per update / (2 × peak), both sides on 2 threads; the ratio column of the \
              share lines is ours; the ceiling of the JAX lines is the update's GEMM FLOPs at \
-             that peak on both cores (nothing else costing time) over JAX's updates/s",
-            fmt_sig(g)
+             that peak on both cores (nothing else costing time) over JAX's updates/s; the \
+             one-core share is the GEMM FLOPs over the CPU time of an update on a one-thread \
+             pool (median of the passes) and that peak, its ceiling faer's 256³ GEMM on one \
+             thread ({} GFLOP/s) over the peak",
+            fmt_sig(g),
+            gemm_one.map_or("--".into(), fmt_sig)
         ),
         None => "no FMA peak: the CPU has neither AVX-512 nor AVX2 + FMA".into(),
     });
@@ -1074,7 +1123,7 @@ fn row_e2e(ctx: &Ctx) -> Result<Section, String> {
 
 /// A file this task wrote, cut into its parts: the lines before the table, the table lines
 /// and the row sections, each with its row number.
-#[derive(Debug, Default)]
+#[derive(Clone, Debug, Default)]
 pub struct Written {
     pub head: Vec<String>,
     pub table: Vec<(u8, String)>,
@@ -1172,6 +1221,20 @@ pub fn combine(files: &[(String, Written)]) -> Result<String, String> {
 /// The whole task: set-up, the rows, the file.
 pub fn run(args: &[&str], lib: &Path, root: &Path) -> Result<bool, String> {
     let opts = parse_args(args)?;
+    if !opts.combine.is_empty() && !opts.windows.is_empty() {
+        return Err("--combine and --windows each write a file of their own: give one".into());
+    }
+    if !opts.windows.is_empty() {
+        let out_path = opts
+            .out
+            .clone()
+            .unwrap_or_else(|| root.join("docs/benchmarks-windows.md"));
+        let text = crate::bench_windows::run(&opts.windows)?;
+        std::fs::write(&out_path, text)
+            .map_err(|e| format!("cannot write {}: {e}", out_path.display()))?;
+        eprintln!("bench-peers: wrote {}", out_path.display());
+        return Ok(true);
+    }
     let out_path = opts
         .out
         .clone()

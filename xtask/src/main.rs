@@ -21,6 +21,7 @@
 //! script) at that `lib/`, and our `build.rs` puts it into the binaries' rpath.
 
 mod bench_peers;
+mod bench_windows;
 mod check_docs;
 
 use std::path::{Path, PathBuf};
