@@ -1306,6 +1306,9 @@ pub fn run(args: &[&str], lib: &Path, root: &Path) -> Result<bool, String> {
     }
     let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
     let start_load = load1();
+    // What the machine did over a few seconds with nothing of ours running (the 1-minute
+    // load average just after the build above still counts the build).
+    let others_busy = busy_share_over(std::time::Duration::from_secs(QUIET_CHECK_SECS));
     let date = utc_now();
     let t0 = Instant::now();
     let mut sections = Vec::new();
@@ -1331,6 +1334,7 @@ pub fn run(args: &[&str], lib: &Path, root: &Path) -> Result<bool, String> {
         simd: simd_level(&std::fs::read_to_string("/proc/cpuinfo").unwrap_or_default()),
         cores,
         start_load,
+        others_busy,
         quick: opts.quick,
         keep_contended: opts.keep_contended,
         total_secs: t0.elapsed().as_secs_f64(),
@@ -1353,14 +1357,55 @@ struct Header {
     simd: &'static str,
     cores: usize,
     start_load: f64,
+    /// The share of all cores busy over [`QUIET_CHECK_SECS`] before the first row (`None`
+    /// where `/proc/stat` cannot be read).
+    others_busy: Option<f64>,
     quick: bool,
     keep_contended: bool,
     total_secs: f64,
     command: String,
 }
 
-/// Load (1-minute average) per core above which the file warns that it was measured under load.
+/// Load (1-minute average) per core above which the file warns that it was measured under load,
+/// where `/proc/stat` gives no busy share.
 const LOADED_PER_CORE: f64 = 0.3;
+
+/// Seconds over which the machine's busy share is measured before the first row.
+const QUIET_CHECK_SECS: u64 = 3;
+
+/// Share of all cores busy (not idle, not waiting for I/O) above which the file warns that
+/// other processes shared the machine.
+const BUSY_SHARE_LOADED: f64 = 0.1;
+
+/// The share of all cores' time that was busy between two readings of `/proc/stat` (its first
+/// `cpu ` line: user nice system idle iowait irq softirq steal …, in ticks); `None` if either
+/// is malformed or no time passed.
+pub fn busy_between(before: &str, after: &str) -> Option<f64> {
+    let ticks = |stat: &str| -> Option<(u64, u64)> {
+        let line = stat.lines().find(|l| l.starts_with("cpu "))?;
+        let v: Vec<u64> = line
+            .split_whitespace()
+            .skip(1)
+            .map(|x| x.parse().ok())
+            .collect::<Option<_>>()?;
+        // Guest time is already counted in user and nice.
+        let total: u64 = v.iter().take(8).sum();
+        let idle = v.get(3)? + v.get(4).copied().unwrap_or(0);
+        Some((total, idle))
+    };
+    let ((t0, i0), (t1, i1)) = (ticks(before)?, ticks(after)?);
+    let dt = t1.checked_sub(t0).filter(|&d| d > 0)?;
+    let di = i1.checked_sub(i0)?.min(dt);
+    Some(1.0 - di as f64 / dt as f64)
+}
+
+/// The busy share of all cores over `d`, this process sleeping meanwhile.
+fn busy_share_over(d: std::time::Duration) -> Option<f64> {
+    let a = std::fs::read_to_string("/proc/stat").ok()?;
+    std::thread::sleep(d);
+    let b = std::fs::read_to_string("/proc/stat").ok()?;
+    busy_between(&a, &b)
+}
 
 fn render(h: &Header, sections: &[Section]) -> String {
     let mut s = String::new();
@@ -1368,16 +1413,30 @@ fn render(h: &Header, sections: &[Section]) -> String {
         s,
         "# Performance against the peers, measured back to back\n"
     );
-    let loaded = h.start_load > LOADED_PER_CORE * h.cores as f64;
-    if loaded {
-        let _ = writeln!(
-            s,
-            "**Warning: measured under load** — the 1-minute load average was {:.2} at the \
-             start ({:.2} per core, above {LOADED_PER_CORE}): other processes shared the cores, \
-             so these are not the quiet figures.\n",
-            h.start_load,
-            h.start_load / h.cores as f64
-        );
+    match h.others_busy {
+        Some(b) if b > BUSY_SHARE_LOADED => {
+            let _ = writeln!(
+                s,
+                "**Warning: measured under load** — {:.0} % of the cores' time was busy over the \
+                 {QUIET_CHECK_SECS} s before the first row, with nothing of this run going \
+                 (above {:.0} %): other processes shared the cores, so these are not the quiet \
+                 figures.\n",
+                100.0 * b,
+                100.0 * BUSY_SHARE_LOADED
+            );
+        }
+        Some(_) => {}
+        None if h.start_load > LOADED_PER_CORE * h.cores as f64 => {
+            let _ = writeln!(
+                s,
+                "**Warning: measured under load** — the 1-minute load average was {:.2} at the \
+                 start ({:.2} per core, above {LOADED_PER_CORE}): other processes shared the \
+                 cores, so these are not the quiet figures.\n",
+                h.start_load,
+                h.start_load / h.cores as f64
+            );
+        }
+        None => {}
     }
     if h.quick {
         let _ = writeln!(
@@ -1414,9 +1473,16 @@ fn render(h: &Header, sections: &[Section]) -> String {
         h.cpu, h.cores
     );
     let _ = writeln!(s, "- SIMD: {}", h.simd);
+    let busy = h
+        .others_busy
+        .map_or("not measured (no /proc/stat)".into(), |b| {
+            format!("{:.1} % of the cores' time", 100.0 * b)
+        });
     let _ = writeln!(
         s,
-        "- load average (1 min) at the start: {:.2}; whole run {:.0} s\n",
+        "- busy before the first row ({QUIET_CHECK_SECS} s, nothing of this run going): {busy}; \
+         load average (1 min) at the start: {:.2} (it trails: it still counts the build this \
+         run does first); whole run {:.0} s\n",
         h.start_load, h.total_secs
     );
     s.push_str(TABLE_HEAD);
@@ -1517,6 +1583,7 @@ mod tests {
             simd: "AVX2 + FMA",
             cores: 2,
             start_load: 2.0,
+            others_busy: Some(0.25),
             quick: false,
             keep_contended: false,
             total_secs: 60.0,
@@ -1565,6 +1632,27 @@ mod tests {
         assert_eq!(wc.table.iter().map(|t| t.0).collect::<Vec<_>>(), [1, 3]);
         assert_eq!(wc.sections.len(), 2);
         assert!(parse_written("# no table\n").is_err());
+    }
+
+    #[test]
+    fn busy_share_from_two_readings_of_proc_stat() {
+        // user nice system idle iowait irq softirq steal guest guest_nice
+        let a = "cpu  100 0 50 800 50 0 0 0 0 0\ncpu0 1 2 3\n";
+        let b = "cpu  160 0 70 1100 70 0 0 0 0 0\n";
+        // 400 ticks passed, 320 of them idle or iowait: 20 % busy.
+        let busy = busy_between(a, b).unwrap();
+        assert!((busy - 0.2).abs() < 1e-12, "{busy}");
+        assert_eq!(busy_between(a, a), None);
+        assert_eq!(busy_between("cpu0 1 2", b), None);
+        assert_eq!(busy_between("cpu  1 x 3 4", b), None);
+        // A quiet header carries no warning and says what it measured.
+        let mut h = header();
+        h.others_busy = Some(0.01);
+        let quiet = render(&h, &[]);
+        assert!(!quiet.contains("Warning"), "{quiet}");
+        assert!(quiet.contains("1.0 % of the cores' time"), "{quiet}");
+        h.others_busy = Some(0.25);
+        assert!(render(&h, &[]).contains("25 % of the cores' time was busy"));
     }
 
     #[test]

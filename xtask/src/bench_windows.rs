@@ -137,6 +137,29 @@ pub fn across(files: &[(String, Written)]) -> Result<String, String> {
             }
         }
     }
+    // In each row, the order of the last file that has the row (a later version of the tool
+    // may have added lines in the middle); lines it lacks keep their place after those.
+    for (n, row) in lines.iter_mut() {
+        if let Some((_, w)) = files
+            .iter()
+            .rev()
+            .find(|(_, w)| w.table.iter().any(|(m, _)| m == n))
+        {
+            let order: Vec<String> = w
+                .table
+                .iter()
+                .filter(|(m, _)| m == n)
+                .filter_map(|(_, l)| parse_line(l).ok())
+                .map(|p| line_key(&p.what).to_string())
+                .collect();
+            row.sort_by_key(|(what, _)| {
+                order
+                    .iter()
+                    .position(|k| k == line_key(what))
+                    .unwrap_or(usize::MAX)
+            });
+        }
+    }
     let mut s = String::from("# Performance across measurement windows\n\n");
     let _ = writeln!(
         s,
@@ -303,6 +326,14 @@ mod tests {
         assert!(parse_line("| 1. x | 1 | 2 |").is_err());
     }
 
+    fn out_a() -> Written {
+        file(
+            "d0",
+            "AMD EPYC, 2 logical cores",
+            &["| 1. update vs JAX | 1 | 1 | 1.20× | 2.00× | ≥ 1.50× | not met |"],
+        )
+    }
+
     #[test]
     fn windows_give_median_range_and_count_of_met_goals() {
         let a = file(
@@ -339,6 +370,20 @@ mod tests {
                 "| 2. h + H B = 1 | 3 | 5.50× | 4.00–6.00× | 12.0–14.0× | ≥ 5.00× | 2 of 3 | met |"
             ),
             "{out}"
+        );
+        // A line the last file added in the middle of its row comes where that file has it.
+        let d = file(
+            "d4",
+            "AMD EPYC, 2 logical cores",
+            &[
+                "| 1. new line | 1 | 1 | 0.70 | — | ≥ 0.750 | not met |",
+                "| 1. update vs JAX | 1 | 1 | 1.30× | 1.90× | ≥ 1.50× | not met |",
+            ],
+        );
+        let out2 = across(&[("a".into(), out_a()), ("d".into(), d)]).unwrap();
+        assert!(
+            out2.find("| 1. new line").unwrap() < out2.find("| 1. update").unwrap(),
+            "{out2}"
         );
         // Row 1's line before row 2's, whatever order the files list them in.
         assert!(out.find("| 1. update").unwrap() < out.find("| 2. h + H").unwrap());
