@@ -12,7 +12,8 @@
 //! - `cargo xtask check-docs [--no-build] [FILE.md…]`: checks every command shown in
 //!   `README.md` and `docs/*.md` (see `check_docs.rs` for how blocks are marked).
 //! - `cargo xtask bench-peers [--rows 1,3] [--quick] [--out FILE]`: ours against the peers
-//!   (`../shared/peers`), back to back, into `docs/benchmarks.md` (see [`bench_peers`]).
+//!   (`../shared/peers`), back to back, into `docs/benchmarks.md` (see [`bench_peers`]);
+//!   `--windows A.md B.md …` summarises several such runs instead (see [`bench_windows`]).
 //!
 //! Set-up: MuJoCo 3.17.0 comes from the official `mujoco==3.17.0` wheel on PyPI, fetched with
 //! `python3 -m pip download` and unpacked (a wheel is a zip) into
@@ -85,7 +86,8 @@ fn main() -> ExitCode {
                  cargo xtask test-python                   only the Python package's tests\n       \
                  cargo xtask provision                     only fetch MuJoCo {MUJOCO_VERSION} into .mujoco/\n       \
                  cargo xtask check-docs [FILE.md...]       check the commands shown in README.md and docs/\n       \
-                 cargo xtask bench-peers [--rows 1,3] [--quick] [--out FILE]   ours vs the peers"
+                 cargo xtask bench-peers [--rows 1,3] [--quick] [--out FILE]   ours vs the peers\n       \
+                 cargo xtask bench-peers --windows A.md[:ROWS] B.md …   every line across several runs"
             );
             return if task == "help" {
                 ExitCode::SUCCESS
