@@ -56,19 +56,13 @@ pub fn parse_args(args: &[&str]) -> Result<Options, String> {
         match a {
             "--quick" => o.quick = true,
             "--combine" => {
-                while let Some(f) = it.as_slice().first().filter(|f| !f.starts_with("--")) {
-                    o.combine.push(PathBuf::from(f));
-                    it.next();
-                }
+                o.combine = files_after(&mut it);
                 if o.combine.is_empty() {
                     return Err("--combine needs the files to merge".into());
                 }
             }
             "--windows" => {
-                while let Some(f) = it.as_slice().first().filter(|f| !f.starts_with("--")) {
-                    o.windows.push(PathBuf::from(f));
-                    it.next();
-                }
+                o.windows = files_after(&mut it);
                 if o.windows.len() < 2 {
                     return Err("--windows needs two or more files written by bench-peers".into());
                 }
@@ -91,6 +85,30 @@ pub fn parse_args(args: &[&str]) -> Result<Options, String> {
         }
     }
     Ok(o)
+}
+
+/// The arguments up to the next option (`--…`): the files of `--combine` / `--windows`.
+fn files_after(it: &mut std::slice::Iter<'_, &str>) -> Vec<PathBuf> {
+    let mut files = Vec::new();
+    while let Some(f) = it.as_slice().first().filter(|f| !f.starts_with("--")) {
+        files.push(PathBuf::from(f));
+        it.next();
+    }
+    files
+}
+
+/// A file this task wrote, read and parsed; errors name the file.
+pub fn read_written(path: &Path) -> Result<Written, String> {
+    let text = std::fs::read_to_string(path)
+        .map_err(|e| format!("cannot read {}: {e}", path.display()))?;
+    parse_written(&text).map_err(|e| format!("{}: {e}", path.display()))
+}
+
+/// Writes one of the task's files and says so.
+fn write_out(path: &Path, text: &str) -> Result<bool, String> {
+    std::fs::write(path, text).map_err(|e| format!("cannot write {}: {e}", path.display()))?;
+    eprintln!("bench-peers: wrote {}", path.display());
+    Ok(true)
 }
 
 /// `1,3` → `[1, 3]`; every entry one of 1–5.
@@ -1224,16 +1242,20 @@ pub fn run(args: &[&str], lib: &Path, root: &Path) -> Result<bool, String> {
     if !opts.combine.is_empty() && !opts.windows.is_empty() {
         return Err("--combine and --windows each write a file of their own: give one".into());
     }
+    let merging = !opts.combine.is_empty() || !opts.windows.is_empty();
+    if merging && (opts.quick || opts.keep_contended || args.contains(&"--rows")) {
+        return Err(
+            "--combine and --windows measure nothing: --rows, --quick and --keep-contended do \
+             not apply to them"
+                .into(),
+        );
+    }
     if !opts.windows.is_empty() {
-        let out_path = opts
+        let out = opts
             .out
             .clone()
             .unwrap_or_else(|| root.join("docs/benchmarks-windows.md"));
-        let text = crate::bench_windows::run(&opts.windows)?;
-        std::fs::write(&out_path, text)
-            .map_err(|e| format!("cannot write {}: {e}", out_path.display()))?;
-        eprintln!("bench-peers: wrote {}", out_path.display());
-        return Ok(true);
+        return write_out(&out, &crate::bench_windows::run(&opts.windows)?);
     }
     let out_path = opts
         .out
@@ -1242,16 +1264,9 @@ pub fn run(args: &[&str], lib: &Path, root: &Path) -> Result<bool, String> {
     if !opts.combine.is_empty() {
         let mut files = Vec::new();
         for f in &opts.combine {
-            let text = std::fs::read_to_string(f)
-                .map_err(|e| format!("cannot read {}: {e}", f.display()))?;
-            let w = parse_written(&text).map_err(|e| format!("{}: {e}", f.display()))?;
-            files.push((f.display().to_string(), w));
+            files.push((f.display().to_string(), read_written(f)?));
         }
-        let text = combine(&files)?;
-        std::fs::write(&out_path, text)
-            .map_err(|e| format!("cannot write {}: {e}", out_path.display()))?;
-        eprintln!("bench-peers: wrote {}", out_path.display());
-        return Ok(true);
+        return write_out(&out_path, &combine(&files)?);
     }
     let peers = std::env::var_os("PEERS_DIR")
         .map(PathBuf::from)
@@ -1343,11 +1358,7 @@ pub fn run(args: &[&str], lib: &Path, root: &Path) -> Result<bool, String> {
             .collect::<Vec<_>>()
             .join(" "),
     };
-    let text = render(&head, &sections);
-    std::fs::write(&out_path, text)
-        .map_err(|e| format!("cannot write {}: {e}", out_path.display()))?;
-    eprintln!("bench-peers: wrote {}", out_path.display());
-    Ok(true)
+    write_out(&out_path, &render(&head, &sections))
 }
 
 /// What the file's header says about the run.
@@ -1632,6 +1643,26 @@ mod tests {
         assert_eq!(wc.table.iter().map(|t| t.0).collect::<Vec<_>>(), [1, 3]);
         assert_eq!(wc.sections.len(), 2);
         assert!(parse_written("# no table\n").is_err());
+    }
+
+    #[test]
+    fn merging_refuses_the_measuring_options() {
+        let none = Path::new("/nonexistent");
+        for extra in [
+            ["--quick"].as_slice(),
+            &["--rows", "1"],
+            &["--keep-contended"],
+        ] {
+            for merge in ["--combine", "--windows"] {
+                let mut args = vec![merge, "a.md", "b.md"];
+                args.extend_from_slice(extra);
+                let err = run(&args, none, none).unwrap_err();
+                assert!(err.contains("measure nothing"), "{args:?}: {err}");
+            }
+        }
+        // A missing file is named.
+        let err = run(&["--windows", "/nonexistent/a.md", "b.md"], none, none).unwrap_err();
+        assert!(err.contains("cannot read /nonexistent/a.md"), "{err}");
     }
 
     #[test]

@@ -9,7 +9,9 @@
 //! a file written by `--combine` is refused, since it already mixes windows), and the caller
 //! says which code they measured: the tool cannot tell two versions of a row apart.
 
-use crate::bench_peers::{Written, fmt_sig, median, parse_written};
+#[cfg(test)]
+use crate::bench_peers::parse_written;
+use crate::bench_peers::{Written, fmt_sig, median, read_written};
 use std::collections::BTreeMap;
 use std::fmt::Write as _;
 
@@ -118,12 +120,23 @@ pub fn across(files: &[(String, Written)]) -> Result<String, String> {
             ));
         }
     }
-    // Lines by row number, then first appearance, matched by [`line_key`]; each with its
-    // windows' figures, shown with the text of the last window that has it.
-    let mut lines: BTreeMap<u8, Vec<(String, Vec<Parsed>)>> = BTreeMap::new();
+    // Every file's table lines, parsed once: (row, line) in the file's order.
+    let mut parsed: Vec<Vec<(u8, Parsed)>> = Vec::new();
     for (name, w) in files {
-        for (n, l) in &w.table {
-            let p = parse_line(l).map_err(|e| format!("{name}: {e}"))?;
+        let lines: Result<Vec<_>, String> = w
+            .table
+            .iter()
+            .map(|(n, l)| Ok((*n, parse_line(l).map_err(|e| format!("{name}: {e}"))?)))
+            .collect();
+        parsed.push(lines?);
+    }
+    // Lines by row number, matched by [`line_key`], each with its windows' figures and shown
+    // with the text of the last window that has it; in each row, the order of the last file
+    // that has the row (a later version of the tool may have added lines in the middle),
+    // lines it lacks after those in their first file's order.
+    let mut lines: BTreeMap<u8, Vec<(String, Vec<Parsed>)>> = BTreeMap::new();
+    for file in &parsed {
+        for (n, p) in file {
             let row = lines.entry(*n).or_default();
             match row
                 .iter_mut()
@@ -131,34 +144,26 @@ pub fn across(files: &[(String, Written)]) -> Result<String, String> {
             {
                 Some((what, v)) => {
                     what.clone_from(&p.what);
-                    v.push(p);
+                    v.push(p.clone());
                 }
-                None => row.push((p.what.clone(), vec![p])),
+                None => row.push((p.what.clone(), vec![p.clone()])),
             }
         }
     }
-    // In each row, the order of the last file that has the row (a later version of the tool
-    // may have added lines in the middle); lines it lacks keep their place after those.
     for (n, row) in lines.iter_mut() {
-        if let Some((_, w)) = files
-            .iter()
-            .rev()
-            .find(|(_, w)| w.table.iter().any(|(m, _)| m == n))
-        {
-            let order: Vec<String> = w
-                .table
+        let last = parsed.iter().rev().find(|f| f.iter().any(|(m, _)| m == n));
+        let order: Vec<&str> = last
+            .into_iter()
+            .flatten()
+            .filter(|(m, _)| m == n)
+            .map(|(_, p)| line_key(&p.what))
+            .collect();
+        row.sort_by_key(|(what, _)| {
+            order
                 .iter()
-                .filter(|(m, _)| m == n)
-                .filter_map(|(_, l)| parse_line(l).ok())
-                .map(|p| line_key(&p.what).to_string())
-                .collect();
-            row.sort_by_key(|(what, _)| {
-                order
-                    .iter()
-                    .position(|k| k == line_key(what))
-                    .unwrap_or(usize::MAX)
-            });
-        }
+                .position(|k| *k == line_key(what))
+                .unwrap_or(usize::MAX)
+        });
     }
     let mut s = String::from("# Performance across measurement windows\n\n");
     let _ = writeln!(
@@ -274,8 +279,7 @@ pub fn run(specs: &[std::path::PathBuf]) -> Result<String, String> {
     for spec in specs {
         let spec = spec.to_string_lossy();
         let (f, rows) = parse_spec(&spec)?;
-        let text = std::fs::read_to_string(f).map_err(|e| format!("cannot read {f}: {e}"))?;
-        let mut w = parse_written(&text).map_err(|e| format!("{f}: {e}"))?;
+        let mut w = read_written(std::path::Path::new(f))?;
         if let Some(rows) = &rows {
             only_rows(&mut w, rows);
             if w.sections.is_empty() {
