@@ -16,7 +16,15 @@
 //! rows 1–4 and row 5 taken in separate runs; the last file that has a row wins), `--windows
 //! A.md B.md …` (measures nothing: every line across several runs of this task on one machine
 //! — windows — with the median ratio, its range and in how many it met its goal; default
-//! output `docs/benchmarks-windows.md`, see [`crate::bench_windows`]).
+//! output `docs/benchmarks-windows.md`, see [`crate::bench_windows`]), `--repeat N` (the whole
+//! measurement N times, each run's file in `target/peers/` named by its start, the last run
+//! also as `--out`, and the windows table over them — and over earlier runs given with
+//! `--windows` — beside it as `<out>-windows.md`: on a shared or virtual machine one run's
+//! verdict is its half hour's, several say how often a line meets its goal).
+//!
+//! Every file says how much of the cores' time the host took meanwhile (steal, from
+//! `/proc/stat`), over the whole run and per row: a virtual machine's vCPUs that wait for the
+//! host slow every figure taken then, ours and the peers' alike but not always equally.
 //!
 //! Estimated time on 2 idle cores: ≈ 30 min for the whole pass, most of it row 5 (four
 //! training runs of 20 000 steps, one after another).
@@ -37,9 +45,15 @@ pub struct Options {
     /// `--combine A.md B.md …`: no measurement; the rows of files this task wrote, merged.
     pub combine: Vec<PathBuf>,
     /// `--windows A.md B.md …`: no measurement; every line across runs of this task
-    /// ([`crate::bench_windows`]).
+    /// ([`crate::bench_windows`]). With `--repeat`: earlier runs the windows table adds.
     pub windows: Vec<PathBuf>,
+    /// `--repeat N`: the whole measurement N times, one file per run, then the windows
+    /// table over them.
+    pub repeat: usize,
 }
+
+/// The most runs `--repeat` takes (each is ≈ 20 minutes).
+pub const MAX_REPEAT: usize = 12;
 
 /// Parses the arguments after `bench-peers`.
 pub fn parse_args(args: &[&str]) -> Result<Options, String> {
@@ -50,6 +64,7 @@ pub fn parse_args(args: &[&str]) -> Result<Options, String> {
         keep_contended: false,
         combine: Vec::new(),
         windows: Vec::new(),
+        repeat: 1,
     };
     let mut it = args.iter();
     while let Some(&a) = it.next() {
@@ -63,9 +78,22 @@ pub fn parse_args(args: &[&str]) -> Result<Options, String> {
             }
             "--windows" => {
                 o.windows = files_after(&mut it);
-                if o.windows.len() < 2 {
-                    return Err("--windows needs two or more files written by bench-peers".into());
+                if o.windows.is_empty() {
+                    return Err("--windows needs the files written by bench-peers".into());
                 }
+            }
+            "--repeat" => {
+                let v = it
+                    .next()
+                    .ok_or("--repeat needs a number of runs, e.g. `--repeat 3`")?;
+                o.repeat = match v.parse::<usize>() {
+                    Ok(n @ 2..=MAX_REPEAT) => n,
+                    _ => {
+                        return Err(format!(
+                            "--repeat {v:?}: expected a number of runs from 2 to {MAX_REPEAT}"
+                        ));
+                    }
+                };
             }
             "--keep-contended" => o.keep_contended = true,
             "--rows" => {
@@ -79,7 +107,8 @@ pub fn parse_args(args: &[&str]) -> Result<Options, String> {
             other => {
                 return Err(format!(
                     "bench-peers: unknown argument {other:?}; expected --rows LIST, --quick, \
-                     --out FILE, --keep-contended, --combine FILE… or --windows FILE…"
+                     --out FILE, --keep-contended, --repeat N, --combine FILE… or --windows \
+                     FILE…"
                 ));
             }
         }
@@ -291,6 +320,8 @@ struct Section {
     notes: Vec<String>,
     load_before: f64,
     load_after: f64,
+    /// The host's steal over the row ([`steal_between`]).
+    steal: Option<f64>,
     secs: f64,
 }
 
@@ -691,6 +722,7 @@ fn row_sac(ctx: &Ctx) -> Result<Section, String> {
         date: String::new(),
         load_before: 0.0,
         load_after: 0.0,
+        steal: None,
         secs: 0.0,
     })
 }
@@ -755,6 +787,7 @@ fn row_qub(ctx: &Ctx) -> Result<Section, String> {
         date: String::new(),
         load_before: 0.0,
         load_after: 0.0,
+        steal: None,
         secs: 0.0,
     })
 }
@@ -814,6 +847,7 @@ fn row_solve(ctx: &Ctx) -> Result<Section, String> {
         date: String::new(),
         load_before: 0.0,
         load_after: 0.0,
+        steal: None,
         secs: 0.0,
     })
 }
@@ -907,6 +941,7 @@ fn row_physics(ctx: &Ctx) -> Result<Section, String> {
         date: String::new(),
         load_before: 0.0,
         load_after: 0.0,
+        steal: None,
         secs: 0.0,
     })
 }
@@ -1135,6 +1170,7 @@ fn row_e2e(ctx: &Ctx) -> Result<Section, String> {
         date: String::new(),
         load_before: 0.0,
         load_after: 0.0,
+        steal: None,
         secs: 0.0,
     })
 }
@@ -1242,7 +1278,11 @@ pub fn run(args: &[&str], lib: &Path, root: &Path) -> Result<bool, String> {
     if !opts.combine.is_empty() && !opts.windows.is_empty() {
         return Err("--combine and --windows each write a file of their own: give one".into());
     }
-    let merging = !opts.combine.is_empty() || !opts.windows.is_empty();
+    let repeating = opts.repeat > 1;
+    if repeating && !opts.combine.is_empty() {
+        return Err("--repeat measures, --combine merges files already written: give one".into());
+    }
+    let merging = !opts.combine.is_empty() || (!opts.windows.is_empty() && !repeating);
     if merging && (opts.quick || opts.keep_contended || args.contains(&"--rows")) {
         return Err(
             "--combine and --windows measure nothing: --rows, --quick and --keep-contended do \
@@ -1250,7 +1290,14 @@ pub fn run(args: &[&str], lib: &Path, root: &Path) -> Result<bool, String> {
                 .into(),
         );
     }
-    if !opts.windows.is_empty() {
+    if merging && opts.windows.len() == 1 {
+        return Err(
+            "--windows needs two or more files written by bench-peers (or --repeat N to \
+             measure more)"
+                .into(),
+        );
+    }
+    if merging && !opts.windows.is_empty() {
         let out = opts
             .out
             .clone()
@@ -1267,6 +1314,21 @@ pub fn run(args: &[&str], lib: &Path, root: &Path) -> Result<bool, String> {
             files.push((f.display().to_string(), read_written(f)?));
         }
         return write_out(&out_path, &combine(&files)?);
+    }
+    // What the run will write to must exist before it measures for half an hour, and so must
+    // the earlier runs the windows table adds.
+    for spec in &opts.windows {
+        let spec = spec.to_string_lossy();
+        read_written(Path::new(crate::bench_windows::parse_spec(&spec)?.0))?;
+    }
+    if let Some(dir) = out_path.parent().filter(|d| !d.as_os_str().is_empty())
+        && !dir.is_dir()
+    {
+        return Err(format!(
+            "--out {}: no folder {} to write it in",
+            out_path.display(),
+            dir.display()
+        ));
     }
     let peers = std::env::var_os("PEERS_DIR")
         .map(PathBuf::from)
@@ -1319,26 +1381,107 @@ pub fn run(args: &[&str], lib: &Path, root: &Path) -> Result<bool, String> {
             .args(["build", "--release", "--bin", "oac2"])
             .run(&ctx)?;
     }
+    if !repeating {
+        return measure(&ctx, &opts.rows, &command(args, None), &out_path);
+    }
+    // Several runs, one file each (named by their start, so no earlier run's file is
+    // overwritten), the last one also as `--out`, and the windows table over them (and over
+    // the earlier runs given with `--windows`) beside it.
+    let stem = out_path
+        .file_stem()
+        .map_or("benchmarks".into(), |s| s.to_string_lossy().into_owned());
+    let windows_path = out_path.with_file_name(format!("{stem}-windows.md"));
+    let mut files: Vec<(String, PathBuf)> = opts
+        .windows
+        .iter()
+        .map(|f| (f.display().to_string(), f.clone()))
+        .collect();
+    for k in 1..=opts.repeat {
+        let file = fresh_file(&ctx.results, &stem, &utc_stamp());
+        eprintln!(
+            "bench-peers: run {k} of {} → {}",
+            opts.repeat,
+            file.display()
+        );
+        measure(
+            &ctx,
+            &opts.rows,
+            &command(args, Some((k, opts.repeat))),
+            &file,
+        )?;
+        // Listed relative to the workspace, as the docs name such files.
+        let name = file
+            .strip_prefix(root)
+            .unwrap_or(&file)
+            .display()
+            .to_string();
+        files.push((name, file));
+    }
+    let (_, last) = files.last().expect("two or more runs");
+    let text = std::fs::read_to_string(last)
+        .map_err(|e| format!("cannot read {}: {e}", last.display()))?;
+    write_out(&out_path, &text)?;
+    write_out(&windows_path, &crate::bench_windows::run_named(&files)?)
+}
+
+/// The command line a file names (`cargo xtask bench-peers …`), with which run of `--repeat`
+/// it was.
+fn command(args: &[&str], run: Option<(usize, usize)>) -> String {
+    let c = std::iter::once("cargo xtask bench-peers")
+        .chain(args.iter().copied())
+        .collect::<Vec<_>>()
+        .join(" ");
+    match run {
+        Some((k, n)) => format!("`{c}` (run {k} of {n})"),
+        None => format!("`{c}`"),
+    }
+}
+
+/// `dir/STEM-STAMP.md`, or with `-2`, `-3` … appended where that file exists already.
+pub fn fresh_file(dir: &Path, stem: &str, stamp: &str) -> PathBuf {
+    let mut file = dir.join(format!("{stem}-{stamp}.md"));
+    let mut k = 2;
+    while file.exists() {
+        file = dir.join(format!("{stem}-{stamp}-{k}.md"));
+        k += 1;
+    }
+    file
+}
+
+/// The UTC time as `YYYYMMDD-HHMM` (for file names).
+fn utc_stamp() -> String {
+    Command::new("date")
+        .args(["-u", "+%Y%m%d-%H%M"])
+        .output()
+        .map(|o| String::from_utf8_lossy(&o.stdout).trim().to_string())
+        .ok()
+        .filter(|s| !s.is_empty())
+        .unwrap_or_else(|| "run".into())
+}
+
+/// One whole measurement of `rows` (everything built already), written to `out_path`.
+fn measure(ctx: &Ctx, rows: &[u8], command: &str, out_path: &Path) -> Result<bool, String> {
     let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
     let start_load = load1();
     // What the machine did over a few seconds with nothing of ours running (the 1-minute
     // load average just after the build above still counts the build).
     let others_busy = busy_share_over(std::time::Duration::from_secs(QUIET_CHECK_SECS));
     let date = utc_now();
-    let t0 = Instant::now();
+    let (t0, stat0) = (Instant::now(), proc_stat());
     let mut sections = Vec::new();
-    for &row in &opts.rows {
-        let (before, t, row_date) = (load1(), Instant::now(), utc_now());
+    for &row in rows {
+        let (before, t, row_date, stat) = (load1(), Instant::now(), utc_now(), proc_stat());
         let mut s = match row {
-            1 => row_sac(&ctx),
-            2 => row_qub(&ctx),
-            3 => row_solve(&ctx),
-            4 => row_physics(&ctx),
-            _ => row_e2e(&ctx),
+            1 => row_sac(ctx),
+            2 => row_qub(ctx),
+            3 => row_solve(ctx),
+            4 => row_physics(ctx),
+            _ => row_e2e(ctx),
         }?;
         s.load_before = before;
         s.date = row_date;
         s.load_after = load1();
+        s.steal = steal_between(&stat, &proc_stat());
         s.secs = t.elapsed().as_secs_f64();
         eprintln!("bench-peers: row {row} took {:.0} s", s.secs);
         sections.push(s);
@@ -1350,15 +1493,13 @@ pub fn run(args: &[&str], lib: &Path, root: &Path) -> Result<bool, String> {
         cores,
         start_load,
         others_busy,
-        quick: opts.quick,
-        keep_contended: opts.keep_contended,
+        quick: ctx.quick,
+        keep_contended: ctx.keep_contended,
         total_secs: t0.elapsed().as_secs_f64(),
-        command: std::iter::once("cargo xtask bench-peers")
-            .chain(args.iter().copied())
-            .collect::<Vec<_>>()
-            .join(" "),
+        steal: steal_between(&stat0, &proc_stat()),
+        command: command.to_string(),
     };
-    write_out(&out_path, &render(&head, &sections))
+    write_out(out_path, &render(&head, &sections))
 }
 
 /// What the file's header says about the run.
@@ -1374,6 +1515,8 @@ struct Header {
     quick: bool,
     keep_contended: bool,
     total_secs: f64,
+    /// The host's steal over the whole run ([`steal_between`]).
+    steal: Option<f64>,
     command: String,
 }
 
@@ -1388,34 +1531,68 @@ const QUIET_CHECK_SECS: u64 = 3;
 /// other processes shared the machine.
 const BUSY_SHARE_LOADED: f64 = 0.1;
 
-/// The share of all cores' time that was busy between two readings of `/proc/stat` (its first
-/// `cpu ` line: user nice system idle iowait irq softirq steal …, in ticks); `None` if either
-/// is malformed or no time passed.
+/// The first `cpu ` line of `/proc/stat` (all cores): user nice system idle iowait irq softirq
+/// steal …, in ticks; `None` if it is missing or malformed.
+fn cpu_ticks(stat: &str) -> Option<Vec<u64>> {
+    let line = stat.lines().find(|l| l.starts_with("cpu "))?;
+    let v: Vec<u64> = line
+        .split_whitespace()
+        .skip(1)
+        .map(|x| x.parse().ok())
+        .collect::<Option<_>>()?;
+    (v.len() >= 5).then_some(v)
+}
+
+/// Ticks between two readings of `/proc/stat`: (all of them, idle + iowait, steal); `None` if
+/// either is malformed or no time passed. Guest time is already counted in user and nice, so
+/// only the first eight fields add up to the total.
+fn ticks_between(before: &str, after: &str) -> Option<(u64, u64, u64)> {
+    let (a, b) = (cpu_ticks(before)?, cpu_ticks(after)?);
+    let sum = |v: &[u64]| v.iter().take(8).sum::<u64>();
+    let dt = sum(&b).checked_sub(sum(&a)).filter(|&d| d > 0)?;
+    let idle = |v: &[u64]| v[3] + v[4];
+    let di = idle(&b).checked_sub(idle(&a))?.min(dt);
+    let steal = |v: &[u64]| v.get(7).copied().unwrap_or(0);
+    let ds = steal(&b).checked_sub(steal(&a))?.min(dt);
+    Some((dt, di, ds))
+}
+
+/// The share of all cores' time that was busy between two readings of `/proc/stat` (not idle,
+/// not waiting for I/O; the host's steal counts as busy).
 pub fn busy_between(before: &str, after: &str) -> Option<f64> {
-    let ticks = |stat: &str| -> Option<(u64, u64)> {
-        let line = stat.lines().find(|l| l.starts_with("cpu "))?;
-        let v: Vec<u64> = line
-            .split_whitespace()
-            .skip(1)
-            .map(|x| x.parse().ok())
-            .collect::<Option<_>>()?;
-        // Guest time is already counted in user and nice.
-        let total: u64 = v.iter().take(8).sum();
-        let idle = v.get(3)? + v.get(4).copied().unwrap_or(0);
-        Some((total, idle))
-    };
-    let ((t0, i0), (t1, i1)) = (ticks(before)?, ticks(after)?);
-    let dt = t1.checked_sub(t0).filter(|&d| d > 0)?;
-    let di = i1.checked_sub(i0)?.min(dt);
-    Some(1.0 - di as f64 / dt as f64)
+    let (dt, idle, _) = ticks_between(before, after)?;
+    Some(1.0 - idle as f64 / dt as f64)
+}
+
+/// The share of all cores' time the hypervisor gave to something else between two readings
+/// of `/proc/stat` (steal: the guest's vCPUs were ready to run and did not): 0 on bare metal.
+pub fn steal_between(before: &str, after: &str) -> Option<f64> {
+    let (dt, _, steal) = ticks_between(before, after)?;
+    Some(steal as f64 / dt as f64)
+}
+
+/// `/proc/stat` now (empty where it cannot be read: the shares are then `None`).
+fn proc_stat() -> String {
+    std::fs::read_to_string("/proc/stat").unwrap_or_default()
 }
 
 /// The busy share of all cores over `d`, this process sleeping meanwhile.
 fn busy_share_over(d: std::time::Duration) -> Option<f64> {
-    let a = std::fs::read_to_string("/proc/stat").ok()?;
+    let a = proc_stat();
     std::thread::sleep(d);
-    let b = std::fs::read_to_string("/proc/stat").ok()?;
-    busy_between(&a, &b)
+    busy_between(&a, &proc_stat())
+}
+
+/// The steal over `span` in words (`/proc/stat`'s steal column: time the host ran something
+/// else while this machine's vCPUs were ready; it slows every figure taken meanwhile).
+fn steal_said(steal: Option<f64>, span: &str) -> String {
+    match steal {
+        Some(s) => format!(
+            "steal over {span} (the host's share of the cores' time, `/proc/stat`): {:.1} %",
+            100.0 * s
+        ),
+        None => format!("steal over {span}: not measured (no /proc/stat)"),
+    }
 }
 
 fn render(h: &Header, sections: &[Section]) -> String {
@@ -1465,7 +1642,7 @@ fn render(h: &Header, sections: &[Section]) -> String {
     }
     let _ = writeln!(
         s,
-        "Written by `{}` (`xtask/src/bench_peers.rs`; the peers are the scripts of \
+        "Written by {} (`xtask/src/bench_peers.rs`; the peers are the scripts of \
          `../shared/peers`, run through `xtask/peers_driver.py`, Python from \
          `PY=$(../shared/peers/setup.sh)`). Each row alternates ours and the peer \
          ({}), so both sides of a ratio share the machine's state. Ratios are speed ratios: \
@@ -1493,8 +1670,10 @@ fn render(h: &Header, sections: &[Section]) -> String {
         s,
         "- busy before the first row ({QUIET_CHECK_SECS} s, nothing of this run going): {busy}; \
          load average (1 min) at the start: {:.2} (it trails: it still counts the build this \
-         run does first); whole run {:.0} s\n",
-        h.start_load, h.total_secs
+         run does first); whole run {:.0} s\n- {}\n",
+        h.start_load,
+        h.total_secs,
+        steal_said(h.steal, "the run")
     );
     s.push_str(TABLE_HEAD);
     for sec in sections {
@@ -1507,9 +1686,13 @@ fn render(h: &Header, sections: &[Section]) -> String {
         let _ = writeln!(s, "\n## {}\n", sec.title);
         let _ = writeln!(
             s,
-            "Measured from {}; load average (1 min) {:.2} before, {:.2} after; the row took \
-             {:.0} s.\n",
-            sec.date, sec.load_before, sec.load_after, sec.secs
+            "Measured from {}; load average (1 min) {:.2} before, {:.2} after; {}; the row \
+             took {:.0} s.\n",
+            sec.date,
+            sec.load_before,
+            sec.load_after,
+            steal_said(sec.steal, "the row"),
+            sec.secs
         );
         for n in &sec.notes {
             let _ = writeln!(s, "- {n}");
@@ -1583,6 +1766,7 @@ mod tests {
             notes: vec!["a note".into()],
             load_before: 2.0,
             load_after: 2.5,
+            steal: Some(0.004),
             secs: 60.0,
         }
     }
@@ -1598,7 +1782,8 @@ mod tests {
             quick: false,
             keep_contended: false,
             total_secs: 60.0,
-            command: "cargo xtask bench-peers".into(),
+            steal: Some(0.012),
+            command: "`cargo xtask bench-peers`".into(),
         }
     }
 
@@ -1663,6 +1848,68 @@ mod tests {
         // A missing file is named.
         let err = run(&["--windows", "/nonexistent/a.md", "b.md"], none, none).unwrap_err();
         assert!(err.contains("cannot read /nonexistent/a.md"), "{err}");
+        let err = run(&["--windows", "a.md"], none, none).unwrap_err();
+        assert!(err.contains("two or more files"), "{err}");
+    }
+
+    #[test]
+    fn repeat_takes_a_number_of_runs_and_checks_its_files_before_measuring() {
+        assert_eq!(parse_args(&[]).unwrap().repeat, 1);
+        assert_eq!(parse_args(&["--repeat", "3"]).unwrap().repeat, 3);
+        for bad in ["1", "0", "x", "13", "-2"] {
+            let err = parse_args(&["--repeat", bad]).unwrap_err();
+            assert!(err.contains(&format!("--repeat {bad:?}")), "{err}");
+        }
+        assert!(
+            parse_args(&["--repeat"])
+                .unwrap_err()
+                .contains("needs a number")
+        );
+        let none = Path::new("/nonexistent");
+        let err = run(&["--repeat", "2", "--combine", "a.md", "b.md"], none, none).unwrap_err();
+        assert!(err.contains("give one"), "{err}");
+        // The earlier runs of `--windows` are read before anything is measured, and so is
+        // the folder of `--out`: both fail here without the peers' set-up.
+        let err = run(
+            &["--repeat", "2", "--windows", "/nonexistent/a.md:1"],
+            none,
+            none,
+        )
+        .unwrap_err();
+        assert!(err.contains("cannot read /nonexistent/a.md"), "{err}");
+        let err = run(&["--out", "/nonexistent/dir/x.md"], none, none).unwrap_err();
+        assert!(err.contains("no folder /nonexistent/dir"), "{err}");
+        // With --repeat, --windows may name a single earlier run.
+        assert_eq!(
+            parse_args(&["--repeat", "2", "--windows", "a.md"])
+                .unwrap()
+                .windows,
+            [PathBuf::from("a.md")]
+        );
+    }
+
+    #[test]
+    fn run_files_are_never_overwritten() {
+        let dir = std::env::temp_dir().join(format!("bench-peers-fresh-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        std::fs::create_dir_all(&dir).unwrap();
+        let a = fresh_file(&dir, "benchmarks", "20261218-0600");
+        assert_eq!(a, dir.join("benchmarks-20261218-0600.md"));
+        std::fs::write(&a, "first").unwrap();
+        let b = fresh_file(&dir, "benchmarks", "20261218-0600");
+        assert_eq!(b, dir.join("benchmarks-20261218-0600-2.md"));
+        std::fs::write(&b, "second").unwrap();
+        assert_eq!(
+            fresh_file(&dir, "benchmarks", "20261218-0600"),
+            dir.join("benchmarks-20261218-0600-3.md")
+        );
+        assert_eq!(std::fs::read_to_string(&a).unwrap(), "first");
+        std::fs::remove_dir_all(&dir).unwrap();
+        assert_eq!(
+            command(&["--repeat", "2"], Some((1, 2))),
+            "`cargo xtask bench-peers --repeat 2` (run 1 of 2)"
+        );
+        assert_eq!(command(&[], None), "`cargo xtask bench-peers`");
     }
 
     #[test]
@@ -1684,6 +1931,40 @@ mod tests {
         assert!(quiet.contains("1.0 % of the cores' time"), "{quiet}");
         h.others_busy = Some(0.25);
         assert!(render(&h, &[]).contains("25 % of the cores' time was busy"));
+    }
+
+    #[test]
+    fn steal_share_from_two_readings_of_proc_stat() {
+        // 400 ticks in the first eight fields (the guest's 9 are inside user already), 40 of
+        // them stolen, 310 idle or iowait.
+        let a = "cpu  100 0 50 800 50 0 0 0 0 0\n";
+        let b = "cpu  140 0 60 1100 60 0 0 40 9 0\n";
+        let steal = steal_between(a, b).unwrap();
+        assert!((steal - 0.1).abs() < 1e-12, "{steal}");
+        let busy = busy_between(a, b).unwrap();
+        assert!((busy - 0.225).abs() < 1e-12, "{busy}");
+        // A kernel without the steal column: none stolen.
+        assert_eq!(
+            steal_between("cpu  1 0 1 5 1\n", "cpu  2 0 2 9 1\n"),
+            Some(0.0)
+        );
+        assert_eq!(steal_between(a, a), None);
+        assert_eq!(steal_between("", b), None);
+        // The run's and each row's steal are in the file.
+        let text = render(&header(), &[section("1. SAC update", "update A", 2.0)]);
+        assert!(
+            text.contains(
+                "steal over the run (the host's share of the cores' time, `/proc/stat`): 1.2 %"
+            ),
+            "{text}"
+        );
+        assert!(
+            text.contains(
+                "steal over the row (the host's share of the cores' time, `/proc/stat`): 0.4 %"
+            ),
+            "{text}"
+        );
+        assert!(steal_said(None, "the row").contains("not measured"));
     }
 
     #[test]

@@ -180,9 +180,19 @@ pub fn across(files: &[(String, Written)]) -> Result<String, String> {
     s.push_str("The runs (windows):\n\n");
     for (name, w) in files {
         let rows: Vec<String> = w.sections.iter().map(|(n, _)| n.to_string()).collect();
+        let steals: Vec<String> = w
+            .sections
+            .iter()
+            .filter_map(|(n, body)| Some(format!("row {n} {} %", row_steal(body)?)))
+            .collect();
+        let steal = if steals.is_empty() {
+            String::new()
+        } else {
+            format!("; the host's steal: {}", steals.join(", "))
+        };
         let _ = writeln!(
             s,
-            "- `{name}`: run started {}; rows {}",
+            "- `{name}`: run started {}; rows {}{steal}",
             head_field(w, "- date: ").unwrap_or("(no date)"),
             rows.join(", ")
         );
@@ -273,10 +283,29 @@ fn only_rows(w: &mut Written, rows: &[u8]) {
     w.sections.retain(|(n, _)| rows.contains(n));
 }
 
+/// The steal a row's section states (`… steal over the row (…): 0.4 %` → `0.4`); `None` in
+/// files from before it was measured.
+fn row_steal(body: &str) -> Option<&str> {
+    let (_, after) = body.split_once("steal over the row (")?;
+    let (_, v) = after.split_once("): ")?;
+    let (v, _) = v.split_once(" %")?;
+    v.parse::<f64>().is_ok().then_some(v)
+}
+
 /// Reads and parses the files (`FILE[:ROWS]`, see [`parse_spec`]), then [`across`].
 pub fn run(specs: &[std::path::PathBuf]) -> Result<String, String> {
+    let named: Vec<_> = specs
+        .iter()
+        .map(|s| (s.to_string_lossy().into_owned(), s.clone()))
+        .collect();
+    run_named(&named)
+}
+
+/// [`run`] on `(name, FILE[:ROWS])` pairs: each file read from its spec, listed by its name
+/// (e.g. relative to the workspace while read by its full path).
+pub fn run_named(specs: &[(String, std::path::PathBuf)]) -> Result<String, String> {
     let mut files = Vec::new();
-    for spec in specs {
+    for (name, spec) in specs {
         let spec = spec.to_string_lossy();
         let (f, rows) = parse_spec(&spec)?;
         let mut w = read_written(std::path::Path::new(f))?;
@@ -286,7 +315,7 @@ pub fn run(specs: &[std::path::PathBuf]) -> Result<String, String> {
                 return Err(format!("{spec}: the file has none of rows {rows:?}"));
             }
         }
-        files.push((spec.into_owned(), w));
+        files.push((name.clone(), w));
     }
     across(&files)
 }
@@ -391,6 +420,28 @@ mod tests {
         );
         // Row 1's line before row 2's, whatever order the files list them in.
         assert!(out.find("| 1. update").unwrap() < out.find("| 2. h + H").unwrap());
+    }
+
+    #[test]
+    fn the_runs_list_says_each_rows_steal_where_the_file_has_it() {
+        let mut text = String::from(
+            "# t\n\n- date: d1\n- CPU (`lscpu` model name): AMD EPYC, 2 logical cores\n\n| row | ours | peer | ratio | \
+             ceiling here | goal | |\n|---|---|---|---|---|---|---|\n\
+             | 1. a | 1 | 1 | 1.00× | — | — | — |\n| 2. b | 1 | 1 | 1.00× | — | — | — |\n",
+        );
+        text.push_str(
+            "\n## 1. a row\n\nMeasured from d1; load average (1 min) 0.10 before, 0.20 after; \
+             steal over the row (the host's share of the cores' time, `/proc/stat`): 2.5 %; \
+             the row took 60 s.\n\n## 2. another\n\nMeasured from d1; no steal here.\n",
+        );
+        let w = parse_written(&text).unwrap();
+        let out = across(&[("a".into(), w), ("b".into(), out_a())]).unwrap();
+        assert!(
+            out.contains("- `a`: run started d1; rows 1, 2; the host's steal: row 1 2.5 %\n"),
+            "{out}"
+        );
+        assert!(out.contains("- `b`: run started d0; rows 1, 2\n"), "{out}");
+        assert_eq!(row_steal("steal over the row (x): n/a %"), None);
     }
 
     #[test]

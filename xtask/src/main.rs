@@ -11,7 +11,7 @@
 //! - `cargo xtask provision`: only the set-up (MuJoCo 3.17.0 into `<workspace>/.mujoco/`).
 //! - `cargo xtask check-docs [--no-build] [FILE.md…]`: checks every command shown in
 //!   `README.md` and `docs/*.md` (see `check_docs.rs` for how blocks are marked).
-//! - `cargo xtask bench-peers [--rows 1,3] [--quick] [--out FILE]`: ours against the peers
+//! - `cargo xtask bench-peers [--rows 1,3] [--quick] [--out FILE] [--repeat N]`: ours against the peers
 //!   (`../shared/peers`), back to back, into `docs/benchmarks.md` (see [`bench_peers`]);
 //!   `--windows A.md B.md …` summarises several such runs instead (see [`bench_windows`]).
 //!
@@ -87,6 +87,7 @@ fn main() -> ExitCode {
                  cargo xtask provision                     only fetch MuJoCo {MUJOCO_VERSION} into .mujoco/\n       \
                  cargo xtask check-docs [FILE.md...]       check the commands shown in README.md and docs/\n       \
                  cargo xtask bench-peers [--rows 1,3] [--quick] [--out FILE]   ours vs the peers\n       \
+                 cargo xtask bench-peers --repeat N [--windows EARLIER.md …]   N whole runs and the table across them\n       \
                  cargo xtask bench-peers --windows A.md[:ROWS] B.md …   every line across several runs"
             );
             return if task == "help" {
