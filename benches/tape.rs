@@ -8,8 +8,9 @@
 //! measured in the same run: the ratio is the tape's overhead.
 //!
 //! At `B = 1` the evaluator takes its lean row path (matrix–vector kernels); it is also printed
-//! as a ratio to the tape's blocked path (`QubEvaluator::tape_only`) and to one read of both
-//! critics' weights (the memory floor), measured in the same run.
+//! as a ratio to the tape's blocked path (`QubEvaluator::tape_only`), to one read of both
+//! critics' weights (the memory floor), to itself on one thread and to an empty task handed to
+//! the partner thread (what the second core costs by itself), measured in the same run.
 //!
 //! The first layer's two `B = 1` kernels are also printed on their own against their portable
 //! build (`RATIO matvec/…`), in the same run.
@@ -398,13 +399,28 @@ fn qub_benches(c: &mut Criterion) {
                     let mut out_one = QubOutput::default();
                     let mut call_one = || eval(&mut ev_one, &mut out_one);
                     c.bench_function(&format!("{id}/one_thread"), |bch| bch.iter(&mut call_one));
-                    compare_on(
+                    let [(_, two), (_, one)] = compare_on(
                         &format!("{id} row path: two cores vs one thread"),
                         ("two cores", "one thread"),
                         n,
                         &mut call,
                         &mut call_one,
                     );
+                    // What the second core costs by itself: an empty task handed to the
+                    // partner thread and back (two cache lines crossing between the cores
+                    // each way), beside the call in the same minutes. A two-core call takes
+                    // about half the one-thread time plus this, when the cores do not get in
+                    // each other's way otherwise.
+                    let [_, (_, handoff)] = compare_on(
+                        &format!("{id} row path vs the bare hand-off to the partner thread"),
+                        ("row path", "empty partner::join"),
+                        n,
+                        &mut call,
+                        || oac2::nn::partner::join(|| {}, || black_box(())),
+                    );
+                    println!("bench-record {id}/two_cores_us {}", two * 1e6);
+                    println!("bench-record {id}/one_thread_us {}", one * 1e6);
+                    println!("bench-record {id}/partner_handoff_us {}", handoff * 1e6);
                     // Baseline in the same run: the tape's blocked path for the same rows.
                     let mut ev_tape = QubEvaluator::tape_only();
                     let mut out_tape = QubOutput::default();

@@ -6,12 +6,13 @@ auto-reset steps included, in both auto-reset modes."""
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Callable
 from typing import Any
 
 import gymnasium as gym
 import numpy as np
 import pytest
-from gymnasium.vector import AutoresetMode, SyncVectorEnv
+from gymnasium.vector import AutoresetMode, SyncVectorEnv, VectorEnv
 from numpy.typing import NDArray
 
 from oac2.envs import TASK_IDS, MujocoVectorEnv, make_vec
@@ -75,9 +76,21 @@ def patch_reset_rows(ours: MujocoVectorEnv, rows: NDArray[np.bool_], obs: NDArra
             infos[key][i] = value
 
 
+AnyVectorEnv = VectorEnv[Any, Any, Any]
+Wrap = Callable[[AnyVectorEnv], AnyVectorEnv]
+
+
 def run_parity(
-    env_id: str, mode: AutoresetMode, *, max_episode_steps: int | None = None, seed: int = 7, **options: Any
+    env_id: str,
+    mode: AutoresetMode,
+    *,
+    max_episode_steps: int | None = None,
+    seed: int = 7,
+    wrap: Wrap | None = None,
+    **options: Any,
 ) -> dict[str, int]:
+    """300 steps side by side; with `wrap`, both are stepped through the same Gymnasium
+    vector wrappers (built twice, one chain per side), the states adopted underneath."""
     spec = gym.spec(env_id)
     if max_episode_steps is not None:
         spec = dataclasses.replace(spec, max_episode_steps=max_episode_steps)
@@ -85,8 +98,10 @@ def run_parity(
     g = gym.make_vec(spec, N, vectorization_mode="sync", vector_kwargs={"autoreset_mode": mode}, **options)
     assert isinstance(g, SyncVectorEnv)
     ours = make_vec(env_id, N, seed=1, autoreset_mode=mode, **options)
-    gobs, ginfo = g.reset(seed=seed)
-    oobs, oinfo = ours.reset()
+    gw: AnyVectorEnv = g if wrap is None else wrap(g)
+    ow: AnyVectorEnv = ours if wrap is None else wrap(ours)
+    gobs, ginfo = gw.reset(seed=seed)
+    oobs, oinfo = ow.reset()
     for i in range(N):
         adopt_reset(ours, g, i)
     patch_reset_rows(ours, np.ones(N, dtype=np.bool_), oobs, oinfo)
@@ -96,17 +111,18 @@ def run_parity(
     space = g.single_action_space
     assert isinstance(space, gym.spaces.Box)
     pending = np.zeros(N, dtype=np.bool_)
-    counts = {"terminated": 0, "truncated": 0}
+    counts = {"terminated": 0, "truncated": 0, "episodes": 0}
     for t in range(STEPS):
         actions = rng.uniform(space.low, space.high, size=(N, space.shape[0])).astype(np.float32)
-        gobs, grew, gterm, gtrunc, ginfo = g.step(actions)
+        gobs, grew, gterm, gtrunc, ginfo = gw.step(actions)
         if mode == AutoresetMode.NEXT_STEP:
             # Gymnasium reset these instances in this step: adopt its reset states first.
             for i in np.flatnonzero(pending).tolist():
                 adopt_reset(ours, g, i)
-            oobs, orew, oterm, otrunc, oinfo = ours.step(actions)
+            oobs, orew, oterm, otrunc, oinfo = ow.step(actions)
             pending = gterm | gtrunc
         else:
+            assert wrap is None, "SAME_STEP patches the reset rows after the step: no wrappers"
             oobs, orew, oterm, otrunc, oinfo = ours.step(actions)
             ended = gterm | gtrunc
             for i in np.flatnonzero(ended).tolist():
@@ -117,11 +133,17 @@ def run_parity(
         same_bits(oterm, gterm, f"{where} terminations")
         same_bits(otrunc, gtrunc, f"{where} truncations")
         same_bits(oobs, gobs, f"{where} obs")
+        for info in (oinfo, ginfo):
+            # RecordEpisodeStatistics' wall-clock time of each episode: the one field that
+            # cannot agree.
+            if "episode" in info:
+                assert info["episode"].pop("t").shape == (N,)
         same_infos(oinfo, ginfo, f"{where} infos")
+        counts["episodes"] += int(np.sum(ginfo.get("_episode", False)))
         counts["terminated"] += int(gterm.sum())
         counts["truncated"] += int(gtrunc.sum())
-    g.close()
-    ours.close()
+    gw.close()
+    ow.close()
     return counts
 
 
@@ -139,6 +161,21 @@ def test_gymnasium_parity_through_truncation(mode: AutoresetMode) -> None:
     assert counts["truncated"] >= 4 * N
     counts = run_parity("Ant-v5", mode, max_episode_steps=90, seed=3)
     assert counts["truncated"] + counts["terminated"] >= N
+
+
+def test_gymnasium_vector_wrappers_see_the_same_numbers() -> None:
+    """A drop-in VectorEnv: Gymnasium's own vector wrappers on top of it compute the numbers
+    they compute on SyncVectorEnv (episode returns and lengths, running reward normalisation,
+    action clipping), through auto-resets."""
+    from gymnasium.wrappers import vector as wrappers
+
+    def chain(env: AnyVectorEnv) -> AnyVectorEnv:
+        clipped = wrappers.ClipAction(env)
+        normalised = wrappers.NormalizeReward(clipped, gamma=0.99)
+        return wrappers.RecordEpisodeStatistics(normalised)
+
+    counts = run_parity("Hopper-v5", AutoresetMode.NEXT_STEP, wrap=chain)
+    assert counts["episodes"] >= N, f"only {counts['episodes']} episodes ended"
 
 
 def test_gymnasium_parity_with_task_options() -> None:

@@ -773,23 +773,61 @@ fn row_qub(ctx: &Ctx) -> Result<Section, String> {
             ceiling: read.map(|r| j / r),
         });
     }
+    let mut notes = vec![
+        flag_note(&peer),
+        "the ceiling at B = 1: JAX's time over the time one core takes to read one \
+         critic's weights from its cache (benches/tape.rs, the median of the L2 read \
+         measured beside the row path): with a critic per core, no call can take less"
+            .into(),
+    ];
+    for (env, id, b, _) in CASES.into_iter().filter(|c| c.2 == 1) {
+        let of = |what: &str| {
+            records
+                .get(&format!("qub/h_and_H/{id}/B{b}/{what}"))
+                .map(|v| median(v))
+        };
+        if let Some(n) = handoff_note(
+            env,
+            of("two_cores_us"),
+            of("one_thread_us"),
+            of("partner_handoff_us"),
+        ) {
+            notes.push(n);
+        }
+    }
     Ok(Section {
         title: "2. `h + H` of Q_UB (OAC2's gradient and Hessian in the action)".into(),
         lines,
         commands,
-        notes: vec![
-            flag_note(&peer),
-            "the ceiling at B = 1: JAX's time over the time one core takes to read one \
-             critic's weights from its cache (benches/tape.rs, the median of the L2 read \
-             measured beside the row path): with a critic per core, no call can take less"
-                .into(),
-        ],
+        notes,
         date: String::new(),
         load_before: 0.0,
         load_after: 0.0,
         steal: None,
         secs: 0.0,
     })
+}
+
+/// A one-state call on two cores and on one thread, and an empty task handed to the partner
+/// thread and back (benches/tape.rs' interleaved medians, µs): what the second core brings and
+/// what handing work to it costs by itself, in this window.
+fn handoff_note(
+    env: &str,
+    two: Option<f64>,
+    one: Option<f64>,
+    handoff: Option<f64>,
+) -> Option<String> {
+    let (two, one, handoff) = (two?, one?, handoff?);
+    Some(format!(
+        "{env} at B = 1, in the same minutes (benches/tape.rs, interleaved, medians over the \
+         passes): the call on two cores {} µs, on one thread {} µs ({}× on two; on one core \
+         the two critics' weights share its L2), an empty task handed to the second core and \
+         back {} µs",
+        fmt_sig(two),
+        fmt_sig(one),
+        fmt_sig(one / two),
+        fmt_sig(handoff)
+    ))
 }
 
 /// Row 3: one OAC2 solve, d = 6, lone and batched, vs SLSQP.
@@ -1965,6 +2003,16 @@ mod tests {
             "{text}"
         );
         assert!(steal_said(None, "the row").contains("not measured"));
+    }
+
+    #[test]
+    fn the_hand_off_note_splits_a_one_state_call() {
+        let n = handoff_note("Ant", Some(9.0), Some(14.0), Some(0.5)).unwrap();
+        assert!(
+            n.contains("on two cores 9.00 µs, on one thread 14.0 µs (1.56× on two; on one core the two critics' weights share its L2), an empty task handed to the second core and back 0.500 µs"),
+            "{n}"
+        );
+        assert_eq!(handoff_note("Ant", Some(9.0), None, Some(0.5)), None);
     }
 
     #[test]
