@@ -3,6 +3,8 @@ API, seeding, copies, the auto-reset modes, and named errors."""
 
 from __future__ import annotations
 
+import inspect
+
 import gymnasium as gym
 import numpy as np
 import pytest
@@ -124,6 +126,37 @@ def test_disabled_mode_needs_a_masked_reset() -> None:
     assert e.value.index == 0
     obs, infos = env.reset(options={"reset_mask": np.array([True, False])})
     env.step(push)
+
+
+# Gymnasium keyword arguments that are about rendering, not the task.
+RENDER_ONLY = {
+    "default_camera_config",
+    "camera_id",
+    "camera_name",
+    "render_mode",
+    "width",
+    "height",
+    "visual_options",
+}
+
+
+@pytest.mark.parametrize("env_id", TASK_IDS)
+def test_the_options_are_gymnasiums_keyword_arguments(env_id: str) -> None:
+    """A misspelt option is refused with the list of the task's options, and that list is
+    the keyword arguments of Gymnasium's own v5 class (bar rendering), no more, no less."""
+    with pytest.raises(oac2.EnvError) as e:
+        make_vec(env_id, 1, no_such_option=1)
+    assert e.value.field == "no_such_option" and e.value.kind == "unknown_option"
+    listed = str(e.value).split("its options: ", 1)[1]
+    ours = set(listed.split(", "))
+    cls = gym.spec(env_id).entry_point
+    assert isinstance(cls, str)
+    module, name = cls.split(":")
+    init = getattr(__import__(module, fromlist=[name]), name).__init__
+    params = inspect.signature(init).parameters.values()
+    theirs = {p.name for p in params if p.kind is p.POSITIONAL_OR_KEYWORD and p.name != "self"}
+    theirs |= {p.name for p in params if p.kind is p.KEYWORD_ONLY}
+    assert ours == theirs - RENDER_ONLY | {"max_episode_steps"}
 
 
 def test_bad_inputs_raise_named_errors() -> None:

@@ -97,7 +97,14 @@ impl MujocoConfig {
                     })?;
             }
             "xml_file" => self.xml_file = Some(PathBuf::from(value.trim())),
-            _ => self.task.set(key, value)?,
+            _ => self.task.set(key, value).map_err(|e| match e {
+                EnvError::UnknownOption { env, option, known } => EnvError::UnknownOption {
+                    env,
+                    option,
+                    known: format!("{known}, frame_skip, max_episode_steps, xml_file"),
+                },
+                other => other,
+            })?,
         }
         Ok(())
     }
@@ -155,10 +162,22 @@ mod tests {
         assert!(!h.terminate_when_unhealthy);
         assert_eq!(h.healthy_z_range, (0.5, f64::INFINITY));
         assert_eq!(c.frame_skip, 2);
-        assert!(matches!(
-            MujocoConfig::from_options("Hopper-v5", &[("contact_cost_weight".into(), "1".into())]),
-            Err(EnvError::UnknownOption { .. })
-        ));
+        match MujocoConfig::from_options("Hopper-v5", &[("contact_cost_weight".into(), "1".into())])
+        {
+            Err(EnvError::UnknownOption { option, known, .. }) => {
+                assert_eq!(option, "contact_cost_weight");
+                // The list names every option `set` takes, the batch's own ones included.
+                let names: Vec<&str> = known.split(", ").collect();
+                for name in TaskConfig::from_id("Hopper-v5").unwrap().option_names() {
+                    assert!(names.contains(&name), "{name} missing from {known}");
+                }
+                for name in ["frame_skip", "max_episode_steps", "xml_file"] {
+                    assert!(names.contains(&name), "{name} missing from {known}");
+                }
+                assert!(!names.contains(&"contact_cost_weight"));
+            }
+            other => panic!("expected UnknownOption, got {other:?}"),
+        }
         assert!(matches!(
             MujocoConfig::from_options("Ant-v5", &[("healthy_z_range".into(), "1,0".into())]),
             Err(EnvError::InvalidOption {

@@ -260,138 +260,107 @@ impl TaskConfig {
     }
 
     /// Sets one option by its Gymnasium keyword name. Values: numbers (`inf`, `-inf` allowed),
-    /// `true`/`false`, ranges as `low,high` (brackets optional).
+    /// `true`/`false`, ranges as `low,high` (brackets optional); Ant's `main_body` takes a body
+    /// id or name.
     pub fn set(&mut self, key: &str, value: &str) -> Result<(), EnvError> {
-        let known: &[&str] = match self {
-            TaskConfig::Hopper(c) => match key {
-                "forward_reward_weight" => return num(key, value, &mut c.forward_reward_weight),
-                "ctrl_cost_weight" => return num(key, value, &mut c.ctrl_cost_weight),
-                "healthy_reward" => return num(key, value, &mut c.healthy_reward),
-                "terminate_when_unhealthy" => {
-                    return flag(key, value, &mut c.terminate_when_unhealthy);
-                }
-                "healthy_state_range" => return range(key, value, &mut c.healthy_state_range),
-                "healthy_z_range" => return range(key, value, &mut c.healthy_z_range),
-                "healthy_angle_range" => return range(key, value, &mut c.healthy_angle_range),
-                "reset_noise_scale" => return num(key, value, &mut c.reset_noise_scale),
-                "exclude_current_positions_from_observation" => {
-                    return flag(
-                        key,
-                        value,
-                        &mut c.exclude_current_positions_from_observation,
-                    );
-                }
-                _ => &[
-                    "forward_reward_weight",
-                    "ctrl_cost_weight",
-                    "healthy_reward",
+        let env = self.id();
+        let mut options = self.options();
+        match options.iter().position(|(name, _)| *name == key) {
+            Some(at) => {
+                let (name, slot) = options.swap_remove(at);
+                slot.set(name, value)
+            }
+            None => Err(EnvError::UnknownOption {
+                env: env.to_string(),
+                option: key.to_string(),
+                known: options
+                    .iter()
+                    .map(|(name, _)| *name)
+                    .collect::<Vec<_>>()
+                    .join(", "),
+            }),
+        }
+    }
+
+    /// The task's option names (Gymnasium's keyword arguments), in the order of its docs.
+    pub fn option_names(&self) -> Vec<&'static str> {
+        let mut copy = self.clone();
+        copy.options().into_iter().map(|(name, _)| name).collect()
+    }
+
+    /// Every option of the task by name, with the field its value goes to: the one place a
+    /// name is written, so [`TaskConfig::set`] and its list of known names cannot disagree.
+    fn options(&mut self) -> Vec<(&'static str, Slot<'_>)> {
+        use Slot::{Body, Flag, Num, Span};
+        match self {
+            TaskConfig::Hopper(c) => vec![
+                ("forward_reward_weight", Num(&mut c.forward_reward_weight)),
+                ("ctrl_cost_weight", Num(&mut c.ctrl_cost_weight)),
+                ("healthy_reward", Num(&mut c.healthy_reward)),
+                (
                     "terminate_when_unhealthy",
-                    "healthy_state_range",
-                    "healthy_z_range",
-                    "healthy_angle_range",
-                    "reset_noise_scale",
+                    Flag(&mut c.terminate_when_unhealthy),
+                ),
+                ("healthy_state_range", Span(&mut c.healthy_state_range)),
+                ("healthy_z_range", Span(&mut c.healthy_z_range)),
+                ("healthy_angle_range", Span(&mut c.healthy_angle_range)),
+                ("reset_noise_scale", Num(&mut c.reset_noise_scale)),
+                (
                     "exclude_current_positions_from_observation",
-                ],
-            },
-            TaskConfig::Walker2d(c) => match key {
-                "forward_reward_weight" => return num(key, value, &mut c.forward_reward_weight),
-                "ctrl_cost_weight" => return num(key, value, &mut c.ctrl_cost_weight),
-                "healthy_reward" => return num(key, value, &mut c.healthy_reward),
-                "terminate_when_unhealthy" => {
-                    return flag(key, value, &mut c.terminate_when_unhealthy);
-                }
-                "healthy_z_range" => return range(key, value, &mut c.healthy_z_range),
-                "healthy_angle_range" => return range(key, value, &mut c.healthy_angle_range),
-                "reset_noise_scale" => return num(key, value, &mut c.reset_noise_scale),
-                "exclude_current_positions_from_observation" => {
-                    return flag(
-                        key,
-                        value,
-                        &mut c.exclude_current_positions_from_observation,
-                    );
-                }
-                _ => &[
-                    "forward_reward_weight",
-                    "ctrl_cost_weight",
-                    "healthy_reward",
+                    Flag(&mut c.exclude_current_positions_from_observation),
+                ),
+            ],
+            TaskConfig::Walker2d(c) => vec![
+                ("forward_reward_weight", Num(&mut c.forward_reward_weight)),
+                ("ctrl_cost_weight", Num(&mut c.ctrl_cost_weight)),
+                ("healthy_reward", Num(&mut c.healthy_reward)),
+                (
                     "terminate_when_unhealthy",
-                    "healthy_z_range",
-                    "healthy_angle_range",
-                    "reset_noise_scale",
+                    Flag(&mut c.terminate_when_unhealthy),
+                ),
+                ("healthy_z_range", Span(&mut c.healthy_z_range)),
+                ("healthy_angle_range", Span(&mut c.healthy_angle_range)),
+                ("reset_noise_scale", Num(&mut c.reset_noise_scale)),
+                (
                     "exclude_current_positions_from_observation",
-                ],
-            },
-            TaskConfig::HalfCheetah(c) => match key {
-                "forward_reward_weight" => return num(key, value, &mut c.forward_reward_weight),
-                "ctrl_cost_weight" => return num(key, value, &mut c.ctrl_cost_weight),
-                "reset_noise_scale" => return num(key, value, &mut c.reset_noise_scale),
-                "exclude_current_positions_from_observation" => {
-                    return flag(
-                        key,
-                        value,
-                        &mut c.exclude_current_positions_from_observation,
-                    );
-                }
-                _ => &[
-                    "forward_reward_weight",
-                    "ctrl_cost_weight",
-                    "reset_noise_scale",
+                    Flag(&mut c.exclude_current_positions_from_observation),
+                ),
+            ],
+            TaskConfig::HalfCheetah(c) => vec![
+                ("forward_reward_weight", Num(&mut c.forward_reward_weight)),
+                ("ctrl_cost_weight", Num(&mut c.ctrl_cost_weight)),
+                ("reset_noise_scale", Num(&mut c.reset_noise_scale)),
+                (
                     "exclude_current_positions_from_observation",
-                ],
-            },
-            TaskConfig::Ant(c) => match key {
-                "forward_reward_weight" => return num(key, value, &mut c.forward_reward_weight),
-                "ctrl_cost_weight" => return num(key, value, &mut c.ctrl_cost_weight),
-                "contact_cost_weight" => return num(key, value, &mut c.contact_cost_weight),
-                "healthy_reward" => return num(key, value, &mut c.healthy_reward),
-                "main_body" => {
-                    let v = value.trim();
-                    c.main_body = match v.parse::<usize>() {
-                        Ok(id) => MainBody::Id(id),
-                        Err(_) => MainBody::Name(v.to_string()),
-                    };
-                    return Ok(());
-                }
-                "terminate_when_unhealthy" => {
-                    return flag(key, value, &mut c.terminate_when_unhealthy);
-                }
-                "healthy_z_range" => return range(key, value, &mut c.healthy_z_range),
-                "contact_force_range" => return range(key, value, &mut c.contact_force_range),
-                "reset_noise_scale" => return num(key, value, &mut c.reset_noise_scale),
-                "exclude_current_positions_from_observation" => {
-                    return flag(
-                        key,
-                        value,
-                        &mut c.exclude_current_positions_from_observation,
-                    );
-                }
-                "include_cfrc_ext_in_observation" => {
-                    return flag(key, value, &mut c.include_cfrc_ext_in_observation);
-                }
-                _ => &[
-                    "forward_reward_weight",
-                    "ctrl_cost_weight",
-                    "contact_cost_weight",
-                    "healthy_reward",
-                    "main_body",
+                    Flag(&mut c.exclude_current_positions_from_observation),
+                ),
+            ],
+            TaskConfig::Ant(c) => vec![
+                ("forward_reward_weight", Num(&mut c.forward_reward_weight)),
+                ("ctrl_cost_weight", Num(&mut c.ctrl_cost_weight)),
+                ("contact_cost_weight", Num(&mut c.contact_cost_weight)),
+                ("healthy_reward", Num(&mut c.healthy_reward)),
+                ("main_body", Body(&mut c.main_body)),
+                (
                     "terminate_when_unhealthy",
-                    "healthy_z_range",
-                    "contact_force_range",
-                    "reset_noise_scale",
+                    Flag(&mut c.terminate_when_unhealthy),
+                ),
+                ("healthy_z_range", Span(&mut c.healthy_z_range)),
+                ("contact_force_range", Span(&mut c.contact_force_range)),
+                ("reset_noise_scale", Num(&mut c.reset_noise_scale)),
+                (
                     "exclude_current_positions_from_observation",
+                    Flag(&mut c.exclude_current_positions_from_observation),
+                ),
+                (
                     "include_cfrc_ext_in_observation",
-                ],
-            },
-            TaskConfig::InvertedPendulum(c) => match key {
-                "reset_noise_scale" => return num(key, value, &mut c.reset_noise_scale),
-                _ => &["reset_noise_scale"],
-            },
-        };
-        Err(EnvError::UnknownOption {
-            env: self.id().to_string(),
-            option: key.to_string(),
-            known: known.join(", "),
-        })
+                    Flag(&mut c.include_cfrc_ext_in_observation),
+                ),
+            ],
+            TaskConfig::InvertedPendulum(c) => {
+                vec![("reset_noise_scale", Num(&mut c.reset_noise_scale))]
+            }
+        }
     }
 
     /// Names of the reward terms (Gymnasium's `info` keys), in [`crate::env::StepOut::terms`] order.
@@ -424,33 +393,37 @@ impl TaskConfig {
     }
 }
 
-fn invalid(field: &str, value: &str, expected: &'static str) -> EnvError {
-    EnvError::InvalidOption {
-        field: static_name(field),
-        value: value.to_string(),
-        expected,
+/// Where one task option's value goes, by the kind of value it takes.
+enum Slot<'a> {
+    /// A number (`inf` and `-inf` allowed, NaN not).
+    Num(&'a mut f64),
+    /// `true` / `false` (also `True`, `False`, `1`, `0`).
+    Flag(&'a mut bool),
+    /// A range `low,high` with `low <= high`.
+    Span(&'a mut Range),
+    /// A body id or name.
+    Body(&'a mut MainBody),
+}
+
+impl Slot<'_> {
+    /// Parses `value` for option `key` into its field; on bad input the field keeps its value.
+    fn set(self, key: &'static str, value: &str) -> Result<(), EnvError> {
+        match self {
+            Slot::Num(field) => *field = num(key, value)?,
+            Slot::Flag(field) => *field = flag(key, value)?,
+            Slot::Span(field) => *field = range(key, value)?,
+            Slot::Body(field) => *field = body(key, value)?,
+        }
+        Ok(())
     }
 }
 
-/// `InvalidOption::field` is `&'static str`; option names are from a fixed set, so map the
-/// name back onto the static one.
-fn static_name(field: &str) -> &'static str {
-    const NAMES: [&str; 13] = [
-        "forward_reward_weight",
-        "ctrl_cost_weight",
-        "contact_cost_weight",
-        "healthy_reward",
-        "terminate_when_unhealthy",
-        "healthy_state_range",
-        "healthy_z_range",
-        "healthy_angle_range",
-        "contact_force_range",
-        "reset_noise_scale",
-        "exclude_current_positions_from_observation",
-        "include_cfrc_ext_in_observation",
-        "main_body",
-    ];
-    NAMES.into_iter().find(|n| *n == field).unwrap_or("option")
+fn invalid(field: &'static str, value: &str, expected: &'static str) -> EnvError {
+    EnvError::InvalidOption {
+        field,
+        value: value.to_string(),
+        expected,
+    }
 }
 
 fn parse_f64(s: &str) -> Option<f64> {
@@ -461,32 +434,37 @@ fn parse_f64(s: &str) -> Option<f64> {
     }
 }
 
-fn num(key: &str, value: &str, slot: &mut f64) -> Result<(), EnvError> {
-    *slot = parse_f64(value).ok_or_else(|| invalid(key, value, "a number"))?;
-    Ok(())
+fn num(key: &'static str, value: &str) -> Result<f64, EnvError> {
+    parse_f64(value).ok_or_else(|| invalid(key, value, "a number"))
 }
 
-fn flag(key: &str, value: &str, slot: &mut bool) -> Result<(), EnvError> {
-    *slot = match value.trim() {
-        "true" | "True" | "1" => true,
-        "false" | "False" | "0" => false,
-        _ => return Err(invalid(key, value, "true or false")),
-    };
-    Ok(())
+fn flag(key: &'static str, value: &str) -> Result<bool, EnvError> {
+    match value.trim() {
+        "true" | "True" | "1" => Ok(true),
+        "false" | "False" | "0" => Ok(false),
+        _ => Err(invalid(key, value, "true or false")),
+    }
 }
 
-fn range(key: &str, value: &str, slot: &mut Range) -> Result<(), EnvError> {
+fn range(key: &'static str, value: &str) -> Result<Range, EnvError> {
     let inner = value
         .trim()
         .trim_start_matches(['[', '('])
         .trim_end_matches([']', ')']);
     let mut parts = inner.split(',').map(parse_f64);
     match (parts.next(), parts.next(), parts.next()) {
-        (Some(Some(lo)), Some(Some(hi)), None) if lo <= hi => {
-            *slot = (lo, hi);
-            Ok(())
-        }
+        (Some(Some(lo)), Some(Some(hi)), None) if lo <= hi => Ok((lo, hi)),
         _ => Err(invalid(key, value, "a range `low,high` with low <= high")),
+    }
+}
+
+fn body(key: &'static str, value: &str) -> Result<MainBody, EnvError> {
+    match value.trim() {
+        "" => Err(invalid(key, value, "a body id or name")),
+        v => Ok(match v.parse::<usize>() {
+            Ok(id) => MainBody::Id(id),
+            Err(_) => MainBody::Name(v.to_string()),
+        }),
     }
 }
 
@@ -876,5 +854,64 @@ fn clip(v: f64, lo: f64, hi: f64) -> f64 {
         hi
     } else {
         v
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A value of the option's kind that differs from its default, and one it must refuse.
+    fn values(slot: &Slot<'_>) -> (&'static str, &'static str) {
+        match slot {
+            Slot::Num(_) => ("0.123", "fast"),
+            Slot::Flag(now) => (if **now { "false" } else { "true" }, "maybe"),
+            Slot::Span(_) => ("[-0.5, 0.25]", "2,1"),
+            Slot::Body(_) => ("7", " "),
+        }
+    }
+
+    #[test]
+    fn every_listed_option_sets_its_own_field_and_only_it() {
+        for id in TASK_IDS {
+            let default = TaskConfig::from_id(id).unwrap();
+            let names = default.option_names();
+            let mut seen = std::collections::BTreeSet::new();
+            assert!(names.iter().all(|n| seen.insert(*n)), "{id}: a name twice");
+            let mut one_change_each = Vec::new();
+            for name in &names {
+                let (good, bad) = {
+                    let mut copy = default.clone();
+                    let options = copy.options();
+                    let (_, slot) = options.iter().find(|(n, _)| n == name).unwrap();
+                    values(slot)
+                };
+                let mut probe = default.clone();
+                match probe.set(name, bad) {
+                    Err(EnvError::InvalidOption { field, .. }) => assert_eq!(field, *name),
+                    other => panic!("{id}.{name} = {bad:?}: expected InvalidOption, got {other:?}"),
+                }
+                assert_eq!(
+                    probe, default,
+                    "{id}.{name}: a refused value changed the config"
+                );
+                probe.set(name, good).unwrap();
+                assert_ne!(probe, default, "{id}.{name} = {good}: nothing changed");
+                one_change_each.push(probe);
+            }
+            // Distinct options land in distinct fields: no two one-option changes are equal.
+            for (i, a) in one_change_each.iter().enumerate() {
+                for b in &one_change_each[i + 1..] {
+                    assert_ne!(a, b, "{id}: two options wrote the same field");
+                }
+            }
+            match default.clone().set("no_such_option", "1") {
+                Err(EnvError::UnknownOption { env, known, .. }) => {
+                    assert_eq!(env, id);
+                    assert_eq!(known, names.join(", "));
+                }
+                other => panic!("{id}: expected UnknownOption, got {other:?}"),
+            }
+        }
     }
 }
