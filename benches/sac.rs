@@ -344,18 +344,24 @@ fn bench(c: &mut Criterion) {
 /// latency on the widest cores (latency ≤ 5 cycles × 2 FMA ports needs ≥ 10) while every chain
 /// stays in a register: 16 chains of 16 lanes on AVX-512 (32 zmm registers), 12 of 8 lanes on
 /// AVX2 (16 ymm registers hold 12 chains and the two constants; 16 chains forced a spill, so a
-/// store-forwarding round trip sat in one chain). Whether this explains the Zen 1 reading below
-/// faer's GEMM rate (27.9 against 44 GFLOP/s) is to be measured there. `None` without FMA.
+/// store-forwarding round trip sat in one chain). The best of [`PROBE_RUNS`] timed runs of a
+/// few ms: preemption and the host only ever slow a run, and a single run read 87.3 GFLOP/s on
+/// a Zen 3 where faer's GEMM ran at 92.9 (earlier sessions' single readings there: 78–103).
+/// `None` without FMA.
 fn fma_peak_gflops() -> Option<(f64, &'static str)> {
     #[cfg(target_arch = "x86_64")]
     {
-        const ITERS: usize = 2_000_000;
+        const ITERS: usize = 1_000_000;
         let run = |f: &dyn Fn() -> f32, lanes: usize| {
             let _ = black_box(f());
-            let t = Instant::now();
-            black_box(f());
-            let s = t.elapsed().as_secs_f64();
-            (2 * lanes * ITERS) as f64 / s / 1e9
+            let fastest = (0..PROBE_RUNS)
+                .map(|_| {
+                    let t = Instant::now();
+                    black_box(f());
+                    t.elapsed().as_secs_f64()
+                })
+                .fold(f64::INFINITY, f64::min);
+            (2 * lanes * ITERS) as f64 / fastest / 1e9
         };
         if is_x86_feature_detected!("avx512f") {
             // SAFETY: the CPU has AVX-512F (checked just above).
@@ -370,6 +376,9 @@ fn fma_peak_gflops() -> Option<(f64, &'static str)> {
     }
     None
 }
+
+/// Timed runs of the FMA probe; its reading is the fastest (see [`fma_peak_gflops`]).
+const PROBE_RUNS: usize = 40;
 
 /// Independent FMA chains of the probe (see [`fma_peak_gflops`]).
 const AVX512_CHAINS: usize = 16;

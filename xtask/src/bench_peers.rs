@@ -605,6 +605,43 @@ fn utc_now() -> String {
         .unwrap_or_default()
 }
 
+/// One core's f32 FMA peak as row 1 divides by.
+#[derive(Clone, Copy, Debug, PartialEq)]
+struct Peak {
+    /// GFLOP/s the shares are taken of.
+    gflops: f64,
+    /// The probe's best reading.
+    probe: f64,
+    /// Whether faer's GEMM ran faster than the probe read, so `gflops` is the GEMM's rate.
+    raised_to_gemm: bool,
+}
+
+/// The peak from the probe's readings (one per pass) and faer's one-thread GEMM rates: the
+/// best probe reading (the host and preemption only ever slow a run down), raised to the best
+/// GEMM rate if that is higher — no kernel outruns the peak, so a probe read below one is low
+/// (Zen 3, 2026-12-22: the probe 87.3 GFLOP/s, the GEMM 92.9). `None` without readings.
+fn fma_peak(probe: &[f64], gemm: &[f64]) -> Option<Peak> {
+    let best = |xs: &[f64]| {
+        xs.iter()
+            .copied()
+            .filter(|x| x.is_finite())
+            .reduce(f64::max)
+    };
+    let probe = best(probe)?;
+    Some(match best(gemm) {
+        Some(g) if g > probe => Peak {
+            gflops: g,
+            probe,
+            raised_to_gemm: true,
+        },
+        _ => Peak {
+            gflops: probe,
+            probe,
+            raised_to_gemm: false,
+        },
+    })
+}
+
 /// Row 1: SAC update at three dims vs JAX jit + scan10 and PyTorch tuned; shares of peak.
 fn row_sac(ctx: &Ctx) -> Result<Section, String> {
     const DIMS: [(&str, &str, &str); 3] = [
@@ -623,7 +660,10 @@ fn row_sac(ctx: &Ctx) -> Result<Section, String> {
         let cmd = ctx.cargo_bench("sac", Some("^sac_update/"));
         records = parse_records(&cmd.run(ctx)?);
         for (k, v) in &records {
-            if k.starts_with("sac_update_one_thread_secs/") || k == "gemm_gflops_one_thread" {
+            if k.starts_with("sac_update_one_thread_secs/")
+                || k == "gemm_gflops_one_thread"
+                || k == "fma_peak_gflops_one_core"
+            {
                 per_pass.entry(k.clone()).or_default().push(*v);
             }
         }
@@ -637,9 +677,11 @@ fn row_sac(ctx: &Ctx) -> Result<Section, String> {
         merge(&mut peer, s);
         commands.push(shown);
     }
-    let peak = records.get("fma_peak_gflops_one_core").copied();
     let of_passes = |k: &str| per_pass.get(k).map(|v| median(v));
     let gemm_one = of_passes("gemm_gflops_one_thread");
+    let probe = per_pass.get("fma_peak_gflops_one_core");
+    let gemm_runs = per_pass.get("gemm_gflops_one_thread");
+    let peak = probe.and_then(|p| fma_peak(p, gemm_runs.map_or(&[][..], |g| g)));
     let mut lines = Vec::new();
     for (env, id, short) in DIMS {
         let o = median(&ours[id]);
@@ -647,7 +689,7 @@ fn row_sac(ctx: &Ctx) -> Result<Section, String> {
         let torch = peer_median(&peer, &format!("{env}/pytorch_tuned"))?;
         let flops = records.get(&format!("sac_update_flops/{short}")).copied();
         // Updates/s if the update's GEMM FLOPs ran at the FMA peak on both cores.
-        let at_peak = flops.zip(peak).map(|(f, g)| 2.0 * g * 1e9 / f);
+        let at_peak = flops.zip(peak).map(|(f, g)| 2.0 * g.gflops * 1e9 / f);
         lines.push(Line {
             what: format!("SAC update, {env}: vs JAX jit + scan10 (updates/s)"),
             ours: fmt_sig(o),
@@ -667,7 +709,7 @@ fn row_sac(ctx: &Ctx) -> Result<Section, String> {
             ceiling: None,
         });
         let share = |ups: f64| match (flops, peak) {
-            (Some(f), Some(g)) => ups * f / (2.0 * g * 1e9),
+            (Some(f), Some(g)) => ups * f / (2.0 * g.gflops * 1e9),
             _ => f64::NAN,
         };
         lines.push(Line {
@@ -684,7 +726,7 @@ fn row_sac(ctx: &Ctx) -> Result<Section, String> {
         // such GEMMs).
         let one = of_passes(&format!("sac_update_one_thread_secs/{short}"));
         let one_share = match (flops, one, peak) {
-            (Some(f), Some(t), Some(g)) => f / t / (g * 1e9),
+            (Some(f), Some(t), Some(g)) => f / t / (g.gflops * 1e9),
             _ => f64::NAN,
         };
         lines.push(Line {
@@ -696,20 +738,30 @@ fn row_sac(ctx: &Ctx) -> Result<Section, String> {
             ratio: one_share,
             goal: Some(0.75),
             share: true,
-            ceiling: gemm_one.zip(peak).map(|(r, g)| r / g),
+            ceiling: gemm_one.zip(peak).map(|(r, g)| r / g.gflops),
         });
     }
     let mut notes = vec![flag_note(&peer)];
     notes.push(match peak {
         Some(g) => format!(
-            "FMA peak (benches/sac.rs probe, one core): {} GFLOP/s; share = updates/s × GEMM \
+            "FMA peak (benches/sac.rs probe, one core, the best of its readings over the \
+             passes{}): {} GFLOP/s; share = updates/s × GEMM \
              FLOPs per update / (2 × peak), both sides on 2 threads; the ratio column of the \
              share lines is ours; the ceiling of the JAX lines is the update's GEMM FLOPs at \
              that peak on both cores (nothing else costing time) over JAX's updates/s; the \
              one-core share is the GEMM FLOPs over the CPU time of an update on a one-thread \
              pool (median of the passes) and that peak, its ceiling faer's 256³ GEMM on one \
              thread ({} GFLOP/s) over the peak",
-            fmt_sig(g),
+            if g.raised_to_gemm {
+                format!(
+                    ", {} GFLOP/s, raised to faer's one-thread GEMM rate, which ran faster: a \
+                     kernel's rate bounds the peak from below",
+                    fmt_sig(g.probe)
+                )
+            } else {
+                String::new()
+            },
+            fmt_sig(g.gflops),
             gemm_one.map_or("--".into(), fmt_sig)
         ),
         None => "no FMA peak: the CPU has neither AVX-512 nor AVX2 + FMA".into(),
@@ -2013,6 +2065,21 @@ mod tests {
             "{n}"
         );
         assert_eq!(handoff_note("Ant", Some(9.0), None, Some(0.5)), None);
+    }
+
+    #[test]
+    fn the_peak_is_the_best_probe_reading_never_below_a_gemm_that_ran() {
+        // The best of the passes' readings, however they are ordered.
+        let p = fma_peak(&[87.3, 101.5, 95.0], &[92.9, 90.0]).unwrap();
+        assert_eq!((p.gflops, p.probe, p.raised_to_gemm), (101.5, 101.5, false));
+        // A probe read below faer's GEMM is low: the GEMM's best rate is the peak.
+        let p = fma_peak(&[87.3, 85.0], &[91.0, 92.9]).unwrap();
+        assert_eq!((p.gflops, p.probe, p.raised_to_gemm), (92.9, 87.3, true));
+        // A failed reading (NaN) does not win; no GEMM rate leaves the probe alone.
+        let p = fma_peak(&[f64::NAN, 80.0], &[]).unwrap();
+        assert_eq!((p.gflops, p.raised_to_gemm), (80.0, false));
+        assert_eq!(fma_peak(&[], &[90.0]), None);
+        assert_eq!(fma_peak(&[f64::NAN], &[90.0]), None);
     }
 
     #[test]
