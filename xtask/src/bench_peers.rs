@@ -610,10 +610,15 @@ fn utc_now() -> String {
 struct Peak {
     /// GFLOP/s the shares are taken of.
     gflops: f64,
-    /// The probe's best reading.
+    /// The probe's best reading (below `gflops` when faer's GEMM ran faster).
     probe: f64,
+}
+
+impl Peak {
     /// Whether faer's GEMM ran faster than the probe read, so `gflops` is the GEMM's rate.
-    raised_to_gemm: bool,
+    fn raised_to_gemm(&self) -> bool {
+        self.gflops > self.probe
+    }
 }
 
 /// The peak from the probe's readings (one per pass) and faer's one-thread GEMM rates: the
@@ -628,18 +633,8 @@ fn fma_peak(probe: &[f64], gemm: &[f64]) -> Option<Peak> {
             .reduce(f64::max)
     };
     let probe = best(probe)?;
-    Some(match best(gemm) {
-        Some(g) if g > probe => Peak {
-            gflops: g,
-            probe,
-            raised_to_gemm: true,
-        },
-        _ => Peak {
-            gflops: probe,
-            probe,
-            raised_to_gemm: false,
-        },
-    })
+    let gflops = best(gemm).map_or(probe, |g| g.max(probe));
+    Some(Peak { gflops, probe })
 }
 
 /// Row 1: SAC update at three dims vs JAX jit + scan10 and PyTorch tuned; shares of peak.
@@ -681,7 +676,7 @@ fn row_sac(ctx: &Ctx) -> Result<Section, String> {
     let gemm_one = of_passes("gemm_gflops_one_thread");
     let probe = per_pass.get("fma_peak_gflops_one_core");
     let gemm_runs = per_pass.get("gemm_gflops_one_thread");
-    let peak = probe.and_then(|p| fma_peak(p, gemm_runs.map_or(&[][..], |g| g)));
+    let peak = probe.and_then(|p| fma_peak(p, gemm_runs.map_or(&[][..], Vec::as_slice)));
     let mut lines = Vec::new();
     for (env, id, short) in DIMS {
         let o = median(&ours[id]);
@@ -752,7 +747,7 @@ fn row_sac(ctx: &Ctx) -> Result<Section, String> {
              one-core share is the GEMM FLOPs over the CPU time of an update on a one-thread \
              pool (median of the passes) and that peak, its ceiling faer's 256³ GEMM on one \
              thread ({} GFLOP/s) over the peak",
-            if g.raised_to_gemm {
+            if g.raised_to_gemm() {
                 format!(
                     ", {} GFLOP/s, raised to faer's one-thread GEMM rate, which ran faster: a \
                      kernel's rate bounds the peak from below",
@@ -2071,13 +2066,16 @@ mod tests {
     fn the_peak_is_the_best_probe_reading_never_below_a_gemm_that_ran() {
         // The best of the passes' readings, however they are ordered.
         let p = fma_peak(&[87.3, 101.5, 95.0], &[92.9, 90.0]).unwrap();
-        assert_eq!((p.gflops, p.probe, p.raised_to_gemm), (101.5, 101.5, false));
+        assert_eq!(
+            (p.gflops, p.probe, p.raised_to_gemm()),
+            (101.5, 101.5, false)
+        );
         // A probe read below faer's GEMM is low: the GEMM's best rate is the peak.
         let p = fma_peak(&[87.3, 85.0], &[91.0, 92.9]).unwrap();
-        assert_eq!((p.gflops, p.probe, p.raised_to_gemm), (92.9, 87.3, true));
+        assert_eq!((p.gflops, p.probe, p.raised_to_gemm()), (92.9, 87.3, true));
         // A failed reading (NaN) does not win; no GEMM rate leaves the probe alone.
         let p = fma_peak(&[f64::NAN, 80.0], &[]).unwrap();
-        assert_eq!((p.gflops, p.raised_to_gemm), (80.0, false));
+        assert_eq!((p.gflops, p.raised_to_gemm()), (80.0, false));
         assert_eq!(fma_peak(&[], &[90.0]), None);
         assert_eq!(fma_peak(&[f64::NAN], &[90.0]), None);
     }

@@ -47,6 +47,10 @@ pub struct MujocoConfig {
     pub max_episode_steps: u32,
 }
 
+/// The options [`MujocoConfig::set`] takes besides the task's own (Gymnasium's `make` and
+/// `MujocoEnv` arguments).
+pub const BATCH_OPTIONS: [&str; 3] = ["frame_skip", "max_episode_steps", "xml_file"];
+
 impl MujocoConfig {
     /// Task `id` with Gymnasium v5 defaults and the embedded model.
     pub fn new(id: &str) -> Result<Self, EnvError> {
@@ -68,8 +72,8 @@ impl MujocoConfig {
         Ok(c)
     }
 
-    /// Sets one option: `frame_skip`, `max_episode_steps`, `xml_file`, or a task option by its
-    /// Gymnasium name ([`TaskConfig::set`]).
+    /// Sets one option: one of [`BATCH_OPTIONS`], or a task option by its Gymnasium name
+    /// ([`TaskConfig::set`]).
     pub fn set(&mut self, key: &str, value: &str) -> Result<(), EnvError> {
         match key {
             "frame_skip" => {
@@ -101,7 +105,7 @@ impl MujocoConfig {
                 EnvError::UnknownOption { env, option, known } => EnvError::UnknownOption {
                     env,
                     option,
-                    known: format!("{known}, frame_skip, max_episode_steps, xml_file"),
+                    known: format!("{known}, {}", BATCH_OPTIONS.join(", ")),
                 },
                 other => other,
             })?,
@@ -171,8 +175,14 @@ mod tests {
                 for name in TaskConfig::from_id("Hopper-v5").unwrap().option_names() {
                     assert!(names.contains(&name), "{name} missing from {known}");
                 }
-                for name in ["frame_skip", "max_episode_steps", "xml_file"] {
+                for name in BATCH_OPTIONS {
                     assert!(names.contains(&name), "{name} missing from {known}");
+                    // Every name the list gives is one `set` takes.
+                    let value = if name == "xml_file" { "user.xml" } else { "3" };
+                    MujocoConfig::new("Hopper-v5")
+                        .unwrap()
+                        .set(name, value)
+                        .unwrap();
                 }
                 assert!(!names.contains(&"contact_cost_weight"));
             }
