@@ -6,6 +6,9 @@ rewards, flags and reward terms as ``gymnasium.make_vec("Hopper-v5", 64)`` from 
 states and actions (bit for bit on MuJoCo 3.17.0). Reset noise comes from per-instance ChaCha
 streams, not NumPy's generator, so episodes start from other (equally distributed) states;
 :meth:`MujocoVectorEnv.set_state` puts any instance in a given state.
+
+Importing the module registers the tasks with Gymnasium as ``oac2/<id>``
+(:func:`register_envs`): ``gymnasium.make_vec("oac2/Hopper-v5", 64)`` is ``make_vec``.
 """
 
 from __future__ import annotations
@@ -20,10 +23,13 @@ from numpy.typing import ArrayLike, NDArray
 
 from ._native import EnvError, _oac2
 
-__all__ = ["TASK_IDS", "EnvError", "MujocoVectorEnv", "make_vec"]
+__all__ = ["NAMESPACE", "TASK_IDS", "EnvError", "MujocoVectorEnv", "make_vec", "register_envs"]
 
 TASK_IDS: tuple[str, ...] = tuple(_oac2.TASK_IDS)
 """The environment ids :func:`make_vec` knows."""
+
+NAMESPACE = "oac2"
+"""Gymnasium's namespace of the ids :func:`register_envs` adds (``"oac2/Hopper-v5"``, ...)."""
 
 # Reward terms Gymnasium reports as Python ints (an int64 column in a vector env's infos).
 _INT_TERMS = {("InvertedPendulum-v5", "reward_survive")}
@@ -350,3 +356,53 @@ def make_vec(
     return MujocoVectorEnv(
         env_id, num_envs, seed=seed, autoreset_mode=autoreset_mode, copy=copy, **task_options
     )
+
+
+class _VectorEntryPoint:
+    """The ``vector_entry_point`` of ``oac2/<env_id>``: ``gymnasium.make_vec`` calls it with
+    ``num_envs`` and the keyword arguments (the spec's ``max_episode_steps`` among them)."""
+
+    def __init__(self, env_id: str) -> None:
+        self.env_id = env_id
+
+    def __call__(self, num_envs: int = 1, **kwargs: Any) -> MujocoVectorEnv:
+        return make_vec(self.env_id, num_envs, **kwargs)
+
+    def __repr__(self) -> str:
+        return f"oac2.envs.make_vec({self.env_id!r}, num_envs, **kwargs)"
+
+
+def register_envs() -> list[str]:
+    """Registers ``oac2/<id>`` with Gymnasium for each of :data:`TASK_IDS` (done on
+    ``import oac2``; calling it again changes nothing) and returns those ids.
+
+    ``gymnasium.make_vec("oac2/Hopper-v5", 64, seed=0, ctrl_cost_weight=0.01)`` is then
+    :func:`make_vec` (the spec's ``vector_entry_point``, Gymnasium's default mode when a spec
+    has one), so code written against ``gymnasium.make_vec`` switches by its id alone;
+    ``"oac2.envs:oac2/Hopper-v5"`` imports this module first. Each spec copies
+    ``max_episode_steps`` and ``reward_threshold`` from Gymnasium's own spec of the task, and
+    its single-instance ``entry_point`` is Gymnasium's class: ``gymnasium.make("oac2/Hopper-v5")``
+    and the ``"sync"``/``"async"`` modes build Gymnasium's own environments (the same numbers;
+    oac2 has no one-instance class), which makes the two a switch of ``vectorization_mode``.
+    """
+    import gymnasium as gym
+
+    ids = []
+    for task in TASK_IDS:
+        env_id = f"{NAMESPACE}/{task}"
+        ids.append(env_id)
+        known = gym.registry.get(env_id)
+        if known is not None and isinstance(known.vector_entry_point, _VectorEntryPoint):
+            continue
+        own = gym.spec(task)
+        gym.register(
+            id=env_id,
+            entry_point=own.entry_point,
+            vector_entry_point=_VectorEntryPoint(task),
+            max_episode_steps=own.max_episode_steps,
+            reward_threshold=own.reward_threshold,
+        )
+    return ids
+
+
+register_envs()
