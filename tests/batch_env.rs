@@ -487,3 +487,22 @@ fn reset_some_resets_the_masked_instances_from_their_streams() {
         })
     ));
 }
+
+#[test]
+fn a_count_of_instances_out_of_range_is_refused_by_name_before_any_allocation() {
+    use oac2::env::MAX_INSTANCES;
+    // A count whose arrays could never be allocated is an error, not an aborted process.
+    for n in [0, MAX_INSTANCES + 1, 1_000_000_000_000, usize::MAX] {
+        let config = MujocoConfig::from_options("Ant-v5", &[]).unwrap();
+        match BatchEnv::new(config, n) {
+            Err(EnvError::InvalidOption { field, value, .. }) => {
+                assert_eq!((field, value), ("num_envs", n.to_string()));
+            }
+            Err(e) => panic!("{n} instances: {e}"),
+            Ok(_) => panic!("{n} instances were built"),
+        }
+    }
+    let config = MujocoConfig::from_options("InvertedPendulum-v5", &[]).unwrap();
+    let e = BatchEnv::new(config, MAX_INSTANCES).expect("the largest count is allowed");
+    assert_eq!(e.num_envs(), MAX_INSTANCES);
+}

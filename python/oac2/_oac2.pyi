@@ -8,6 +8,7 @@ from numpy.typing import NDArray
 
 __version__: str
 TASK_IDS: list[str]
+MAX_INSTANCES: int
 
 class ExploreError(ValueError):
     """An exploration problem that cannot be solved."""

@@ -13,7 +13,8 @@ Importing the module registers the tasks with Gymnasium as ``oac2/<id>``
 
 from __future__ import annotations
 
-from typing import Any, SupportsFloat
+import operator
+from typing import Any, SupportsFloat, SupportsIndex
 
 import numpy as np
 from gymnasium import spaces
@@ -41,6 +42,24 @@ def _error(message: str, field: str, kind: str, index: int | None = None) -> Env
     return err
 
 
+def _num_envs(value: Any) -> int:
+    """``num_envs`` as an integer from 1 to ``MAX_INSTANCES`` (a float is refused, not
+    truncated; a count that would not fit the extension's ``usize`` is refused by name)."""
+    try:
+        n = operator.index(value)
+    except TypeError:
+        raise _error(
+            f"invalid environment option `num_envs` = {value!r}: an integer", "num_envs", "invalid_option"
+        ) from None
+    if not 1 <= n <= _oac2.MAX_INSTANCES:
+        raise _error(
+            f"invalid environment option `num_envs` = {n}: between 1 and {_oac2.MAX_INSTANCES} (2^20)",
+            "num_envs",
+            "invalid_option",
+        )
+    return n
+
+
 def _option_text(value: Any) -> str:
     """A task option as the Rust option parser reads it."""
     if isinstance(value, bool):
@@ -65,7 +84,7 @@ class MujocoVectorEnv(VectorEnv[NDArray[np.float64], NDArray[Any], NDArray[Any]]
     def __init__(
         self,
         env_id: str,
-        num_envs: int,
+        num_envs: SupportsIndex,
         *,
         seed: int | None = None,
         autoreset_mode: str | AutoresetMode = AutoresetMode.NEXT_STEP,
@@ -74,7 +93,7 @@ class MujocoVectorEnv(VectorEnv[NDArray[np.float64], NDArray[Any], NDArray[Any]]
     ) -> None:
         """See :func:`make_vec`."""
         options = [(str(k), _option_text(v)) for k, v in task_options.items()]
-        self._env: _oac2.BatchEnv | None = _oac2.BatchEnv(env_id, int(num_envs), options)
+        self._env: _oac2.BatchEnv | None = _oac2.BatchEnv(env_id, _num_envs(num_envs), options)
         env = self._env
         self.env_id = env_id
         self.num_envs = env.num_envs
@@ -326,7 +345,7 @@ class MujocoVectorEnv(VectorEnv[NDArray[np.float64], NDArray[Any], NDArray[Any]]
 
 def make_vec(
     env_id: str,
-    num_envs: int,
+    num_envs: SupportsIndex,
     *,
     seed: int | None = None,
     autoreset_mode: str | AutoresetMode = AutoresetMode.NEXT_STEP,
@@ -338,7 +357,7 @@ def make_vec(
     Args:
         env_id: one of :data:`TASK_IDS` (``"Hopper-v5"``, ``"HalfCheetah-v5"``, ``"Ant-v5"``,
             ``"Walker2d-v5"``, ``"InvertedPendulum-v5"``).
-        num_envs: the number of instances (``>= 1``).
+        num_envs: the number of instances, an integer from 1 to 2^20.
         seed: seeds the reset streams for the first :meth:`~MujocoVectorEnv.reset` without a
             seed (``None``: from the OS's entropy).
         autoreset_mode: Gymnasium's ``AutoresetMode`` (``NEXT_STEP``, its default;

@@ -12,6 +12,7 @@ observations.
 from __future__ import annotations
 
 import json
+import operator
 import os
 import pathlib
 import sys
@@ -38,6 +39,17 @@ def _error(message: str, kind: str, *, field: str | None = None, path: str | Non
     err = TrainError(message)
     err.field, err.path, err.kind = field, path, kind
     return err
+
+
+def _integer(value: Any, field: str, lo: int, hi: int) -> int:
+    """``value`` as an integer in ``lo … hi`` (a float is refused, not truncated)."""
+    try:
+        n = operator.index(value)
+    except TypeError:
+        raise _error(f"`{field}` = {value!r}: expected an integer", "invalid_config", field=field) from None
+    if not lo <= n <= hi:
+        raise _error(f"`{field}` = {n}: expected {lo} … {hi}", "invalid_config", field=field)
+    return n
 
 
 def _duration(seconds: float) -> str:
@@ -245,7 +257,10 @@ class Policy:
     def evaluate(self, episodes: int = 10, *, seed: int | None = None) -> dict[str, Any]:
         """Runs ``episodes`` evaluation episodes (as ``oac2 eval``; ``seed`` defaults to the
         run's): ``{"mean": …, "std": …, "returns": [...]}``."""
-        mean, std, returns = self._native.evaluate(episodes, self.seed if seed is None else seed)
+        mean, std, returns = self._native.evaluate(
+            _integer(episodes, "episodes", 1, _oac2.MAX_INSTANCES),
+            self.seed if seed is None else _integer(seed, "seed", 0, 2**64 - 1),
+        )
         return {"mean": mean, "std": std, "returns": returns}
 
     def export(self, path: PathLike, *, force: bool = False) -> dict[str, int]:

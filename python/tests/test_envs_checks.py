@@ -4,6 +4,7 @@ API, seeding, copies, the auto-reset modes, and named errors."""
 from __future__ import annotations
 
 import inspect
+from typing import Any
 
 import gymnasium as gym
 import numpy as np
@@ -157,6 +158,22 @@ def test_the_options_are_gymnasiums_keyword_arguments(env_id: str) -> None:
     theirs = {p.name for p in params if p.kind is p.POSITIONAL_OR_KEYWORD and p.name != "self"}
     theirs |= {p.name for p in params if p.kind is p.KEYWORD_ONLY}
     assert ours == theirs - RENDER_ONLY | {"max_episode_steps"}
+
+
+@pytest.mark.parametrize("count", [0, -1, 2.9, "4", 2**20 + 1, 10**12, 2**70])
+def test_a_bad_count_of_instances_is_refused_by_name(count: Any) -> None:
+    """Refused by name: a float is not truncated, and a count no machine could allocate does
+    not abort the interpreter."""
+    with pytest.raises(oac2.EnvError) as e:
+        make_vec("Hopper-v5", count)
+    assert e.value.field == "num_envs" and e.value.kind == "invalid_option"
+
+
+def test_the_extensions_own_guard_refuses_a_count_it_could_not_allocate() -> None:
+    with pytest.raises(oac2.EnvError) as e:
+        oac2._native._oac2.BatchEnv("Ant-v5", 10**12, [])
+    assert e.value.field == "num_envs" and "1000000000000" in str(e.value)
+    assert make_vec("Hopper-v5", np.int64(3), seed=0).num_envs == 3
 
 
 def test_bad_inputs_raise_named_errors() -> None:

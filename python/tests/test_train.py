@@ -227,6 +227,20 @@ def test_policy_rejects_bad_observations(reference_run: pathlib.Path) -> None:
         policy.act(bad)
 
 
+@pytest.mark.parametrize(
+    ("episodes", "seed", "field"),
+    [(0, 1, "episodes"), (-1, 1, "episodes"), (2.5, 1, "episodes"), (2**20 + 1, 1, "episodes"),
+     (10**30, 1, "episodes"), (1, -1, "seed"), (1, 2**64, "seed"), (1, 1.5, "seed")],
+)
+def test_policy_evaluate_refuses_bad_counts_and_seeds_by_name(
+    reference_run: pathlib.Path, episodes: Any, seed: Any, field: str
+) -> None:
+    """Each is a named ``TrainError``: no float truncated, no ``OverflowError``, no episode run."""
+    with pytest.raises(oac2.TrainError) as e:
+        oac2.load_policy(reference_run).evaluate(episodes, seed=seed)
+    assert e.value.field == field and e.value.kind == "invalid_config"
+
+
 def test_policy_evaluates_as_the_command_line_tool(reference_run: pathlib.Path, oac2_bin: pathlib.Path) -> None:
     result = oac2.load_policy(reference_run).evaluate(3, seed=11)
     assert len(result["returns"]) == 3

@@ -207,8 +207,12 @@ pub fn known_envs() -> Vec<&'static str> {
     ids
 }
 
-/// The most instances [`make`] builds at once.
+/// The most instances [`make`] (and `BatchEnv::new`) builds at once: far above what any
+/// machine steps usefully, far below what would fail to allocate.
 pub const MAX_INSTANCES: usize = 1 << 20;
+
+/// What a count of instances must be, for errors.
+pub const MAX_INSTANCES_TEXT: &str = "between 1 and 1048576 (2^20)";
 
 /// Builds `num_envs` instances (at most [`MAX_INSTANCES`]) of environment `name` (e.g.
 /// `"Hopper-v5"`, `"Pendulum-v1"`).
@@ -221,7 +225,7 @@ pub fn make(
         return Err(EnvError::InvalidOption {
             field: "number of instances",
             value: num_envs.to_string(),
-            expected: "at most 1048576 (2^20)",
+            expected: MAX_INSTANCES_TEXT,
         });
     }
     #[cfg(feature = "mujoco")]

@@ -105,5 +105,6 @@ fn _oac2(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(train::resume_run, m)?)?;
     m.add_class::<train::PyPolicy>()?;
     m.add("TASK_IDS", crate::env::mujoco::TASK_IDS.to_vec())?;
+    m.add("MAX_INSTANCES", crate::env::MAX_INSTANCES)?;
     Ok(())
 }

@@ -116,14 +116,15 @@ pub struct BatchEnv {
 }
 
 impl BatchEnv {
-    /// Builds `num_envs` instances; each starts reset from stream `(0, EnvReset, i)` — call
-    /// [`VecEnv::reset`] with the run's seed before use.
+    /// Builds `num_envs` instances (1 to [`MAX_INSTANCES`](crate::env::MAX_INSTANCES)); each
+    /// starts reset from stream `(0, EnvReset, i)` — call [`VecEnv::reset`] with the run's seed
+    /// before use.
     pub fn new(config: MujocoConfig, num_envs: usize) -> Result<Self, EnvError> {
-        if num_envs == 0 {
+        if num_envs == 0 || num_envs > crate::env::MAX_INSTANCES {
             return Err(EnvError::InvalidOption {
                 field: "num_envs",
-                value: "0".into(),
-                expected: "at least 1",
+                value: num_envs.to_string(),
+                expected: crate::env::MAX_INSTANCES_TEXT,
             });
         }
         let model = Arc::new(config.load_model()?);
