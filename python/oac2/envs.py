@@ -384,11 +384,23 @@ class _VectorEntryPoint:
     def __init__(self, env_id: str) -> None:
         self.env_id = env_id
 
-    def __call__(self, num_envs: int = 1, **kwargs: Any) -> MujocoVectorEnv:
+    def __call__(self, num_envs: SupportsIndex = 1, **kwargs: Any) -> MujocoVectorEnv:
         return make_vec(self.env_id, num_envs, **kwargs)
 
     def __repr__(self) -> str:
         return f"oac2.envs.make_vec({self.env_id!r}, num_envs, **kwargs)"
+
+
+def _entry_point_name(task: str) -> str:
+    """The module attribute holding ``task``'s vector entry point (``_vector_Hopper_v5``)."""
+    return "_vector_" + task.replace("-", "_")
+
+
+# One module attribute per task, so each spec names its entry point by a "module:attribute"
+# string as Gymnasium's own specs do (a spec with a callable cannot be written as JSON).
+for _task in TASK_IDS:
+    globals()[_entry_point_name(_task)] = _VectorEntryPoint(_task)
+del _task
 
 
 def register_envs() -> list[str]:
@@ -409,15 +421,16 @@ def register_envs() -> list[str]:
     ids = []
     for task in TASK_IDS:
         env_id = f"{NAMESPACE}/{task}"
+        entry = f"{__name__}:{_entry_point_name(task)}"
         ids.append(env_id)
         known = gym.registry.get(env_id)
-        if known is not None and isinstance(known.vector_entry_point, _VectorEntryPoint):
+        if known is not None and known.vector_entry_point == entry:
             continue
         own = gym.spec(task)
         gym.register(
             id=env_id,
             entry_point=own.entry_point,
-            vector_entry_point=_VectorEntryPoint(task),
+            vector_entry_point=entry,
             max_episode_steps=own.max_episode_steps,
             reward_threshold=own.reward_threshold,
         )

@@ -72,6 +72,7 @@ def test_the_specs_carry_gymnasiums_limits_and_the_callers_episode_length() -> N
         assert ours.max_episode_steps == theirs.max_episode_steps
         assert ours.reward_threshold == theirs.reward_threshold
         assert ours.entry_point == theirs.entry_point
+        assert gym.envs.registration.EnvSpec.from_json(ours.to_json()) == ours
     env = gym.make_vec("oac2/Hopper-v5", 2, seed=0, max_episode_steps=5, terminate_when_unhealthy=False)
     env.reset(seed=0)
     truncated = [env.step(np.zeros((2, 3), dtype=np.float32))[3] for _ in range(5)]
