@@ -84,6 +84,8 @@ pub enum ExportError {
     RunNotFound { path: PathBuf },
     #[error("{}: output path has no file name", path.display())]
     NoFileName { path: PathBuf },
+    #[error("{} exists and is not a regular file (a folder, device, link or pipe); refusing to replace it", path.display())]
+    NotAFile { path: PathBuf },
     #[error("cannot {op} {}", path.display())]
     Io {
         path: PathBuf,
@@ -261,10 +263,19 @@ pub fn export_policy(
     path: &Path,
     force: bool,
 ) -> Result<ExportInfo, ExportError> {
-    if !force && fs::symlink_metadata(path).is_ok() {
-        return Err(ExportError::Exists {
-            path: path.to_path_buf(),
-        });
+    if let Ok(m) = fs::symlink_metadata(path) {
+        // `force` replaces an earlier export, never a folder, a device (`/dev/null`) or what
+        // a link points at.
+        if !m.file_type().is_file() {
+            return Err(ExportError::NotAFile {
+                path: path.to_path_buf(),
+            });
+        }
+        if !force {
+            return Err(ExportError::Exists {
+                path: path.to_path_buf(),
+            });
+        }
     }
     let (bytes, info) = encode_policy(sac, meta)?;
     write_atomic(path, &bytes, force)?;

@@ -506,3 +506,40 @@ fn a_count_of_instances_out_of_range_is_refused_by_name_before_any_allocation() 
     let e = BatchEnv::new(config, MAX_INSTANCES).expect("the largest count is allowed");
     assert_eq!(e.num_envs(), MAX_INSTANCES);
 }
+
+#[test]
+fn options_that_would_never_return_or_start_from_infinity_are_refused_by_name() {
+    let opts = |k: &str, v: &str| vec![(k.to_string(), v.to_string())];
+    let refused = |id: &str, k: &str, v: &str| -> &'static str {
+        match MujocoConfig::from_options(id, &opts(k, v)) {
+            Err(EnvError::InvalidOption { field, .. }) => field,
+            Ok(config) => match BatchEnv::new(config, 2) {
+                Err(EnvError::InvalidOption { field, .. }) => field,
+                other => panic!("{id} {k} = {v}: {:?}", other.map(|_| "built")),
+            },
+            Err(e) => panic!("{id} {k} = {v}: {e}"),
+        }
+    };
+    // One step of 10¹² physics steps would never return.
+    for v in ["1001", "1000000000000"] {
+        assert_eq!(
+            refused("InvertedPendulum-v5", "frame_skip", v),
+            "frame_skip"
+        );
+    }
+    for id in ["Hopper-v5", "Ant-v5"] {
+        for v in ["inf", "-inf"] {
+            assert_eq!(refused(id, "reset_noise_scale", v), "reset_noise_scale");
+        }
+    }
+    // The edges that remain: the largest frame_skip, and a negative scale (Gymnasium's
+    // U(-s, s) for s < 0 is the same distribution), whose episodes start finite.
+    let mut e = env("InvertedPendulum-v5", 2, &[("frame_skip", "1000")]);
+    assert_eq!(e.frame_skip(), 1000);
+    let mut obs = vec![0.0; 2 * e.obs_dim()];
+    e.reset(0, &mut obs).unwrap();
+    let mut e = env("Hopper-v5", 2, &[("reset_noise_scale", "-0.1")]);
+    let mut obs = vec![0.0; 2 * e.obs_dim()];
+    e.reset(0, &mut obs).unwrap();
+    assert!(obs.iter().all(|v| v.is_finite()));
+}

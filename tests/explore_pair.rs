@@ -208,3 +208,35 @@ fn paired_batch_is_bit_identical_to_one_by_one_batch() {
         }
     }
 }
+
+/// Whether this kernel refuses an allocation larger than its memory (Linux's default
+/// heuristic overcommit, or strict accounting); with `vm.overcommit_memory = 1` it would grant
+/// the address space and the zero fill would meet the OOM killer instead.
+fn refuses_huge_allocations() -> bool {
+    std::fs::read_to_string("/proc/sys/vm/overcommit_memory").is_ok_and(|m| m.trim() != "1")
+}
+
+#[test]
+fn a_batch_whose_factors_cannot_be_allocated_is_an_error_not_an_abort() {
+    if !refuses_huge_allocations() {
+        eprintln!("skipped: this kernel grants any allocation (vm.overcommit_memory = 1)");
+        return;
+    }
+    // One state of d = 400 000: 3.2 MB of input, a 1.28 TB factor.
+    let d = 400_000;
+    let (m, s, g) = (vec![0.0; d], vec![1.0; d], vec![1.0; d]);
+    let batch = Batch {
+        dim: d,
+        mean: &m,
+        std: &s,
+        grad: &g,
+        hess: None,
+        delta: 2.0,
+        min_entropy: -6.0,
+    };
+    let mut out = BatchSolution::default();
+    match solve_batch_into(&batch, Method::Oac, &mut out) {
+        Err(ExploreError::OutOfMemory { bytes }) => assert_eq!(bytes, d * d * 8),
+        other => panic!("{:?}", other.map(|_| "solved")),
+    }
+}

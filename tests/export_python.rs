@@ -178,6 +178,37 @@ fn export_never_replaces_a_file_unless_forced() {
 }
 
 #[test]
+fn force_replaces_an_earlier_export_never_a_folder_a_device_or_a_link() {
+    let sac = trained_sac(2);
+    let dir = tempfile::tempdir().unwrap();
+    let folder = dir.path().join("a-folder");
+    fs::create_dir(&folder).unwrap();
+    let target = dir.path().join("target.txt");
+    fs::write(&target, b"precious").unwrap();
+    let link = dir.path().join("link.safetensors");
+    std::os::unix::fs::symlink(&target, &link).unwrap();
+    // `/dev/null` exists on every Unix; as root the rename would have replaced the device.
+    for path in [folder.as_path(), link.as_path(), Path::new("/dev/null")] {
+        for force in [false, true] {
+            let err = export_policy(&sac, &meta(), path, force).unwrap_err();
+            assert!(
+                matches!(&err, ExportError::NotAFile { .. }),
+                "{path:?}: {err:?}"
+            );
+        }
+    }
+    assert!(folder.is_dir() && fs::read_link(&link).unwrap() == target);
+    assert_eq!(fs::read(&target).unwrap(), b"precious");
+    use std::os::unix::fs::FileTypeExt;
+    assert!(
+        fs::metadata("/dev/null")
+            .unwrap()
+            .file_type()
+            .is_char_device()
+    );
+}
+
+#[test]
 fn bad_bounds_are_refused_and_nothing_is_written() {
     let sac = trained_sac(0);
     let dir = tempfile::tempdir().unwrap();

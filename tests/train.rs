@@ -265,6 +265,27 @@ fn refuses_an_existing_run_folder_unless_forced() {
 }
 
 #[test]
+fn an_empty_run_folder_path_is_refused_even_with_force() {
+    // `""` would put every run file in the working directory (here the package root, which
+    // holds no run): refused before anything is created, `force` or not.
+    let config = short(Algo::Sac, 0, 1);
+    for force in [false, true] {
+        match train::run(
+            &config,
+            Path::new(""),
+            RunOptions { force },
+            &mut keep_going,
+        ) {
+            Err(TrainError::InvalidConfig { field, .. }) => assert_eq!(field, "run folder"),
+            other => panic!("force = {force}: {other:?}"),
+        }
+    }
+    for name in ["metrics.csv", "config.toml", "oac2.lock", "summary.json"] {
+        assert!(!Path::new(name).exists(), "{name} was written");
+    }
+}
+
+#[test]
 fn invalid_configuration_is_an_error_naming_the_field() {
     let dir = tmp("invalid");
     let bad = TrainConfig {

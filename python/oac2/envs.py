@@ -60,14 +60,27 @@ def _num_envs(value: Any) -> int:
     return n
 
 
+def _real_array(value: ArrayLike, field: str) -> NDArray[Any]:
+    """``value`` as a float32/float64 array (other real dtypes become float64). Complex input
+    is refused (casting would drop the imaginary part); so are strings and objects."""
+    a = np.asarray(value)
+    if a.dtype == np.float32 or a.dtype == np.float64:
+        return a
+    if a.dtype.kind not in "biuf":
+        raise TypeError(f"{field} must be a real numeric array, got dtype {a.dtype}")
+    return a.astype(np.float64)
+
+
 def _option_text(value: Any) -> str:
     """A task option as the Rust option parser reads it."""
     if isinstance(value, bool):
         return "true" if value else "false"
     if isinstance(value, (tuple, list, np.ndarray)):
         return ",".join(repr(float(v)) for v in value)
-    if isinstance(value, float):
-        return repr(value)
+    if isinstance(value, (float, np.floating)):
+        return repr(float(value))
+    if isinstance(value, (int, np.integer)):
+        return str(int(value))
     return str(value)
 
 
@@ -102,7 +115,9 @@ class MujocoVectorEnv(VectorEnv[NDArray[np.float64], NDArray[Any], NDArray[Any]]
         )
         env.set_autoreset_mode(self.autoreset_mode.value)
         self.metadata = {**self.metadata, "autoreset_mode": self.autoreset_mode}
-        self.copy = copy
+        if not isinstance(copy, (bool, np.bool_)):
+            raise TypeError(f"copy must be a bool, got {type(copy).__name__}")
+        self.copy = bool(copy)
         self.render_mode = None
         self.single_observation_space = spaces.Box(-np.inf, np.inf, (env.obs_dim,), np.float64)
         self.single_action_space = spaces.Box(
@@ -207,6 +222,8 @@ class MujocoVectorEnv(VectorEnv[NDArray[np.float64], NDArray[Any], NDArray[Any]]
             seed = self._first_seed
         self._first_seed = None
         mask: NDArray[np.bool_] | None = None
+        if options is not None and not isinstance(options, dict):
+            raise TypeError(f"options must be a dict or None, got {type(options).__name__}")
         if options is not None and "reset_mask" in options:
             m = options["reset_mask"]
             if not isinstance(m, np.ndarray):
@@ -247,9 +264,7 @@ class MujocoVectorEnv(VectorEnv[NDArray[np.float64], NDArray[Any], NDArray[Any]]
         by the next step (no allocation per step).
         """
         env = self._live()
-        a = np.asarray(actions)
-        if a.dtype != np.float32 and a.dtype != np.float64:
-            a = a.astype(np.float64)
+        a = _real_array(actions, "actions")
         want = (self.num_envs, self.single_action_space.shape[0])  # type: ignore[index]
         if a.shape != want:
             raise _error(f"actions have shape {a.shape}, expected {want}", "actions", "shape")
@@ -308,28 +323,45 @@ class MujocoVectorEnv(VectorEnv[NDArray[np.float64], NDArray[Any], NDArray[Any]]
 
     # -- MuJoCo state ----------------------------------------------------------------------
 
-    def set_state(self, index: int, qpos: ArrayLike, qvel: ArrayLike) -> None:
+    def set_state(self, index: SupportsIndex, qpos: ArrayLike, qvel: ArrayLike) -> None:
         """Puts instance ``index`` in state ``(qpos, qvel)`` as Gymnasium's
         ``MujocoEnv.set_state`` does (``mj_resetData``, set, ``mj_forward``) and restarts its
         episode clock. With ``NextStep``, for an instance whose episode ended in the last step
         this *is* its reset: the next step reports this state's observation."""
         env = self._live()
+        i = self._index(index)
+        q, v = _real_array(qpos, "qpos"), _real_array(qvel, "qvel")
+        for name, x in (("qpos", q), ("qvel", v)):
+            if x.ndim != 1:
+                raise _error(f"{name} must be 1-D, got shape {x.shape}", name, "shape", index=i)
         env.set_state(
-            int(index),
-            np.ascontiguousarray(qpos, dtype=np.float64),
-            np.ascontiguousarray(qvel, dtype=np.float64),
+            i,
+            np.ascontiguousarray(q, dtype=np.float64),
+            np.ascontiguousarray(v, dtype=np.float64),
         )
 
-    def get_state(self, index: int) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    def get_state(self, index: SupportsIndex) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         """Copies of instance ``index``'s ``(qpos, qvel)``."""
-        return self._live().get_state(int(index))
+        env = self._live()
+        return env.get_state(self._index(index))
 
-    def observe(self, index: int) -> NDArray[np.float64]:
+    def observe(self, index: SupportsIndex) -> NDArray[np.float64]:
         """Instance ``index``'s observation of its current state (e.g. after :meth:`set_state`)."""
         env = self._live()
         out = np.empty(env.obs_dim, dtype=np.float64)
-        env.observe(int(index), out)
+        env.observe(self._index(index), out)
         return out
+
+    def _index(self, index: Any) -> int:
+        """An instance index: an integer (a float is refused, not truncated) below
+        ``num_envs``."""
+        try:
+            i = operator.index(index)
+        except TypeError:
+            raise TypeError(f"index must be an integer, got {type(index).__name__}") from None
+        if not 0 <= i < self.num_envs:
+            raise _error(f"index {i} is not an instance index (0 … {self.num_envs - 1})", "index", "invalid_option")
+        return i
 
     @property
     def unstable_resets(self) -> int:

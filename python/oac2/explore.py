@@ -9,7 +9,7 @@ critics' upper bound modelled at ``mean`` by ``q0 + grad.(u - mean) + 1/2 (u - m
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any, Literal
+from typing import Any, Literal, SupportsFloat
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -65,10 +65,21 @@ def _error(message: str, field: str, kind: str) -> ExploreError:
     return err
 
 
+def _real(x: Any, name: str) -> float:
+    """A real number (an int, float or NumPy real scalar; not a bool or a string), finite."""
+    if isinstance(x, (bool, np.bool_)) or not isinstance(x, (int, float, np.integer, np.floating)):
+        raise TypeError(f"{name} must be a real number, got {type(x).__name__}")
+    v = float(x)
+    if not np.isfinite(v):
+        raise _error(f"{name} = {v}: expected a finite number", name, "non_finite")
+    return v
+
+
 def _as_float(x: ArrayLike, name: str) -> NDArray[Any]:
     a = np.asarray(x)
     if a.dtype != np.float64 and a.dtype != np.float32:
-        if not (np.issubdtype(a.dtype, np.number) or a.dtype == np.bool_):
+        # Complex is a number too, but casting it would drop the imaginary part.
+        if a.dtype.kind not in "biuf":
             raise _error(f"{name} must be an array of numbers, got dtype {a.dtype}", name, "dtype")
         a = a.astype(np.float64)
     return a
@@ -80,8 +91,8 @@ def solve(
     grad: ArrayLike,
     hess: ArrayLike | None = None,
     *,
-    delta: float = 23.53,
-    min_entropy: float = -6.0,
+    delta: SupportsFloat = 23.53,
+    min_entropy: SupportsFloat = -6.0,
     method: Method = "oac2",
     entropy_bound: EntropyBound = "fallback",
 ) -> Solution:
@@ -141,7 +152,7 @@ def solve(
         m, s, g = m[None, :], s[None, :], g[None, :]
         h = None if h is None else h[None, :, :]
     out = _oac2.explore_solve(
-        m, s, g, h, float(delta), float(min_entropy), method, entropy_bound == "strict"
+        m, s, g, h, _real(delta, "delta"), _real(min_entropy, "min_entropy"), method, entropy_bound == "strict"
     )
 
     def take(a: NDArray[Any]) -> NDArray[Any]:

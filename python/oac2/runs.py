@@ -111,7 +111,7 @@ def resolve_config(config: PathLike | Mapping[str, Any] | None = None, **setting
         path = pathlib.Path(config)
         try:
             base = path.read_text(encoding="utf-8")
-        except OSError as e:
+        except (OSError, UnicodeDecodeError) as e:
             raise _error(f"cannot read configuration {path}: {e}", "read", path=str(path)) from e
         origin = str(path)
     for key, value in settings.items():
@@ -131,18 +131,32 @@ def _nested(key: str, value: Any) -> dict[str, Any]:
     return out
 
 
+def _plain(value: Any) -> Any:
+    """NumPy scalars and arrays as the Python numbers and lists TOML takes."""
+    if isinstance(value, np.generic):
+        return value.item()
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    if isinstance(value, (list, tuple)):
+        return [_plain(v) for v in value]
+    return value
+
+
 def _merged(into: dict[str, Any], over: Mapping[str, Any]) -> dict[str, Any]:
-    """``over`` merged into ``into`` (tables key by key; dotted keys split), in place."""
+    """``over`` merged into ``into`` (tables key by key; dotted keys split), in place. A key
+    given both as a value and as a table (``sac=5`` and ``sac.lr``) is refused."""
     for k, v in over.items():
         if "." in k:
             _merged(into, _nested(k, v))
             continue
+        if (k in into) and (isinstance(v, Mapping) != isinstance(into[k], dict)):
+            raise _error(f"`{k}` is given both as a value and as a table", "invalid_config", field=k)
         if isinstance(v, Mapping) and isinstance(into.get(k), dict):
             _merged(into[k], v)
         elif isinstance(v, Mapping):
             into[k] = _merged({}, v)
         else:
-            into[k] = v
+            into[k] = _plain(v)
     return into
 
 

@@ -159,7 +159,9 @@ fn solve_batch_impl(
     let d = batch.dim;
     out.dim = d;
     out.mean.resize(n * d, 0.0);
-    out.factor.resize(n * d * d, 0.0);
+    // The factors can be far larger than the inputs (`n·d·d` against `n·d` without a
+    // Hessian): a failed allocation is an error, not an abort.
+    super::resize_blocks(&mut out.factor, n, d)?;
     out.stats.resize(n, placeholder());
     let run = if paired {
         out.mean

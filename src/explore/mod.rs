@@ -186,14 +186,22 @@ impl Solution {
     /// [`Solution::cov`], or [`ExploreError::Overflow`] if an entry is not finite (`L` is
     /// finite, but `L Lᵀ` may not be, e.g. for `σ = 1e200`).
     pub fn try_cov(&self) -> Result<Vec<f64>, ExploreError> {
-        let cov = self.cov();
-        if all_finite(&cov) {
-            Ok(cov)
-        } else {
-            Err(ExploreError::Overflow {
-                quantity: "the exploration covariance L·Lᵀ",
-            })
-        }
+        let d = self.dim();
+        let mut cov = vec![0.0; d * d];
+        try_cov_from_factor(d, &self.factor, &mut cov)?;
+        Ok(cov)
+    }
+}
+
+/// [`cov_from_factor`], or [`ExploreError::Overflow`] if an entry of `L Lᵀ` is not finite.
+pub fn try_cov_from_factor(d: usize, factor: &[f64], cov: &mut [f64]) -> Result<(), ExploreError> {
+    cov_from_factor(d, factor, cov);
+    if all_finite(cov) {
+        Ok(())
+    } else {
+        Err(ExploreError::Overflow {
+            quantity: "the exploration covariance L·Lᵀ",
+        })
     }
 }
 
@@ -368,6 +376,23 @@ impl Workspace {
         }
         Ok(())
     }
+}
+
+/// Resizes `v` to `n·d·d` entries (`n` blocks of `d × d`; new entries zero), reporting a
+/// failed allocation — or a length that does not even fit `usize` — instead of aborting.
+pub(crate) fn resize_blocks(v: &mut Vec<f64>, n: usize, d: usize) -> Result<(), ExploreError> {
+    let len = n
+        .checked_mul(d)
+        .and_then(|nd| nd.checked_mul(d))
+        .ok_or(ExploreError::OutOfMemory { bytes: usize::MAX })?;
+    if len > v.len() {
+        v.try_reserve_exact(len - v.len())
+            .map_err(|_| ExploreError::OutOfMemory {
+                bytes: len.saturating_mul(8),
+            })?;
+    }
+    v.resize(len, 0.0);
+    Ok(())
 }
 
 /// Resizes `v` to `n` zeros, reporting a failed allocation instead of aborting.

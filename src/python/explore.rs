@@ -2,8 +2,8 @@
 
 use super::{ExploreError as PyExploreError, f64_input, with_attrs};
 use crate::explore::{
-    Batch, BatchSolution, ExploreError, Fallback, Method, MethodUsed, Oac2Mode, cov_from_factor,
-    solve_batch_into,
+    Batch, BatchSolution, ExploreError, Fallback, Method, MethodUsed, Oac2Mode, solve_batch_into,
+    try_cov_from_factor,
 };
 use numpy::{PyArray1, PyArrayMethods, PyUntypedArray, PyUntypedArrayMethods};
 use pyo3::exceptions::PyValueError;
@@ -109,11 +109,17 @@ pub(super) fn explore_solve<'py>(
         min_entropy,
     };
     let mut sol = BatchSolution::default();
-    let mut cov = vec![0.0; n * d * d];
+    let mut cov = Vec::new();
     py.detach(|| {
+        crate::explore::resize_blocks(&mut cov, n, d)?;
         solve_batch_into(&batch, method, &mut sol)?;
+        // As `oac2 explore` (`Solution::try_cov`): a finite factor whose `L Lᵀ` overflows
+        // (σ = 1e200) is an error for its state, not an infinite covariance.
         for (k, c) in cov.chunks_mut(d * d).enumerate() {
-            cov_from_factor(d, sol.factor_of(k), c);
+            try_cov_from_factor(d, sol.factor_of(k), c).map_err(|e| ExploreError::InState {
+                state: k,
+                source: Box::new(e),
+            })?;
         }
         Ok::<(), ExploreError>(())
     })

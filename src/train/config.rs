@@ -187,7 +187,8 @@ impl TrainConfig {
                 expected,
             })
         };
-        let finite = |x: f64| x.is_finite();
+        // Floats as Rust's `{:?}` writes them: `1e300`, not three hundred digits.
+        let num = |x: f64| format!("{x:?}");
         if self.env.trim().is_empty() {
             return bad("env", format!("{:?}", self.env), "a task name");
         }
@@ -247,10 +248,10 @@ impl TrainConfig {
         }
         let s = &self.sac;
         if !(s.gamma >= 0.0 && s.gamma <= 1.0) {
-            return bad("sac.gamma", s.gamma.to_string(), "in [0, 1]");
+            return bad("sac.gamma", num(s.gamma), "in [0, 1]");
         }
         if !(s.tau > 0.0 && s.tau <= 1.0) {
-            return bad("sac.tau", s.tau.to_string(), "in (0, 1]");
+            return bad("sac.tau", num(s.tau), "in (0, 1]");
         }
         if s.batch_size == 0 {
             return bad("sac.batch_size", "0".into(), "at least 1");
@@ -279,39 +280,48 @@ impl TrainConfig {
                 "at most 64 hidden layers",
             );
         }
-        if !(s.lr > 0.0 && finite(s.lr)) {
-            return bad("sac.lr", s.lr.to_string(), "a finite number > 0");
+        // Values beyond these pass as numbers but overflow in the first updates (α = e^x,
+        // sums over a batch): bad input, refused before anything is created.
+        let moderate = |x: f64| x.abs() <= MAX_MAGNITUDE;
+        if !(s.lr > 0.0 && s.lr <= 1.0) {
+            return bad("sac.lr", num(s.lr), "a number in (0, 1]");
         }
-        if !finite(s.beta_lb) {
-            return bad("sac.beta_lb", s.beta_lb.to_string(), "a finite number");
+        if !moderate(s.beta_lb) {
+            return bad("sac.beta_lb", num(s.beta_lb), MODERATE);
         }
-        if let Some(h) = s.target_entropy.filter(|h| !finite(*h)) {
-            return bad("sac.target_entropy", h.to_string(), "a finite number");
+        if let Some(h) = s.target_entropy.filter(|h| !moderate(*h)) {
+            return bad("sac.target_entropy", num(h), MODERATE);
         }
-        if !finite(s.init_log_alpha) {
+        if s.init_log_alpha.abs() > MAX_LOG_ALPHA || s.init_log_alpha.is_nan() {
             return bad(
                 "sac.init_log_alpha",
-                s.init_log_alpha.to_string(),
-                "a finite number",
+                num(s.init_log_alpha),
+                "a number in [-20, 20] (α = e^x)",
             );
         }
         let e = &self.explore;
-        if !(e.delta > 0.0 && finite(e.delta)) {
-            return bad("explore.delta", e.delta.to_string(), "a finite number > 0");
+        if !(e.delta > 0.0 && moderate(e.delta)) {
+            return bad("explore.delta", num(e.delta), "a number in (0, 1e6]");
         }
-        if !finite(e.beta_ub) {
-            return bad("explore.beta_ub", e.beta_ub.to_string(), "a finite number");
+        if !moderate(e.beta_ub) {
+            return bad("explore.beta_ub", num(e.beta_ub), MODERATE);
         }
-        if !finite(e.min_entropy) {
-            return bad(
-                "explore.min_entropy",
-                e.min_entropy.to_string(),
-                "a finite number",
-            );
+        if !moderate(e.min_entropy) {
+            return bad("explore.min_entropy", num(e.min_entropy), MODERATE);
         }
         Ok(())
     }
 }
+
+/// The largest magnitude of `sac.beta_lb`, `sac.target_entropy`, `explore.delta`,
+/// `explore.beta_ub` and `explore.min_entropy` (the paper's are below 25).
+pub const MAX_MAGNITUDE: f64 = 1e6;
+
+/// What [`MAX_MAGNITUDE`] allows, for errors.
+const MODERATE: &str = "a number in [-1e6, 1e6]";
+
+/// The largest `|sac.init_log_alpha|`: α from 2·10⁻⁹ to 5·10⁸.
+pub const MAX_LOG_ALPHA: f64 = 20.0;
 
 /// The largest `num_envs` and `eval_episodes` (one environment instance each).
 pub const MAX_INSTANCES: usize = crate::env::MAX_INSTANCES;
@@ -532,6 +542,18 @@ mod tests {
     }
 
     #[test]
+    fn the_range_edges_are_accepted() {
+        for text in [
+            "[sac]\nlr = 1.0\ninit_log_alpha = -20.0\ntarget_entropy = -1e6\n",
+            "[sac]\ninit_log_alpha = 20.0\nbeta_lb = 1e6\n",
+            "[explore]\ndelta = 1e6\nbeta_ub = -1e6\nmin_entropy = 1e6\n",
+        ] {
+            let c = TrainConfig::from_toml(text, Path::new("c.toml"));
+            assert!(c.is_ok(), "{text}: {c:?}");
+        }
+    }
+
+    #[test]
     fn unknown_keys_are_errors_naming_the_key() {
         for (text, key) in [
             ("bogus = 1\n", "bogus"),
@@ -548,10 +570,37 @@ mod tests {
     fn out_of_range_values_are_errors_naming_key_and_value() {
         for (text, key, value) in [
             ("[sac]\ngamma = 1.5\n", "sac.gamma", "1.5"),
-            ("[sac]\ntau = 0.0\n", "sac.tau", "0"),
-            ("[sac]\nlr = -1.0\n", "sac.lr", "-1"),
+            ("[sac]\ntau = 0.0\n", "sac.tau", "0.0"),
+            ("[sac]\nlr = -1.0\n", "sac.lr", "-1.0"),
             ("[sac]\nhidden = [64, 0]\n", "sac.hidden", "0"),
-            ("[explore]\ndelta = -2.0\n", "explore.delta", "-2"),
+            ("[explore]\ndelta = -2.0\n", "explore.delta", "-2.0"),
+            // Numbers whose first updates overflow (they ended runs mid-way, blaming the
+            // environment or a gradient, after the folder was written).
+            ("[sac]\nlr = 1e300\n", "sac.lr", "1e300"),
+            ("[sac]\nlr = 1.5\n", "sac.lr", "1.5"),
+            (
+                "[sac]\ninit_log_alpha = 1000.0\n",
+                "sac.init_log_alpha",
+                "1000.0",
+            ),
+            (
+                "[sac]\ninit_log_alpha = -20.5\n",
+                "sac.init_log_alpha",
+                "-20.5",
+            ),
+            (
+                "[sac]\ntarget_entropy = 1e308\n",
+                "sac.target_entropy",
+                "1e308",
+            ),
+            ("[sac]\nbeta_lb = -1e7\n", "sac.beta_lb", "-10000000.0"),
+            ("[explore]\ndelta = 1e308\n", "explore.delta", "1e308"),
+            ("[explore]\nbeta_ub = 2e6\n", "explore.beta_ub", "2000000.0"),
+            (
+                "[explore]\nmin_entropy = -1e300\n",
+                "explore.min_entropy",
+                "-1e300",
+            ),
             ("checkpoint_every = 0\n", "checkpoint_every", "0"),
             ("num_envs = 3\nepoch_steps = 100\n", "epoch_steps", "100"),
         ] {

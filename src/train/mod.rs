@@ -343,6 +343,15 @@ pub fn train_with_envs(
 /// before anything is created; then the folder is created and locked ([`lock`]), and only
 /// under the lock are files removed (`force`) or written.
 fn start_run_folder(out: &Path, force: bool) -> Result<(RunLock, MetricsWriter), TrainError> {
+    // An empty path reads as a folder that does not exist yet, but every file joined onto it
+    // lands in the working directory: a run there would replace another run's files unasked.
+    if out.as_os_str().is_empty() {
+        return Err(TrainError::InvalidConfig {
+            field: "run folder",
+            value: "\"\" (empty)".into(),
+            expected: "a folder path (\".\" for the working directory)",
+        });
+    }
     if !force && metrics::holds_files(out)? {
         return Err(TrainError::RunFolderExists {
             path: out.to_path_buf(),

@@ -51,6 +51,13 @@ pub struct MujocoConfig {
 /// `MujocoEnv` arguments).
 pub const BATCH_OPTIONS: [&str; 3] = ["frame_skip", "max_episode_steps", "xml_file"];
 
+/// The largest `frame_skip`: physics steps per environment step (Gymnasium's v5 tasks use 4
+/// and 5). One step of 10¹² would never return.
+pub const MAX_FRAME_SKIP: usize = 1000;
+
+/// What `frame_skip` must be, for errors.
+pub(crate) const FRAME_SKIP_RANGE: &str = "an integer from 1 to 1000";
+
 impl MujocoConfig {
     /// Task `id` with Gymnasium v5 defaults and the embedded model.
     pub fn new(id: &str) -> Result<Self, EnvError> {
@@ -81,11 +88,11 @@ impl MujocoConfig {
                     .trim()
                     .parse::<usize>()
                     .ok()
-                    .filter(|&v| v >= 1)
+                    .filter(|v| (1..=MAX_FRAME_SKIP).contains(v))
                     .ok_or_else(|| EnvError::InvalidOption {
                         field: "frame_skip",
                         value: value.to_string(),
-                        expected: "an integer >= 1",
+                        expected: FRAME_SKIP_RANGE,
                     })?;
             }
             "max_episode_steps" => {

@@ -395,7 +395,7 @@ impl TaskConfig {
 
 /// Where one task option's value goes, by the kind of value it takes.
 enum Slot<'a> {
-    /// A number (`inf` and `-inf` allowed, NaN not).
+    /// A finite number.
     Num(&'a mut f64),
     /// `true` / `false` (also `True`, `False`, `1`, `0`).
     Flag(&'a mut bool),
@@ -434,8 +434,12 @@ fn parse_f64(s: &str) -> Option<f64> {
     }
 }
 
+/// A weight, reward or scale: finite (an infinite one passes Gymnasium but gives no usable
+/// reward, e.g. `ctrl_cost_weight = inf` makes every reward `-inf` or NaN).
 fn num(key: &'static str, value: &str) -> Result<f64, EnvError> {
-    parse_f64(value).ok_or_else(|| invalid(key, value, "a number"))
+    parse_f64(value)
+        .filter(|v| v.is_finite())
+        .ok_or_else(|| invalid(key, value, "a finite number"))
 }
 
 fn flag(key: &'static str, value: &str) -> Result<bool, EnvError> {
@@ -505,11 +509,11 @@ impl Spec {
             m.nu as usize,
             m.nbody as usize,
         );
-        if frame_skip == 0 {
+        if !(1..=super::MAX_FRAME_SKIP).contains(&frame_skip) {
             return Err(EnvError::InvalidOption {
                 field: "frame_skip",
-                value: "0".into(),
-                expected: "at least 1",
+                value: frame_skip.to_string(),
+                expected: super::FRAME_SKIP_RANGE,
             });
         }
         if max_episode_steps == 0 {
@@ -570,7 +574,7 @@ impl Spec {
             }
             needs_rne_post = c.include_cfrc_ext_in_observation || c.contact_cost_weight != 0.0;
         }
-        Ok(Spec {
+        let spec = Spec {
             frame_skip,
             max_episode_steps,
             dt: model.opt().timestep * frame_skip as f64,
@@ -584,7 +588,18 @@ impl Spec {
             init_qvel: vec![0.0; nv],
             needs_rne_post,
             config,
-        })
+        };
+        // An infinite scale would start every episode from a non-finite state (Gymnasium
+        // draws `U(-s, s)` for any `s`, so a negative one is the same distribution and kept).
+        let scale = spec.noise().0;
+        if !scale.is_finite() {
+            return Err(EnvError::InvalidOption {
+                field: "reset_noise_scale",
+                value: scale.to_string(),
+                expected: "a finite number",
+            });
+        }
+        Ok(spec)
     }
 
     pub fn n_terms(&self) -> usize {
