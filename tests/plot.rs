@@ -787,3 +787,41 @@ fn issue_12_an_image_too_large_to_draw_is_a_clear_error() {
     assert!(!stderr.contains("panicked"), "{stderr}");
     assert!(!out.exists());
 }
+
+/// `oac2 report` counts a folder given several times (under any spelling) once, as `oac2 plot`
+/// does: `base base ./base other` is two seeds, not four.
+#[test]
+fn report_counts_a_folder_given_twice_as_one_seed() {
+    let dir = tempfile::tempdir().unwrap();
+    let json = r#"{"env": "Hopper-v5", "algo": "sac", "seed": 0}"#;
+    write_run(
+        dir.path(),
+        "base",
+        &[(25_000.0, 100.0), (50_000.0, 1000.0)],
+        None,
+        Some(json),
+    );
+    write_run(
+        dir.path(),
+        "other",
+        &[(25_000.0, 300.0), (50_000.0, 2000.0)],
+        None,
+        Some(&json.replace("0}", "1}")),
+    );
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_oac2"))
+        .current_dir(dir.path())
+        .args(["report", "base", "base", "./base", "other"])
+        .output()
+        .unwrap();
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        out.status.success(),
+        "{stdout}{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    // 100 and 300 → 200 ± 141 over 2 seeds (with `base` thrice: 150 ± 100 over 4).
+    assert!(
+        stdout.contains("| Hopper-v5 | sac | 200 ± 141 (2) | 1500 ± 707 (2) |"),
+        "{stdout}"
+    );
+}

@@ -243,3 +243,172 @@ fn a_failed_cell_is_shown_and_retried_only_when_asked() {
     let st = oac2().args(["sweep", "status"]).arg(&out).output().unwrap();
     assert!(text(&st).contains("4 done"), "{}", text(&st));
 }
+
+/// `oac2 sweep run SPEC --backend slurm --dry-run` on `text`: prints the script, submits nothing.
+fn dry_run(dir: &Path, name: &str, text: &str) -> Output {
+    let spec = write_spec(dir, &format!("{name}.toml"), text);
+    sweep_run(&spec, &dir.join(name), &["--backend", "slurm", "--dry-run"])
+}
+
+/// Asserts that `text` is refused (exit 1, no panic or abort) with an error containing `want`,
+/// and that nothing was created.
+fn assert_refused(dir: &Path, name: &str, text: &str, want: &str) {
+    let o = dry_run(dir, name, text);
+    let t = self::text(&o);
+    assert_eq!(o.status.code(), Some(1), "{name}: {text}\n{t}");
+    assert!(t.contains(want), "{name}: want {want:?} in\n{t}");
+    assert!(o.stdout.is_empty(), "{name}: printed a script\n{t}");
+    assert!(!dir.join(name).exists(), "{name}: created its folder");
+}
+
+#[test]
+fn slurm_strings_cannot_add_lines_to_the_batch_script() {
+    let tmp = tempfile::tempdir().unwrap();
+    let with = |slurm: &str| format!("{}[slurm]\n{slurm}\n", spec_text(700));
+    let cases = [
+        (r#"partition = "x\n#SBATCH --wrap=id""#, "`slurm.partition`"),
+        (r#"partition = "cpu\r""#, "`slurm.partition`"),
+        (r#"partition = """#, "`slurm.partition` = \"\""),
+        (r#"account = "lab\u0000""#, "`slurm.account`"),
+        (r#"time = "01:00:00\nid""#, "`slurm.time`"),
+        (r#"mem = "8G\n""#, "`slurm.mem`"),
+        (r#"extra = ["--qos=a\nrm -rf /tmp/x"]"#, "`slurm.extra[0]`"),
+        (r#"extra = ["--qos=a", "--x\u001b"]"#, "`slurm.extra[1]`"),
+        (r#"extra = ["qos=a"]"#, "starting with `--`"),
+        (r#"mem = "0""#, "`slurm.mem` = \"0\""),
+        (r#"mem = "8GB""#, "K, M, G or T"),
+        (r#"mem = "-8G""#, "`slurm.mem`"),
+        (r#"time = "1:2:3:4""#, "time formats"),
+        (r#"time = "2-""#, "time formats"),
+        (r#"time = "1h""#, "time formats"),
+        (r#"time = "-10""#, "time formats"),
+        (r#"time = """#, "time formats"),
+    ];
+    for (i, (slurm, want)) in cases.iter().enumerate() {
+        assert_refused(tmp.path(), &format!("bad{i}"), &with(slurm), want);
+    }
+    // Each of Slurm's --time formats, sizes with and without a unit, and flags pass through.
+    for (i, slurm) in [
+        "time = \"90\"",
+        "time = \"90:30\"",
+        "time = \"48:00:00\"",
+        "time = \"2-12\"",
+        "time = \"2-12:30\"",
+        "time = \"2-00:00:00\"",
+        "mem = \"8G\"",
+        "mem = \"4096\"",
+        "extra = [\"--qos=normal\"]",
+    ]
+    .iter()
+    .enumerate()
+    {
+        let o = dry_run(tmp.path(), &format!("ok{i}"), &with(slurm));
+        assert!(o.status.success(), "{slurm}: {}", text(&o));
+        let value = slurm.split('"').nth(1).unwrap();
+        assert!(
+            text(&o).contains(&format!("{value}\n")),
+            "{slurm}: {}",
+            text(&o)
+        );
+    }
+}
+
+#[test]
+fn a_sweep_beyond_the_cell_limit_is_refused_before_allocating() {
+    let tmp = tempfile::tempdir().unwrap();
+    let seeds = |s: &str| spec_text(700).replace("seeds = 2", s);
+    // Was an aborted allocation (exit 134).
+    assert_refused(
+        tmp.path(),
+        "huge",
+        &seeds("seeds = 1000000000000000"),
+        "`seeds` = 1000000000000000: expected at most 100000 seeds",
+    );
+    assert_refused(
+        tmp.path(),
+        "over",
+        &seeds("seeds = 100001"),
+        "at most 100000 seeds",
+    );
+    // 2 algos × 1000 × 1000 grid points × 2 seeds (the keys are unknown, but the count comes
+    // first: no cell is built).
+    let values = format!(
+        "[{}]",
+        (0..1000)
+            .map(|v| v.to_string())
+            .collect::<Vec<_>>()
+            .join(", ")
+    );
+    let grid = format!(
+        "{}[grid]\n\"sac.nope\" = {values}\n\"sac.nope2\" = {values}\n",
+        spec_text(700)
+    );
+    assert_refused(
+        tmp.path(),
+        "grid",
+        &grid,
+        "1 envs × 2 algos × 1000000 grid points × 2 seeds: expected at most 100000 cells",
+    );
+}
+
+#[test]
+fn grid_keys_the_sweep_sets_itself_are_refused() {
+    let tmp = tempfile::tempdir().unwrap();
+    for (key, values, top) in [
+        ("env", "[\"Hopper-v5\"]", "`envs`"),
+        ("algo", "[\"oac\"]", "`algos`"),
+        ("seed", "[5]", "`seeds`"),
+        ("total_steps", "[900]", "`total_steps`"),
+    ] {
+        let text = format!("{}[grid]\n\"{key}\" = {values}\n", spec_text(700));
+        let want = format!("`grid.\"{key}\"` is set by the sweep itself (use the top-level {top})");
+        assert_refused(tmp.path(), key, &text, &want);
+    }
+}
+
+#[test]
+fn duplicate_cells_are_refused_naming_the_duplicate() {
+    let tmp = tempfile::tempdir().unwrap();
+    let grid = |g: &str| format!("{}[grid]\n{g}\n", spec_text(700));
+    let cases = [
+        (
+            spec_text(700).replace("[\"Pendulum-v1\"]", "[\"Pendulum-v1\", \"Pendulum-v1\"]"),
+            "`envs` lists `Pendulum-v1` twice",
+        ),
+        (
+            spec_text(700).replace("[\"sac\", \"oac2\"]", "[\"sac\", \"oac2\", \"sac\"]"),
+            "`algos` lists `sac` twice",
+        ),
+        (
+            grid("\"sac.gamma\" = [0.5, 0.9, 0.5]"),
+            "`grid.\"sac.gamma\"` lists 0.5 twice",
+        ),
+        (
+            grid("\"sac.beta_lb\" = [1, 1.0]"),
+            "`grid.\"sac.beta_lb\"` lists 1 and 1.0, the same value twice",
+        ),
+        (
+            grid("\"sac.beta_lb\" = [0.0, -0.0]"),
+            "lists 0.0 and -0.0, the same value twice",
+        ),
+        (
+            grid("\"sac.beta_lb\" = [\"1\", 1]"),
+            "lists \"1\" and 1, the same value twice",
+        ),
+        (
+            grid("\"explore.delta\" = [10.0, 1e1]"),
+            "`grid.\"explore.delta\"` lists 10.0 twice",
+        ),
+    ];
+    for (i, (text, want)) in cases.iter().enumerate() {
+        assert_refused(tmp.path(), &format!("dup{i}"), text, want);
+    }
+    // Different values are still one cell each.
+    let o = dry_run(
+        tmp.path(),
+        "distinct",
+        &grid("\"sac.beta_lb\" = [1, 1.5, -1]"),
+    );
+    assert!(o.status.success(), "{}", text(&o));
+    assert!(text(&o).contains("--array=0-11\n"), "{}", text(&o));
+}

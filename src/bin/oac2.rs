@@ -196,7 +196,8 @@ struct ReportArgs {
 fn report(args: ReportArgs) -> Result<(), oac2::train::plot::PlotError> {
     use oac2::train::plot::PlotError;
     use oac2::train::report::{self, ReportOptions};
-    let runs = oac2::sweep::expand_sweep_dirs(&args.runs)
+    // Each folder once, as `oac2 plot` counts them: a run given twice is one seed.
+    let runs = oac2::train::plot::distinct(&oac2::sweep::expand_sweep_dirs(&args.runs))
         .iter()
         .map(|r| report::load(r))
         .collect::<Result<Vec<_>, _>>()?;

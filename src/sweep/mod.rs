@@ -31,7 +31,9 @@
 //! seeds of a configuration are neighbours). Cell `i`'s run folder is `DIR/{env}_{algo}_s{seed}`
 //! with `_{key}={value}` appended per grid key; it also holds a `run.json` labelling the run for
 //! `oac2 plot` (the grid values join the algorithm's label, so each grid point is its own curve).
-//! Every cell's configuration is built and validated before anything is created.
+//! Every cell's configuration is built and validated before anything is created; a spec of more
+//! than [`MAX_CELLS`] cells, or listing an env, algorithm or grid value twice, is refused, and
+//! so is a `[slurm]` string that could add a line to the batch script.
 
 pub mod local;
 pub mod slurm;
@@ -170,6 +172,55 @@ impl fmt::Display for Cell {
     }
 }
 
+/// The most cells one spec may have (envs × algos × grid points × seeds); a spec beyond it is
+/// refused before anything is allocated.
+pub const MAX_CELLS: usize = 100_000;
+
+/// The configuration keys each cell gets from the sweep itself, refused in `[base]` and `[grid]`.
+const SWEEP_KEYS: [&str; 4] = ["env", "algo", "seed", "total_steps"];
+
+/// The spec key that sets sweep key `k` (`env` → `envs`, `total_steps` → itself).
+fn spec_key_for(k: &str) -> String {
+    if k == "total_steps" {
+        k.to_string()
+    } else {
+        format!("{k}s")
+    }
+}
+
+/// The first entry of `list` sharing a key with an earlier one, as the pair `(earlier, it)`;
+/// one pass, so long lists cost no more than their length.
+fn first_duplicate<T, K: std::hash::Hash + Eq>(
+    list: &[T],
+    keys: impl Fn(&T) -> Vec<K>,
+) -> Option<(&T, &T)> {
+    let mut seen = std::collections::HashMap::new();
+    for b in list {
+        for k in keys(b) {
+            if let Some(a) = seen.insert(k, b) {
+                return Some((a, b));
+            }
+        }
+    }
+    None
+}
+
+/// What makes two grid values one cell: the number (`1` and `1.0`, `0.0` and `-0.0` alike;
+/// integral floats as integers) and the text in the folder name (`"1"` and `1` alike).
+fn grid_value_keys(v: &toml::Value) -> Vec<(bool, String)> {
+    let number = match v {
+        toml::Value::Integer(i) => Some(i.to_string()),
+        toml::Value::Float(f) if *f as i64 as f64 == *f && f.abs() < i64::MAX as f64 => {
+            Some((*f as i64).to_string())
+        }
+        toml::Value::Float(f) => Some(format!("{:x}", f.to_bits())),
+        _ => None,
+    };
+    let mut keys = vec![(false, value_text(v))];
+    keys.extend(number.map(|n| (true, n)));
+    keys
+}
+
 const TOP_KEYS: &[&str] = &[
     "envs",
     "algos",
@@ -216,6 +267,13 @@ impl Spec {
         };
         let envs = strings("envs")?;
         let algos = strings("algos")?;
+        for (key, list) in [("envs", &envs), ("algos", &algos)] {
+            if let Some((_, d)) = first_duplicate(list, |x| vec![x.clone()]) {
+                return Err(err(format!(
+                    "`{key}` lists `{d}` twice; expected each once (a cell per entry)"
+                )));
+            }
+        }
         for a in &algos {
             if crate::agent::explore::Algo::from_name(a).is_none() {
                 return Err(err(format!(
@@ -224,6 +282,12 @@ impl Spec {
             }
         }
         let seeds = match table.get("seeds") {
+            Some(toml::Value::Integer(n)) if *n > MAX_CELLS as i64 => {
+                return Err(err(format!(
+                    "`seeds` = {n}: expected at most {MAX_CELLS} seeds (a sweep has at most \
+                     {MAX_CELLS} cells)"
+                )));
+            }
             Some(toml::Value::Integer(n)) if *n > 0 => (0..*n as u64).collect(),
             Some(toml::Value::Array(a)) if !a.is_empty() => a
                 .iter()
@@ -260,15 +324,11 @@ impl Spec {
             Some(toml::Value::Table(t)) => t.clone(),
             Some(v) => return Err(err(format!("`base` = {v}: expected a table"))),
         };
-        for k in ["env", "algo", "seed", "total_steps"] {
+        for k in SWEEP_KEYS {
             if base.contains_key(k) {
                 return Err(err(format!(
                     "`base.{k}` is set by the sweep itself (use the top-level `{}`)",
-                    if k == "total_steps" {
-                        k.to_string()
-                    } else {
-                        format!("{k}s")
-                    }
+                    spec_key_for(k)
                 )));
             }
         }
@@ -285,6 +345,40 @@ impl Spec {
                 .collect::<Result<Vec<_>, _>>()?,
             Some(v) => return Err(err(format!("`grid` = {v}: expected a table"))),
         };
+        for (k, values) in &grid {
+            if SWEEP_KEYS.contains(&k.as_str()) {
+                return Err(err(format!(
+                    "`grid.\"{k}\"` is set by the sweep itself (use the top-level `{}`)",
+                    spec_key_for(k)
+                )));
+            }
+            if let Some((a, b)) = first_duplicate(values, grid_value_keys) {
+                let what = if a.to_string() == b.to_string() {
+                    format!("{a} twice")
+                } else {
+                    format!("{a} and {b}, the same value twice")
+                };
+                return Err(err(format!(
+                    "`grid.\"{k}\"` lists {what}; expected each value once (a cell per value)"
+                )));
+            }
+        }
+        let points = grid
+            .iter()
+            .try_fold(1usize, |n, (_, v)| n.checked_mul(v.len()));
+        let cells = [envs.len(), algos.len(), seeds.len()]
+            .into_iter()
+            .try_fold(points.unwrap_or(usize::MAX), |n, k| n.checked_mul(k));
+        if cells.is_none_or(|n| n > MAX_CELLS) {
+            let points = points.map_or("too many".to_string(), |p| p.to_string());
+            return Err(err(format!(
+                "{} envs × {} algos × {points} grid points × {} seeds: expected at most \
+                 {MAX_CELLS} cells",
+                envs.len(),
+                algos.len(),
+                seeds.len(),
+            )));
+        }
         let slurm = match table.get("slurm") {
             None => SlurmSpec::default(),
             Some(v) => v
@@ -295,6 +389,7 @@ impl Spec {
         if slurm.cpus_per_task == Some(0) {
             return Err(err("`slurm.cpus_per_task` = 0: expected at least 1".into()));
         }
+        slurm::check(&slurm).map_err(err)?;
         let spec = Spec {
             envs,
             algos,

@@ -17,6 +17,87 @@ pub const JOBS_FILE: &str = "slurm_jobs";
 /// Default seconds between Slurm's SIGTERM and its kill.
 pub const DEFAULT_GRACE: u32 = 120;
 
+/// Checks every `[slurm]` string before it can reach the batch script: no control characters
+/// (a newline would start a line of its own, a `#SBATCH` flag or a shell command), a non-empty
+/// `partition`, `time` in one of Slurm's formats, `mem` as a size, `extra` entries as flags.
+/// The error names the field and what was expected.
+pub(super) fn check(slurm: &SlurmSpec) -> Result<(), String> {
+    let named = [
+        ("partition", &slurm.partition),
+        ("time", &slurm.time),
+        ("mem", &slurm.mem),
+        ("account", &slurm.account),
+    ];
+    for (field, value) in named {
+        if let Some(v) = value {
+            no_control(&format!("slurm.{field}"), v)?;
+        }
+    }
+    for (i, e) in slurm.extra.iter().enumerate() {
+        no_control(&format!("slurm.extra[{i}]"), e)?;
+        if !e.starts_with("--") {
+            return Err(format!(
+                "`slurm.extra[{i}]` = {e:?}: expected an sbatch flag starting with `--` \
+                 (e.g. \"--qos=normal\")"
+            ));
+        }
+    }
+    if slurm.partition.as_deref() == Some("") {
+        return Err("`slurm.partition` = \"\": expected a partition name".into());
+    }
+    if let Some(t) = &slurm.time
+        && !is_slurm_time(t)
+    {
+        return Err(format!(
+            "`slurm.time` = {t:?}: expected one of Slurm's time formats: minutes, MM:SS, \
+             HH:MM:SS, D-HH, D-HH:MM or D-HH:MM:SS (e.g. \"48:00:00\" or \"2-00:00:00\")"
+        ));
+    }
+    if let Some(m) = &slurm.mem
+        && !is_slurm_mem(m)
+    {
+        return Err(format!(
+            "`slurm.mem` = {m:?}: expected a positive integer, optionally followed by K, M, G \
+             or T (e.g. \"8G\")"
+        ));
+    }
+    Ok(())
+}
+
+/// Refuses a string holding a control character (newline, carriage return, NUL, tab, …).
+fn no_control(field: &str, v: &str) -> Result<(), String> {
+    match v.chars().find(|c| c.is_control()) {
+        Some(c) => Err(format!(
+            "`{field}` = {v:?} holds the control character {:?}; expected a single line of \
+             printable text",
+            c
+        )),
+        None => Ok(()),
+    }
+}
+
+/// Whether `s` is a run of ASCII digits.
+fn digits(s: &str) -> bool {
+    !s.is_empty() && s.bytes().all(|b| b.is_ascii_digit())
+}
+
+/// Slurm's `--time` formats: `minutes`, `minutes:seconds`, `hours:minutes:seconds`,
+/// `days-hours`, `days-hours:minutes`, `days-hours:minutes:seconds`.
+fn is_slurm_time(t: &str) -> bool {
+    let (days, rest) = match t.split_once('-') {
+        Some((d, r)) => (Some(d), r),
+        None => (None, t),
+    };
+    let parts: Vec<&str> = rest.split(':').collect();
+    days.is_none_or(digits) && (1..=3).contains(&parts.len()) && parts.iter().all(|p| digits(p))
+}
+
+/// `--mem`: a positive integer with an optional unit K, M, G or T.
+fn is_slurm_mem(m: &str) -> bool {
+    let number = m.strip_suffix(['K', 'M', 'G', 'T']).unwrap_or(m);
+    digits(number) && number.bytes().any(|b| b != b'0')
+}
+
 /// Single-quotes `s` for a POSIX shell.
 fn sh_quote(s: &str) -> String {
     format!("'{}'", s.replace('\'', r"'\''"))

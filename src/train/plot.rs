@@ -452,7 +452,8 @@ pub fn plot_runs(
 
 /// `runs` with each folder once (a folder given twice, under any spelling of its path, is one
 /// seed, not two); folders that cannot be resolved are kept for [`load_run`] to report.
-fn distinct(runs: &[PathBuf]) -> Vec<PathBuf> {
+/// `oac2 plot` and `oac2 report` both count runs through it.
+pub fn distinct(runs: &[PathBuf]) -> Vec<PathBuf> {
     let mut seen = std::collections::HashSet::new();
     runs.iter()
         .filter(|r| seen.insert(fs::canonicalize(r).unwrap_or_else(|_| r.to_path_buf())))
