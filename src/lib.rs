@@ -13,6 +13,7 @@ pub mod autodiff;
 pub mod env;
 pub mod explore;
 pub mod export;
+pub mod files;
 // nn's docs link its private kernels (e.g. the AVX-512 paths); those links resolve with
 // `cargo doc --document-private-items` and are meant for readers of the source.
 #[allow(rustdoc::private_intra_doc_links)]

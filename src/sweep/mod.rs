@@ -137,7 +137,7 @@ impl Cell {
     pub fn name(&self) -> String {
         let mut n = format!("{}_{}_s{}", self.env, self.algo, self.seed);
         for (k, v) in &self.grid {
-            n.push_str(&format!("_{k}={}", value_text(v)));
+            n.push_str(&format!("_{k}={}", path_safe(&value_text(v))));
         }
         n
     }
@@ -156,6 +156,24 @@ impl Cell {
         serde_json::json!({"env": self.env, "algo": self.label(), "seed": self.seed}).to_string()
             + "\n"
     }
+}
+
+/// `s` with what a folder name cannot hold percent-encoded (`/` as `%2F`, `%` as `%25`,
+/// control characters), so a grid value (an `xml_file` path, say) never names a folder outside
+/// the sweep's, and distinct values keep distinct folders.
+fn path_safe(s: &str) -> String {
+    let mut out = String::with_capacity(s.len());
+    for c in s.chars() {
+        if c == '/' || c == '\\' || c == '%' || c.is_control() {
+            let mut buf = [0u8; 4];
+            for b in c.encode_utf8(&mut buf).bytes() {
+                out.push_str(&format!("%{b:02X}"));
+            }
+        } else {
+            out.push(c);
+        }
+    }
+    out
 }
 
 /// A TOML value as it appears in a folder name (strings without quotes).
@@ -405,7 +423,7 @@ impl Spec {
 
     /// Reads and parses the spec file at `path`.
     pub fn load(path: &Path) -> Result<Spec, SweepError> {
-        let text = std::fs::read_to_string(path).map_err(io_err(path))?;
+        let text = crate::files::read_text(path).map_err(io_err(path))?;
         Spec::parse(&text, path)
     }
 
@@ -611,6 +629,32 @@ mod tests {
         assert_eq!(c.label(), "sac sac.beta_lb=-2.5");
         assert!(c.run_json().contains(r#""algo":"sac sac.beta_lb=-2.5""#));
         assert_eq!(cells[8].env, "Hopper-v5");
+    }
+
+    #[test]
+    fn grid_strings_never_name_a_folder_outside_the_sweep() {
+        let spec = parse(
+            "envs = [\"Hopper-v5\"]\nalgos = [\"sac\"]\nseeds = 1\ntotal_steps = 20000\n\
+             [grid]\n\"env_options.xml_file\" = [\"../../etc/x.xml\", \"a/b.xml\", \"a%2Fb.xml\"]\n",
+        )
+        .unwrap();
+        let names: Vec<String> = spec
+            .cells(Path::new("s"))
+            .unwrap()
+            .iter()
+            .map(Cell::name)
+            .collect();
+        assert_eq!(
+            names,
+            [
+                "Hopper-v5_sac_s0_env_options.xml_file=..%2F..%2Fetc%2Fx.xml",
+                "Hopper-v5_sac_s0_env_options.xml_file=a%2Fb.xml",
+                "Hopper-v5_sac_s0_env_options.xml_file=a%252Fb.xml",
+            ]
+        );
+        for n in &names {
+            assert_eq!(Path::new(n).components().count(), 1, "{n}");
+        }
     }
 
     #[test]

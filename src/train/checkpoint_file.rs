@@ -357,11 +357,12 @@ pub fn decode<T: DeserializeOwned>(bytes: &[u8], schema: u32) -> Result<T, Forma
 /// Reads and decodes the checkpoint at `path`, expecting payload schema `schema`.
 /// Never modifies anything on disk.
 pub fn read<T: DeserializeOwned>(path: &Path, schema: u32) -> Result<T, CheckpointError> {
-    let bytes = fs::read(path).map_err(|source| CheckpointError::Io {
-        path: path.to_path_buf(),
-        op: "read the file",
-        source,
-    })?;
+    let bytes =
+        crate::files::read_regular(path, u64::MAX).map_err(|source| CheckpointError::Io {
+            path: path.to_path_buf(),
+            op: "read the file",
+            source,
+        })?;
     decode(&bytes, schema).map_err(|reason| CheckpointError::Invalid {
         path: path.to_path_buf(),
         reason,
@@ -371,11 +372,12 @@ pub fn read<T: DeserializeOwned>(path: &Path, schema: u32) -> Result<T, Checkpoi
 /// Reads and checks only the header of the checkpoint at `path` (verifying the checksum, so the
 /// whole file is read), without decoding the payload.
 pub fn read_header(path: &Path) -> Result<Header, CheckpointError> {
-    let bytes = fs::read(path).map_err(|source| CheckpointError::Io {
-        path: path.to_path_buf(),
-        op: "read the file",
-        source,
-    })?;
+    let bytes =
+        crate::files::read_regular(path, u64::MAX).map_err(|source| CheckpointError::Io {
+            path: path.to_path_buf(),
+            op: "read the file",
+            source,
+        })?;
     verify(&bytes)
         .map(|(h, _)| h)
         .map_err(|reason| CheckpointError::Invalid {

@@ -116,7 +116,7 @@ impl TrainConfig {
 
     /// Reads and validates the TOML file at `path`.
     pub fn load(path: &Path) -> Result<Self, TrainError> {
-        let text = std::fs::read_to_string(path).map_err(|source| TrainError::Read {
+        let text = crate::files::read_text(path).map_err(|source| TrainError::Read {
             path: path.to_path_buf(),
             source,
         })?;

@@ -78,7 +78,7 @@ fn in_use(run: &Path) -> bool {
 }
 
 fn run(args: RunArgs) -> Result<ExitCode, SweepError> {
-    let text = std::fs::read_to_string(&args.spec).map_err(|source| SweepError::Io {
+    let text = oac2::files::read_text(&args.spec).map_err(|source| SweepError::Io {
         path: args.spec.clone(),
         source,
     })?;
