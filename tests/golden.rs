@@ -158,7 +158,7 @@ fn hopper() -> serde_json::Value {
 fn issue_12_empty_recordings_and_edited_headers_do_not_pass() {
     use serde_json::json;
     type Edit = fn(&mut serde_json::Value);
-    let cases: [(&str, Edit, &str); 8] = [
+    let cases: [(&str, Edit, &str); 10] = [
         (
             "no episodes",
             |v| v["episodes"] = json!([]),
@@ -171,7 +171,20 @@ fn issue_12_empty_recordings_and_edited_headers_do_not_pass() {
                     ep["steps"] = json!([]);
                 }
             },
-            "no episode has a step",
+            "episode 0: steps is empty",
+        ),
+        (
+            "one episode without steps",
+            |v| {
+                let last = v["episodes"].as_array().unwrap().len() - 1;
+                v["episodes"][last]["steps"] = json!([]);
+            },
+            "steps is empty",
+        ),
+        (
+            "model timestep",
+            |v| v["model_timestep"] = json!(0.0),
+            "`model_timestep` is 0.0",
         ),
         ("obs_dim", |v| v["obs_dim"] = json!(12), "`obs_dim` is 12"),
         ("act_dim", |v| v["act_dim"] = json!(2), "`act_dim` is 2"),

@@ -825,3 +825,42 @@ fn report_counts_a_folder_given_twice_as_one_seed() {
         "{stdout}"
     );
 }
+
+#[test]
+fn an_interval_out_of_range_is_refused_whatever_the_aggregate() {
+    let dir = tempfile::tempdir().unwrap();
+    write_run(
+        dir.path(),
+        "r",
+        &[(25_000.0, 100.0), (50_000.0, 1000.0)],
+        None,
+        None,
+    );
+    let run = dir.path().join("r");
+    let out = dir.path().join("p.svg");
+    for (flag, value) in [
+        ("--confidence", "1.5"),
+        ("--confidence", "NaN"),
+        ("--confidence", "0"),
+        ("--resamples", "0"),
+        ("--resamples", "1000001"),
+    ] {
+        for aggregate in ["mean-std", "iqm"] {
+            let (ok, _, stderr) = oac2(&[
+                "plot".as_ref(),
+                run.as_os_str(),
+                "--out".as_ref(),
+                out.as_os_str(),
+                "--aggregate".as_ref(),
+                aggregate.as_ref(),
+                flag.as_ref(),
+                value.as_ref(),
+            ]);
+            assert!(
+                !ok && stderr.contains("confidence level"),
+                "{flag} {value} {aggregate}: {stderr}"
+            );
+            assert!(!out.exists());
+        }
+    }
+}

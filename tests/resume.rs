@@ -611,7 +611,7 @@ fn issue_12_eval_of_more_episodes_than_instances_allowed_is_an_error() {
     assert_eq!(out.status.code(), Some(1), "{out:?}");
     let stderr = String::from_utf8_lossy(&out.stderr);
     assert!(
-        stderr.contains("1000000000000") && stderr.contains("at most"),
+        stderr.contains("1000000000000") && stderr.contains("between 1 and 1048576"),
         "{stderr}"
     );
     std::fs::remove_dir_all(&dir).unwrap();

@@ -269,6 +269,8 @@ fn slurm_strings_cannot_add_lines_to_the_batch_script() {
         (r#"partition = "x\n#SBATCH --wrap=id""#, "`slurm.partition`"),
         (r#"partition = "cpu\r""#, "`slurm.partition`"),
         (r#"partition = """#, "`slurm.partition` = \"\""),
+        (r#"partition = "cpu --wrap=id""#, "`slurm.partition`"),
+        (r#"account = "lab a""#, "`slurm.account`"),
         (r#"account = "lab\u0000""#, "`slurm.account`"),
         (r#"time = "01:00:00\nid""#, "`slurm.time`"),
         (r#"mem = "8G\n""#, "`slurm.mem`"),
@@ -411,4 +413,21 @@ fn duplicate_cells_are_refused_naming_the_duplicate() {
     );
     assert!(o.status.success(), "{}", text(&o));
     assert!(text(&o).contains("--array=0-11\n"), "{}", text(&o));
+}
+
+#[test]
+fn a_plain_run_folder_is_not_taken_for_a_sweep() {
+    let tmp = tempfile::tempdir().unwrap();
+    let run = tmp.path().join("run");
+    std::fs::create_dir_all(&run).unwrap();
+    std::fs::write(run.join("config.toml"), "seed = 0\n").unwrap();
+    let spec = write_spec(tmp.path(), "spec.toml", &spec_text(700));
+    let o = sweep_run(&spec, &run, &[]);
+    assert_eq!(o.status.code(), Some(1), "{}", text(&o));
+    assert!(text(&o).contains("holds a training run"), "{}", text(&o));
+    let names: Vec<_> = std::fs::read_dir(&run)
+        .unwrap()
+        .map(|e| e.unwrap().file_name())
+        .collect();
+    assert_eq!(names, ["config.toml"]);
 }

@@ -225,7 +225,19 @@ fn report(args: ReportArgs) -> Result<(), oac2::train::plot::PlotError> {
             )),
         });
     };
-    std::fs::write(&path, new).map_err(io)?;
+    // Beside it, then renamed over it: a failed write (a full disk) leaves the file as it was.
+    let write = |source| PlotError::Write {
+        path: path.clone(),
+        source,
+    };
+    let name = path.file_name().unwrap_or_default().to_string_lossy();
+    let tmp = path.with_file_name(format!(".{name}.oac2-tmp"));
+    std::fs::write(&tmp, new)
+        .and_then(|()| std::fs::rename(&tmp, &path))
+        .map_err(|e| {
+            let _ = std::fs::remove_file(&tmp);
+            write(e)
+        })?;
     eprintln!("updated {} ({} runs)", path.display(), runs.len());
     Ok(())
 }
@@ -240,7 +252,18 @@ enum AggregateArg {
 }
 
 fn plot(args: PlotArgs) -> Result<(), oac2::train::plot::PlotError> {
-    use oac2::train::plot::{Aggregate, PlotOptions, plot_runs};
+    use oac2::train::plot::{Aggregate, PlotError, PlotOptions, plot_runs};
+    // Checked whatever the aggregate: `--confidence 1.5` with mean ± std was accepted and
+    // ignored without a word.
+    if !(args.confidence > 0.0
+        && args.confidence < 1.0
+        && (100..=1_000_000).contains(&args.resamples))
+    {
+        return Err(PlotError::BadInterval {
+            confidence: args.confidence,
+            resamples: args.resamples,
+        });
+    }
     let aggregate = match args.aggregate {
         AggregateArg::MeanStd => Aggregate::MeanStd,
         AggregateArg::Iqm => Aggregate::Iqm {

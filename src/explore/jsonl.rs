@@ -110,9 +110,30 @@ pub fn solve_line(line: &str) -> Result<Solution, String> {
     solve_input(line).map(|(sol, _)| sol)
 }
 
+/// `msg` with its middle left out past [`ECHO_CHARS`] characters: serde quotes the offending
+/// value, which can be a line of megabytes, and ends with where it was (`at line 1 column …`).
+fn clipped(msg: &str) -> String {
+    let chars: Vec<char> = msg.chars().collect();
+    if chars.len() <= ECHO_CHARS {
+        return msg.to_string();
+    }
+    let (head, tail) = (ECHO_CHARS * 3 / 4, ECHO_CHARS / 4);
+    let middle = chars.len() - head - tail;
+    let text = |cs: &[char]| cs.iter().collect::<String>();
+    format!(
+        "{} … ({middle} characters) … {}",
+        text(&chars[..head]),
+        text(&chars[chars.len() - tail..])
+    )
+}
+
+/// How much of an error message about an input line is kept.
+const ECHO_CHARS: usize = 200;
+
 /// [`solve_line`], with the method the line asked for.
 fn solve_input(line: &str) -> Result<(Solution, Method), String> {
-    let input: Input = serde_json::from_str(line).map_err(|e| format!("bad JSON: {e}"))?;
+    let input: Input =
+        serde_json::from_str(line).map_err(|e| format!("bad JSON: {}", clipped(&e.to_string())))?;
     let d = input.mean.len();
     // Shapes first: nothing is sized from them before they are known to be sane.
     if d > MAX_DIM {
@@ -343,6 +364,26 @@ mod tests {
     }
 
     const OAC: &str = r#"{"mean":[0],"std":[1],"grad":[1],"delta":1,"method":"oac"}"#;
+
+    #[test]
+    fn an_error_quotes_a_long_input_clipped_keeping_where_it_was() {
+        let line = format!(
+            r#"{{"mean":"{}","std":[1],"grad":[1]}}"#,
+            "é".repeat(1_000_000)
+        );
+        let msg = solve_line(&line).unwrap_err();
+        assert!(
+            msg.chars().count() < 300,
+            "{} characters",
+            msg.chars().count()
+        );
+        assert!(msg.starts_with("bad JSON: invalid type: string"), "{msg}");
+        assert!(
+            msg.contains("characters) …") && msg.contains(" at line 1 column "),
+            "{msg}"
+        );
+        assert_eq!(clipped("short"), "short");
+    }
 
     #[test]
     fn a_too_long_line_is_an_error_line_and_the_next_is_answered() {

@@ -64,6 +64,12 @@ pub enum SweepError {
     DifferentSweep { dir: PathBuf, spec: PathBuf },
     #[error("{}: not a sweep folder (no sweep.toml); create it with `oac2 sweep run SPEC --out DIR`", dir.display())]
     NotASweep { dir: PathBuf },
+    #[error(
+        "{} holds a training run (its config.toml or metrics.csv), not a sweep; use another \
+         folder, or --force to start a sweep beside it",
+        dir.display()
+    )]
+    RunFolder { dir: PathBuf },
     #[error("cell index {index} is out of range: the sweep has {cells} cells (0..={})", cells.saturating_sub(1))]
     NoSuchCell { index: usize, cells: usize },
     #[error("{}", path.display())]
@@ -556,8 +562,15 @@ pub fn open(dir: &Path) -> Result<(Spec, Vec<Cell>), SweepError> {
     Ok((spec, cells))
 }
 
+/// Whether `dir` holds the files of a plain training run.
+fn holds_a_run(dir: &Path) -> bool {
+    ["config.toml", "metrics.csv"]
+        .iter()
+        .any(|f| dir.join(f).exists())
+}
+
 /// Creates `dir` (if needed) holding `spec_text` as `sweep.toml`: refused when `dir` already
-/// holds a different spec, unless `force`.
+/// holds a different spec or a plain run, unless `force`.
 pub fn create(
     dir: &Path,
     spec_path: &Path,
@@ -574,6 +587,13 @@ pub fn create(
             });
         }
         Ok(_) => {}
+        // A plain run's folder (`oac2 train --out DIR`) is not a sweep's to take: its files
+        // would mix with the cells' folders and `oac2 plot DIR` would draw both.
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound && !force && holds_a_run(dir) => {
+            return Err(SweepError::RunFolder {
+                dir: dir.to_path_buf(),
+            });
+        }
         Err(e) if e.kind() == std::io::ErrorKind::NotFound => {}
         Err(e) => return Err(io_err(&path)(e)),
     }
@@ -704,6 +724,25 @@ mod tests {
                 .to_string()
                 .contains("missing `total_steps`")
         );
+    }
+
+    #[test]
+    fn a_plain_run_folder_takes_a_sweep_only_when_forced() {
+        let d = std::env::temp_dir().join(format!("oac2-sweep-run-{}", std::process::id()));
+        std::fs::create_dir_all(&d).unwrap();
+        std::fs::write(d.join("metrics.csv"), "x\n").unwrap();
+        let e = create(&d, Path::new("s.toml"), "A", false).unwrap_err();
+        assert!(matches!(e, SweepError::RunFolder { .. }), "{e}");
+        assert!(!d.join(SPEC_FILE).exists());
+        create(&d, Path::new("s.toml"), "A", true).unwrap();
+        assert_eq!(std::fs::read_to_string(d.join(SPEC_FILE)).unwrap(), "A");
+        assert_eq!(
+            std::fs::read_to_string(d.join("metrics.csv")).unwrap(),
+            "x\n"
+        );
+        // Once it holds the sweep's spec, running it again needs no force.
+        create(&d, Path::new("s.toml"), "A", false).unwrap();
+        std::fs::remove_dir_all(&d).unwrap();
     }
 
     #[test]

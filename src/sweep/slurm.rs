@@ -45,6 +45,17 @@ pub(super) fn check(slurm: &SlurmSpec) -> Result<(), String> {
     if slurm.partition.as_deref() == Some("") {
         return Err("`slurm.partition` = \"\": expected a partition name".into());
     }
+    // On an `#SBATCH` line a space would start another option (`"cpu --wrap=…"`); Slurm's
+    // partition and account names hold none.
+    for (field, value) in [("partition", &slurm.partition), ("account", &slurm.account)] {
+        if let Some(v) = value
+            && v.chars().any(char::is_whitespace)
+        {
+            return Err(format!(
+                "`slurm.{field}` = {v:?}: expected one name without spaces"
+            ));
+        }
+    }
     if let Some(t) = &slurm.time
         && !is_slurm_time(t)
     {

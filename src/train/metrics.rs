@@ -509,14 +509,28 @@ pub struct EventLog {
 }
 
 impl EventLog {
-    /// Opens (creating or appending to) `dir/events.jsonl`.
+    /// Opens (creating or appending to) `dir/events.jsonl`. A log that a kill cut mid-line
+    /// gets that line ended first, so the next event starts a line of its own (the cut line
+    /// stays as it was: the one line a reader must skip).
     pub fn open(dir: &Path) -> Result<Self, TrainError> {
+        use std::io::{Seek, SeekFrom};
         let path = dir.join("events.jsonl");
-        let file = fs::OpenOptions::new()
+        let mut file = fs::OpenOptions::new()
             .create(true)
             .append(true)
+            .read(true)
             .open(&path)
             .map_err(io(&path))?;
+        let len = file.metadata().map_err(io(&path))?.len();
+        if len > 0 {
+            let mut last = [0u8; 1];
+            file.seek(SeekFrom::Start(len - 1))
+                .and_then(|_| file.read_exact(&mut last))
+                .map_err(io(&path))?;
+            if last[0] != b'\n' {
+                file.write_all(b"\n").map_err(io(&path))?;
+            }
+        }
         Ok(EventLog { path, file })
     }
 
@@ -544,6 +558,35 @@ impl EventLog {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn an_event_after_a_line_cut_by_a_kill_starts_a_line_of_its_own() {
+        let dir = std::env::temp_dir().join(format!("oac2-events-{}", std::process::id()));
+        fs::create_dir_all(&dir).unwrap();
+        let path = dir.join("events.jsonl");
+        for before in [
+            "{\"event\":\"start\"}\n{\"event\":\"ep",
+            "{\"event\":\"start\"}\n",
+            "",
+        ] {
+            fs::write(&path, before).unwrap();
+            EventLog::open(&dir)
+                .unwrap()
+                .log("resumed", serde_json::json!({}))
+                .unwrap();
+            let text = fs::read_to_string(&path).unwrap();
+            // What was there, its last line ended, then the new event on a line of its own.
+            let mut kept = before.to_string();
+            if !kept.is_empty() && !kept.ends_with('\n') {
+                kept.push('\n');
+            }
+            let rest = text.strip_prefix(kept.as_str()).expect(&text);
+            assert_eq!(rest.matches('\n').count(), 1, "{text:?}");
+            let last: serde_json::Value = serde_json::from_str(rest.trim_end()).unwrap();
+            assert_eq!(last["event"], "resumed", "{text:?}");
+        }
+        fs::remove_dir_all(&dir).unwrap();
+    }
 
     #[test]
     fn oac_rows_leave_concavity_and_omega_empty_while_oac2_rows_fill_them() {

@@ -286,6 +286,15 @@ pub enum PlotError {
         /// The output path.
         path: PathBuf,
     },
+    /// A file cannot be written (`oac2 report --update`).
+    #[error("could not write {}", path.display())]
+    Write {
+        /// The file.
+        path: PathBuf,
+        /// The operating system's error.
+        #[source]
+        source: std::io::Error,
+    },
     /// The drawing backend failed.
     #[error("{}: drawing failed: {message}", path.display())]
     Draw {

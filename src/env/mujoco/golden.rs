@@ -227,6 +227,16 @@ fn check_header(root: &Value, env: &BatchEnv, env_id: &str) -> Result<(), Golden
             return mismatch(name, found, format!("{env_id}'s bounds are {ours:?}"));
         }
     }
+    if let Some(found) = root.get("model_timestep") {
+        let ours = env.model().opt().timestep;
+        if float(found)? != ours {
+            return mismatch(
+                "model_timestep",
+                found,
+                format!("{env_id}'s model has {ours}"),
+            );
+        }
+    }
     if let Some(found) = root.get("dt") {
         let dt = env.model().opt().timestep * env.frame_skip() as f64;
         if float(found)? != dt {
@@ -306,6 +316,12 @@ pub fn verify_str(text: &str) -> Result<GoldenReport, GoldenError> {
         let steps = field(ep, "steps")?
             .as_array()
             .ok_or_else(|| GoldenError::Format("steps is not a list".into()))?;
+        if steps.is_empty() {
+            // It would pass without a step compared.
+            return Err(GoldenError::Format(format!(
+                "episode {e}: steps is empty: nothing to replay"
+            )));
+        }
         for (s, st) in steps.iter().enumerate() {
             report.steps += 1;
             let action = floats(field(st, "action")?)?;
@@ -359,11 +375,6 @@ pub fn verify_str(text: &str) -> Result<GoldenReport, GoldenError> {
                 ));
             }
         }
-    }
-    if report.steps == 0 {
-        return Err(GoldenError::Format(
-            "no episode has a step: nothing to replay beyond the resets".into(),
-        ));
     }
     Ok(report)
 }
