@@ -346,8 +346,29 @@ mod tests {
         // then to give it a core).
         let start = Instant::now();
         for i in 0u64.. {
+            if cfg!(miri) {
+                // Under Miri a call takes so long that the partner parks between calls and
+                // no call starts within `WAKE_WINDOW` of the last to wake it (CI failed so):
+                // wake it here, and let the caller's half yield to it, so that the hand-off
+                // itself is what Miri checks.
+                while p.sleeping.load(Ordering::SeqCst) {
+                    if let Some(t) = p.thread.get() {
+                        t.unpark();
+                    }
+                    std::thread::yield_now();
+                }
+            }
             let mut x = 0;
-            let y = join_on(Some(p), || x = i, || i + 1);
+            let y = join_on(
+                Some(p),
+                || {
+                    x = i;
+                    if cfg!(miri) {
+                        std::thread::yield_now();
+                    }
+                },
+                || i + 1,
+            );
             assert_eq!((x, y), (i, i + 1));
             if i >= 200 && p.runs.load(Ordering::Relaxed) > 0 {
                 break;

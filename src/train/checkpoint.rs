@@ -456,12 +456,7 @@ pub fn decode(bytes: &[u8]) -> Result<RunCheckpoint<ReplayLoad>, checkpoint_file
 
 /// Reads and decodes the checkpoint at `path` (changes nothing on disk), as [`decode`].
 pub fn read(path: &Path) -> Result<RunCheckpoint<ReplayLoad>, CheckpointError> {
-    let bytes =
-        crate::files::read_regular(path, u64::MAX).map_err(|source| CheckpointError::Io {
-            path: path.to_path_buf(),
-            op: "read the file",
-            source,
-        })?;
+    let bytes = checkpoint_file::read_bytes(path)?;
     decode(&bytes).map_err(|reason| CheckpointError::Invalid {
         path: path.to_path_buf(),
         reason,

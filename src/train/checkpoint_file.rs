@@ -354,15 +354,20 @@ pub fn decode<T: DeserializeOwned>(bytes: &[u8], schema: u32) -> Result<T, Forma
     Ok(value)
 }
 
+/// The bytes of the checkpoint file at `path`: a regular file (links followed), so a path to
+/// `/dev/zero` is an error rather than a read that never ends.
+pub(crate) fn read_bytes(path: &Path) -> Result<Vec<u8>, CheckpointError> {
+    crate::files::read_regular(path, u64::MAX).map_err(|source| CheckpointError::Io {
+        path: path.to_path_buf(),
+        op: "read the file",
+        source,
+    })
+}
+
 /// Reads and decodes the checkpoint at `path`, expecting payload schema `schema`.
 /// Never modifies anything on disk.
 pub fn read<T: DeserializeOwned>(path: &Path, schema: u32) -> Result<T, CheckpointError> {
-    let bytes =
-        crate::files::read_regular(path, u64::MAX).map_err(|source| CheckpointError::Io {
-            path: path.to_path_buf(),
-            op: "read the file",
-            source,
-        })?;
+    let bytes = read_bytes(path)?;
     decode(&bytes, schema).map_err(|reason| CheckpointError::Invalid {
         path: path.to_path_buf(),
         reason,
@@ -372,12 +377,7 @@ pub fn read<T: DeserializeOwned>(path: &Path, schema: u32) -> Result<T, Checkpoi
 /// Reads and checks only the header of the checkpoint at `path` (verifying the checksum, so the
 /// whole file is read), without decoding the payload.
 pub fn read_header(path: &Path) -> Result<Header, CheckpointError> {
-    let bytes =
-        crate::files::read_regular(path, u64::MAX).map_err(|source| CheckpointError::Io {
-            path: path.to_path_buf(),
-            op: "read the file",
-            source,
-        })?;
+    let bytes = read_bytes(path)?;
     verify(&bytes)
         .map(|(h, _)| h)
         .map_err(|reason| CheckpointError::Invalid {
