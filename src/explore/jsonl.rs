@@ -130,8 +130,30 @@ fn clipped(msg: &str) -> String {
 /// How much of an error message about an input line is kept.
 const ECHO_CHARS: usize = 200;
 
+/// The shortest problem line, quoted when a line is not an object.
+const EXAMPLE_LINE: &str = r#"{"mean":[0],"std":[1],"grad":[1],"delta":1,"method":"oac"}"#;
+
+/// What a line holds when its JSON value is plainly not an object (from its first character):
+/// serde's own answer to an array — "invalid type: integer, expected a sequence", as if it were
+/// the first field — does not say that a line is one object.
+fn not_an_object(line: &str) -> Option<&'static str> {
+    match line.trim_start().chars().next()? {
+        '[' => Some("an array"),
+        '"' => Some("a string"),
+        '-' | '0'..='9' => Some("a number"),
+        't' | 'f' => Some("a boolean"),
+        'n' => Some("null"),
+        _ => None,
+    }
+}
+
 /// [`solve_line`], with the method the line asked for.
 fn solve_input(line: &str) -> Result<(Solution, Method), String> {
+    if let Some(kind) = not_an_object(line) {
+        return Err(format!(
+            "bad JSON: expected one object per line, like {EXAMPLE_LINE}, got {kind}"
+        ));
+    }
     let input: Input =
         serde_json::from_str(line).map_err(|e| format!("bad JSON: {}", clipped(&e.to_string())))?;
     let d = input.mean.len();
@@ -363,7 +385,33 @@ mod tests {
         }
     }
 
-    const OAC: &str = r#"{"mean":[0],"std":[1],"grad":[1],"delta":1,"method":"oac"}"#;
+    const OAC: &str = EXAMPLE_LINE;
+
+    #[test]
+    fn a_line_that_is_not_an_object_is_told_so_with_an_example() {
+        for (line, kind) in [
+            ("[1, 2]", "an array"),
+            (&format!("[{OAC}]"), "an array"),
+            ("  \"mean\"", "a string"),
+            ("-3", "a number"),
+            ("7", "a number"),
+            ("true", "a boolean"),
+            ("false", "a boolean"),
+            ("null", "null"),
+        ] {
+            let msg = solve_line(line).unwrap_err();
+            assert_eq!(
+                msg,
+                format!("bad JSON: expected one object per line, like {EXAMPLE_LINE}, got {kind}"),
+                "{line}"
+            );
+        }
+        // The example it quotes is itself a line that solves.
+        assert!(solve_line(EXAMPLE_LINE).is_ok());
+        // An object, even a broken one, still gets serde's own answer.
+        let msg = solve_line(r#"{"mean":1}"#).unwrap_err();
+        assert!(msg.starts_with("bad JSON: invalid type: integer"), "{msg}");
+    }
 
     #[test]
     fn an_error_quotes_a_long_input_clipped_keeping_where_it_was() {
