@@ -133,17 +133,21 @@ const ECHO_CHARS: usize = 200;
 /// The shortest problem line, quoted when a line is not an object.
 const EXAMPLE_LINE: &str = r#"{"mean":[0],"std":[1],"grad":[1],"delta":1,"method":"oac"}"#;
 
-/// What a line holds when its JSON value is plainly not an object (from its first character):
-/// serde's own answer to an array — "invalid type: integer, expected a sequence", as if it were
-/// the first field — does not say that a line is one object.
+/// What a line holds when it is valid JSON but not an object: serde's own answer to an array —
+/// "invalid type: integer, expected a sequence", as if it were the first field — does not say
+/// that a line is one object. Lines starting with `{` (every well-formed one) skip the second
+/// parse; text that is not JSON at all keeps serde's answer (`None`).
 fn not_an_object(line: &str) -> Option<&'static str> {
-    match line.trim_start().chars().next()? {
-        '[' => Some("an array"),
-        '"' => Some("a string"),
-        '-' | '0'..='9' => Some("a number"),
-        't' | 'f' => Some("a boolean"),
-        'n' => Some("null"),
-        _ => None,
+    if line.trim_start().starts_with('{') {
+        return None;
+    }
+    match serde_json::from_str::<serde_json::Value>(line).ok()? {
+        serde_json::Value::Array(_) => Some("an array"),
+        serde_json::Value::String(_) => Some("a string"),
+        serde_json::Value::Number(_) => Some("a number"),
+        serde_json::Value::Bool(_) => Some("a boolean"),
+        serde_json::Value::Null => Some("null"),
+        serde_json::Value::Object(_) => None,
     }
 }
 
@@ -404,6 +408,14 @@ mod tests {
                 msg,
                 format!("bad JSON: expected one object per line, like {EXAMPLE_LINE}, got {kind}"),
                 "{line}"
+            );
+        }
+        // Text that is not JSON at all is not named as a kind: serde says where it broke.
+        for line in ["nonsense", "fals", "-x", "[1, 2"] {
+            let msg = solve_line(line).unwrap_err();
+            assert!(
+                msg.starts_with("bad JSON: ") && !msg.contains("expected one object"),
+                "{line}: {msg}"
             );
         }
         // The example it quotes is itself a line that solves.
