@@ -54,6 +54,10 @@ enum Command {
     Resume(ResumeArgs),
     /// Evaluate the deterministic policy of a run's newest checkpoint.
     Eval(EvalArgs),
+    /// Train the first epochs of recorded runs again from their config.toml (in a scratch
+    /// folder) and check that this machine computes their metrics.csv rows bit for bit (and,
+    /// for every epoch of a finished run, its params sha256). The run folders are only read.
+    VerifyRun(VerifyRunArgs),
     /// Replay golden trajectories (Gymnasium v5 recordings) and report the worst deviation.
     #[cfg(feature = "mujoco")]
     VerifyGolden {
@@ -370,6 +374,105 @@ struct EvalArgs {
     seed: Option<u64>,
 }
 
+#[derive(clap::Args)]
+struct VerifyRunArgs {
+    /// Run folders written by `oac2 train` (e.g. docs/reproduction/Hopper-v5_sac_s0).
+    #[arg(required = true, value_name = "RUN")]
+    runs: Vec<PathBuf>,
+    /// Epochs to replay from the start: a number from 1, or `all` (every recorded epoch; for a
+    /// finished run the parameters' hash is compared too).
+    #[arg(long, default_value = "1", value_parser = epochs_arg, allow_hyphen_values = true)]
+    epochs: oac2::train::verify::Epochs,
+    /// Where the scratch folder of each replay is made (removed afterwards).
+    #[arg(long, value_name = "DIR", default_value_os_t = std::env::temp_dir())]
+    scratch: PathBuf,
+}
+
+/// An `--epochs`: a whole number ≥ 1 or `all`.
+fn epochs_arg(s: &str) -> Result<oac2::train::verify::Epochs, String> {
+    use oac2::train::verify::Epochs;
+    if s == "all" {
+        return Ok(Epochs::All);
+    }
+    match s.parse::<u64>() {
+        Ok(n) if n >= 1 => Ok(Epochs::First(n)),
+        _ => Err(format!("`{s}` is not a whole number >= 1 or `all`")),
+    }
+}
+
+/// Replays each run; one PASS / FAIL line per run, each differing value below its run's line.
+/// Exit 1 when any run differs or cannot be replayed, 128 + signal when stopped.
+fn verify_run(args: VerifyRunArgs) -> ExitCode {
+    use oac2::train::verify::{self, VerifyError};
+    let flag = stop_flag();
+    let mut ok = true;
+    for run in &args.runs {
+        let bar = progress_bar(0, 0);
+        let mut on_progress = |p: &Progress| {
+            bar.set_length(p.total_steps);
+            bar.set_position(p.env_steps);
+            if p.eval_return_mean.is_some() {
+                bar.set_message(format!("replayed epoch {}", p.epoch));
+            }
+        };
+        let result = verify::verify_run(
+            run,
+            args.epochs,
+            &args.scratch,
+            &mut on_progress,
+            Some(&flag),
+        );
+        bar.finish_and_clear();
+        match result {
+            Ok(v) => {
+                let pass = v.passed();
+                ok &= pass;
+                let params = match &v.params_sha256 {
+                    Some((r, c)) if r == c => "; params sha256 equal".to_string(),
+                    Some((r, c)) => format!("; params sha256 recorded {r}, computed {c}"),
+                    None => String::new(),
+                };
+                println!(
+                    "{} {}: epochs 1–{} of {} recorded, {} values, {}{params}",
+                    if pass { "PASS" } else { "FAIL" },
+                    run.display(),
+                    v.epochs,
+                    v.recorded_epochs,
+                    v.values,
+                    if v.mismatches.is_empty() {
+                        "bit-identical".to_string()
+                    } else {
+                        format!("{} differ", v.mismatches.len())
+                    },
+                );
+                for m in &v.mismatches {
+                    println!(
+                        "    epoch {} {}: recorded {}, computed {}",
+                        m.epoch, m.column, m.recorded, m.computed
+                    );
+                }
+            }
+            Err(VerifyError::Stopped { reason, env_steps }) => {
+                eprintln!(
+                    "stopped by {} after {env_steps} env steps of replaying {}; nothing compared",
+                    signal_name(reason),
+                    run.display()
+                );
+                return ExitCode::from((128 + reason).min(255) as u8);
+            }
+            Err(e) => {
+                ok = false;
+                println!("FAIL {}: {}", run.display(), error_chain(&e));
+            }
+        }
+    }
+    if ok {
+        ExitCode::SUCCESS
+    } else {
+        ExitCode::FAILURE
+    }
+}
+
 /// Defaults < `--config` file < flags.
 fn resolve_config(args: &TrainArgs) -> Result<TrainConfig, train::TrainError> {
     let mut c = match &args.config {
@@ -596,6 +699,7 @@ fn main() -> ExitCode {
         Command::Report(args) => return report_error(report(args).map(|()| ExitCode::SUCCESS)),
         Command::Sweep(cmd) => return sweep_cmd::main(cmd),
         Command::Export(args) => return report_error(export(args).map(|()| ExitCode::SUCCESS)),
+        Command::VerifyRun(args) => return verify_run(args),
         #[cfg(feature = "mujoco")]
         Command::VerifyGolden { files, tol } => return verify_golden(&files, tol),
     };

@@ -36,6 +36,7 @@ pub mod metrics;
 pub mod plot;
 pub mod report;
 pub mod stats;
+pub mod verify;
 
 pub use config::TrainConfig;
 
