@@ -6,7 +6,8 @@
   ``gymnasium.vector.VectorEnv`` stepped in parallel by the Rust core.
 - :func:`oac2.train` / :func:`oac2.resume` — SAC, OAC and OAC2 training runs (the loop of
   ``oac2 train``, same run folder, same numbers); :func:`oac2.load_policy` — a run's policy on
-  NumPy observations.
+  NumPy observations; :func:`oac2.verify_run` — does this machine compute a recorded run's
+  numbers (``oac2 verify-run``).
 
 Errors are :class:`ExploreError`, :class:`EnvError` and :class:`TrainError`, all ``ValueError``
 subclasses whose attributes (``state``/``index``/``path``, ``field``, ``kind``) say where the
@@ -17,13 +18,14 @@ from __future__ import annotations
 
 from ._native import EnvError, ExploreError, TrainError, __version__
 from . import envs, explore, runs
-from .runs import Policy, load_policy, resume, train
+from .runs import Policy, Verification, load_policy, resume, train, verify_run
 
 __all__ = [
     "EnvError",
     "ExploreError",
     "Policy",
     "TrainError",
+    "Verification",
     "__version__",
     "envs",
     "explore",
@@ -31,4 +33,5 @@ __all__ = [
     "resume",
     "runs",
     "train",
+    "verify_run",
 ]

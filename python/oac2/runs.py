@@ -1,4 +1,5 @@
-"""Training runs from Python: :func:`train`, :func:`resume`, :func:`load_policy`.
+"""Training runs from Python: :func:`train`, :func:`resume`, :func:`load_policy`,
+:func:`verify_run`.
 
 ``oac2.train("runs/hopper_oac2", env="Hopper-v5", algo="oac2", total_steps=100_000)`` runs the
 same loop as ``oac2 train`` (the same run folder: ``config.toml``, ``metrics.csv``,
@@ -18,6 +19,7 @@ import pathlib
 import sys
 import time
 from collections.abc import Callable, Mapping
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -25,7 +27,17 @@ from numpy.typing import ArrayLike, NDArray
 
 from ._native import TrainError, _oac2
 
-__all__ = ["Policy", "ProgressCallback", "TrainError", "load_policy", "resolve_config", "resume", "train"]
+__all__ = [
+    "Policy",
+    "ProgressCallback",
+    "TrainError",
+    "Verification",
+    "load_policy",
+    "resolve_config",
+    "resume",
+    "train",
+    "verify_run",
+]
 
 ProgressCallback = Callable[[dict[str, Any]], object]
 """Called after every epoch with ``env_steps``, ``total_steps``, ``epoch``, ``epochs`` and
@@ -291,3 +303,55 @@ def load_policy(run_dir: PathLike) -> Policy:
     """The policy of the newest checkpoint in ``run_dir`` (reads only). Raises
     :class:`TrainError` when the folder has no checkpoint."""
     return Policy(_oac2.Policy(os.fspath(run_dir)))
+
+
+@dataclass(frozen=True)
+class Verification:
+    """What :func:`verify_run` found.
+
+    ``mismatches`` lists every value that differs as ``{"epoch", "column", "recorded",
+    "computed"}`` (the texts of ``metrics.csv``); ``params_sha256`` is ``{"recorded",
+    "computed"}`` when every epoch of a finished run was replayed, else ``None``.
+    """
+
+    passed: bool
+    epochs: int
+    recorded_epochs: int
+    values: int
+    mismatches: list[dict[str, Any]]
+    params_sha256: dict[str, str] | None
+
+
+def verify_run(
+    run_dir: PathLike,
+    epochs: int | str = 1,
+    *,
+    scratch: PathLike | None = None,
+    progress: bool | ProgressCallback = False,
+) -> Verification:
+    """Trains the first ``epochs`` epochs (``"all"``: every recorded one) of the run in
+    ``run_dir`` again from its ``config.toml``, as ``oac2 verify-run`` does, and compares the
+    ``metrics.csv`` rows value by value; for every epoch of a finished run also the parameters'
+    SHA-256 with ``summary.json``'s. The replay runs in a scratch folder made in ``scratch``
+    (default: the temporary directory) and removed afterwards; ``run_dir`` is only read.
+
+    A difference is not an error: it is in the result (``passed`` is ``False``). Raises
+    :class:`TrainError` for a folder that cannot be replayed (``kind``: ``not_a_folder``,
+    ``not_a_run`` — e.g. SB3's run folders —, ``bad_metrics``, ``no_epochs``,
+    ``epochs_out_of_range``, ``columns``, ``scratch``) and for a bad ``epochs``; Ctrl-C stops
+    the replay and raises ``KeyboardInterrupt``.
+    """
+    if epochs == "all":
+        count: int | None = None
+    elif isinstance(epochs, str) or isinstance(epochs, bool):
+        raise _error(f"`epochs` = {epochs!r}: expected an integer >= 1 or 'all'", "invalid_config", field="epochs")
+    else:
+        count = _integer(epochs, "epochs", 1, 2**64 - 1)
+    text = _oac2.verify_run(
+        os.fspath(run_dir),
+        count,
+        None if scratch is None else os.fspath(scratch),
+        _callback(progress),
+    )
+    found: dict[str, Any] = json.loads(text)
+    return Verification(**found)

@@ -19,6 +19,8 @@ from numpy.typing import NDArray
 
 import oac2
 
+REPO = pathlib.Path(__file__).resolve().parents[2]
+
 # A small Pendulum run: 5 epochs of 100 steps after a 200-step warm-up, small networks.
 SMALL: dict[str, Any] = {
     "env": "Pendulum-v1",
@@ -260,3 +262,75 @@ def test_load_policy_needs_a_checkpoint(tmp_path: pathlib.Path) -> None:
     with pytest.raises(oac2.TrainError) as e:
         oac2.load_policy(tmp_path)
     assert e.value.kind in ("no_checkpoint", "checkpoint")
+
+
+def test_verify_run_replays_every_epoch_and_the_parameter_hash(reference_run: pathlib.Path) -> None:
+    before = {p.name: p.read_bytes() for p in reference_run.iterdir() if p.is_file()}
+    v = oac2.verify_run(reference_run, "all")
+    assert v.passed and v.mismatches == []
+    assert (v.epochs, v.recorded_epochs, v.values) == (5, 5, 5 * 17)
+    assert v.params_sha256 is not None
+    summary = json.loads((reference_run / "summary.json").read_text())
+    assert v.params_sha256 == {"recorded": summary["params_sha256"], "computed": summary["params_sha256"]}
+    first = oac2.verify_run(reference_run)
+    assert first.passed and first.epochs == 1 and first.params_sha256 is None
+    after = {p.name: p.read_bytes() for p in reference_run.iterdir() if p.is_file()}
+    assert after == before, "verify_run wrote into the run folder"
+
+
+def test_verify_run_names_each_changed_value(reference_run: pathlib.Path, tmp_path: pathlib.Path) -> None:
+    import shutil
+
+    run = tmp_path / "edited"
+    shutil.copytree(reference_run, run)
+    lines = (run / "metrics.csv").read_text().splitlines()
+    header = lines[0].split(",")
+    col = header.index("actor_loss")
+    row = lines[3].split(",")
+    old, row[col] = row[col], "1.5"
+    lines[3] = ",".join(row)
+    (run / "metrics.csv").write_text("\n".join(lines) + "\n")
+    v = oac2.verify_run(run, 4, scratch=tmp_path)
+    assert not v.passed
+    assert v.mismatches == [{"epoch": 3, "column": "actor_loss", "recorded": "1.5", "computed": old}]
+    # The scratch folder was removed: only the copied run is left.
+    assert [p.name for p in tmp_path.iterdir()] == ["edited"]
+
+
+def test_a_committed_reproduction_run_replays_its_first_epoch() -> None:
+    run = REPO / "docs" / "reproduction" / "Hopper-v5_oac2_s0"
+    v = oac2.verify_run(run)
+    assert v.passed, v.mismatches
+    assert (v.epochs, v.recorded_epochs) == (1, 90)
+
+
+@pytest.mark.parametrize(
+    ("epochs", "kind", "needle"),
+    [
+        (0, "invalid_config", "`epochs` = 0: expected 1"),
+        (1.5, "invalid_config", "expected an integer"),
+        ("some", "invalid_config", "expected an integer >= 1 or 'all'"),
+        (True, "invalid_config", "expected an integer >= 1 or 'all'"),
+        (6, "epochs_out_of_range", "--epochs 6: expected 1 to 5"),
+    ],
+)
+def test_verify_run_refuses_a_bad_epoch_count_by_name(
+    reference_run: pathlib.Path, epochs: Any, kind: str, needle: str
+) -> None:
+    with pytest.raises(oac2.TrainError, match=re.escape(needle)) as e:
+        oac2.verify_run(reference_run, epochs)
+    assert e.value.kind == kind
+    assert e.value.field == "epochs"
+
+
+def test_verify_run_refuses_folders_it_cannot_replay(tmp_path: pathlib.Path) -> None:
+    cases = [
+        (tmp_path / "missing", "not_a_folder", "is not a folder"),
+        (tmp_path, "not_a_run", "has no config.toml"),
+        (REPO / "docs" / "reproduction" / "Hopper-v5_sb3-sac_s0", "not_a_run", "a peer's run"),
+    ]
+    for path, kind, needle in cases:
+        with pytest.raises(oac2.TrainError, match=re.escape(needle)) as e:
+            oac2.verify_run(path)
+        assert e.value.kind == kind, path
+        assert e.value.path == str(path)

@@ -103,6 +103,7 @@ fn _oac2(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(train::resolve_config_toml, m)?)?;
     m.add_function(wrap_pyfunction!(train::train_run, m)?)?;
     m.add_function(wrap_pyfunction!(train::resume_run, m)?)?;
+    m.add_function(wrap_pyfunction!(train::verify_run, m)?)?;
     m.add_class::<train::PyPolicy>()?;
     m.add("TASK_IDS", crate::env::mujoco::TASK_IDS.to_vec())?;
     m.add("MAX_INSTANCES", crate::env::MAX_INSTANCES)?;

@@ -1,4 +1,4 @@
-//! `oac2._oac2.train_run`, `resume_run` and `Policy`: [`crate::train`] from Python.
+//! `oac2._oac2.train_run`, `resume_run`, `verify_run` and `Policy`: [`crate::train`] from Python.
 //!
 //! Training runs on the calling thread with the GIL released. Every 100 ms (wall clock, which
 //! only decides when to look, never a number of the run) it takes the GIL back for an instant to
@@ -12,6 +12,7 @@ use crate::agent::explore::Explorer;
 use crate::agent::policy::scale_action;
 use crate::agent::sac::Sac;
 use crate::export::{self, ExportError};
+use crate::train::verify::{self, Epochs, VerifyError};
 use crate::train::{self, Hooks, Outcome, Progress, RunOptions, TrainConfig, TrainError};
 use numpy::{PyArray2, PyArrayMethods};
 use pyo3::exceptions::PyTypeError;
@@ -184,13 +185,15 @@ fn progress_dict<'py>(py: Python<'py>, p: &Progress) -> PyResult<Bound<'py, PyDi
     Ok(d)
 }
 
-/// Runs `work` (a training loop) with the GIL released, the signal checks and the per-epoch
-/// callback; returns the summary JSON of a finished run, or raises what stopped it.
-fn drive(
+/// Runs `work` with the GIL released, handing it a progress callback that lets Python handle
+/// its signals every [`SIGNAL_CHECK`] and calls `progress` after every epoch, and the stop flag
+/// that a signal or an exception of `progress` raises; returns `work`'s result and that
+/// exception.
+fn detached_with_signals<R: Send>(
     py: Python<'_>,
     progress: Option<Py<PyAny>>,
-    work: impl FnOnce(Hooks<'_>) -> Result<Outcome, TrainError> + Send,
-) -> PyResult<String> {
+    work: impl FnOnce(&mut (dyn FnMut(&Progress) -> ControlFlow<()> + Send), &AtomicUsize) -> R + Send,
+) -> (R, Option<PyErr>) {
     let stop = AtomicUsize::new(0);
     let mut raised: Option<PyErr> = None;
     let result = py.detach(|| {
@@ -216,9 +219,22 @@ fn drive(
             });
             ControlFlow::Continue(())
         };
+        work(&mut on_progress, &stop)
+    });
+    (result, raised)
+}
+
+/// Runs `work` (a training loop) with [`detached_with_signals`]; returns the summary JSON of a
+/// finished run, or raises what stopped it.
+fn drive(
+    py: Python<'_>,
+    progress: Option<Py<PyAny>>,
+    work: impl FnOnce(Hooks<'_>) -> Result<Outcome, TrainError> + Send,
+) -> PyResult<String> {
+    let (result, raised) = detached_with_signals(py, progress, |on_progress, stop| {
         work(Hooks {
-            progress: &mut on_progress,
-            stop: Some(&stop),
+            progress: on_progress,
+            stop: Some(stop),
         })
     });
     match (result, raised) {
@@ -230,6 +246,81 @@ fn drive(
         )),
         (Err(e), _) => Err(to_py(py, &e)),
     }
+}
+
+/// The Python exception for a replay that could not be made: a `TrainError` whose `kind`
+/// names the reason (`not_a_folder`, `not_a_run`, `bad_metrics`, `no_epochs`,
+/// `epochs_out_of_range`, `columns`, `scratch`), or the training error's own.
+fn verify_to_py(py: Python<'_>, e: &VerifyError) -> PyErr {
+    use VerifyError as V;
+    let (path, kind, field): (Option<&Path>, &str, Option<&str>) = match e {
+        V::Train(t) => return to_py(py, t),
+        V::NotAFolder { path } => (Some(path), "not_a_folder", None),
+        V::NotARun { path } => (Some(path), "not_a_run", None),
+        V::BadMetrics { path, .. } => (Some(path), "bad_metrics", None),
+        V::NoEpochs { path } => (Some(path), "no_epochs", None),
+        V::EpochsOutOfRange { path, .. } => (Some(path), "epochs_out_of_range", Some("epochs")),
+        V::Columns { path, .. } => (Some(path), "columns", None),
+        V::Scratch { dir, .. } => (Some(dir), "scratch", None),
+        V::Stopped { .. } => (None, "stopped", None),
+    };
+    let err = with_attrs(py, PyTrainError::new_err(e.to_string()), &[], field, kind);
+    let _ = err
+        .value(py)
+        .setattr("path", path.map(|p| p.display().to_string()));
+    err
+}
+
+/// Replays the first `epochs` epochs (`None`: all) of the run in `run_dir` with
+/// [`verify::verify_run`], the scratch folder in `scratch` (`None`: the temporary directory);
+/// returns the verification as JSON text.
+#[pyfunction]
+#[pyo3(signature = (run_dir, epochs, scratch, progress))]
+pub(super) fn verify_run(
+    py: Python<'_>,
+    run_dir: PathBuf,
+    epochs: Option<u64>,
+    scratch: Option<PathBuf>,
+    progress: Option<Py<PyAny>>,
+) -> PyResult<String> {
+    let epochs = epochs.map_or(Epochs::All, Epochs::First);
+    let scratch = scratch.unwrap_or_else(std::env::temp_dir);
+    let (result, raised) = detached_with_signals(py, progress, |on_progress, stop| {
+        verify::verify_run(
+            &run_dir,
+            epochs,
+            &scratch,
+            &mut |p| {
+                let _ = on_progress(p);
+            },
+            Some(stop),
+        )
+    });
+    if let Some(e) = raised {
+        return Err(e);
+    }
+    let v = result.map_err(|e| verify_to_py(py, &e))?;
+    let mismatches: Vec<_> = v
+        .mismatches
+        .iter()
+        .map(|m| {
+            serde_json::json!({"epoch": m.epoch, "column": m.column,
+                               "recorded": m.recorded, "computed": m.computed})
+        })
+        .collect();
+    let params = v
+        .params_sha256
+        .as_ref()
+        .map(|(r, c)| serde_json::json!({"recorded": r, "computed": c}));
+    Ok(serde_json::json!({
+        "passed": v.passed(),
+        "epochs": v.epochs,
+        "recorded_epochs": v.recorded_epochs,
+        "values": v.values,
+        "mismatches": mismatches,
+        "params_sha256": params,
+    })
+    .to_string())
 }
 
 /// Trains `config` (from [`resolve_config_toml`]) into `run_dir`; returns `summary.json`'s
