@@ -255,7 +255,10 @@ pub fn verify_run(
             path: run.to_path_buf(),
         });
     }
-    let config = TrainConfig::load(&config_path)?;
+    let mut config = TrainConfig::load(&config_path)?;
+    // Checkpoints never change a number (a resumed run is the same bits), so the replay writes
+    // only the one at its end: a long run's checkpoints hold its whole replay buffer.
+    config.checkpoint_every = config.epochs().max(1);
     let metrics_path = run.join("metrics.csv");
     let recorded = read_metrics(&metrics_path)?;
     let computed_header = super::metrics::METRICS_COLUMNS.join(",");
