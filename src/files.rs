@@ -39,6 +39,24 @@ pub fn read_text(path: &Path) -> io::Result<String> {
         .map_err(|_| io::Error::new(io::ErrorKind::InvalidData, "not UTF-8 text"))
 }
 
+/// `text` with its middle left out past `keep` characters (three quarters of them kept from
+/// the start, a quarter from the end), for quoting what a user gave in an error message: a
+/// value can be megabytes long.
+pub(crate) fn clipped(text: &str, keep: usize) -> String {
+    let chars: Vec<char> = text.chars().collect();
+    if chars.len() <= keep {
+        return text.to_string();
+    }
+    let (head, tail) = (keep * 3 / 4, keep / 4);
+    let middle = chars.len() - head - tail;
+    let part = |cs: &[char]| cs.iter().collect::<String>();
+    format!(
+        "{} … ({middle} characters) … {}",
+        part(&chars[..head]),
+        part(&chars[chars.len() - tail..])
+    )
+}
+
 fn too_long(limit: u64) -> io::Error {
     io::Error::new(
         io::ErrorKind::InvalidInput,
@@ -49,6 +67,17 @@ fn too_long(limit: u64) -> io::Error {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn clipped_keeps_short_text_and_both_ends_of_long_text() {
+        assert_eq!(clipped("short", 8), "short");
+        assert_eq!(clipped("exactly8", 8), "exactly8");
+        let long = format!("{}{}", "a".repeat(1000), "zz");
+        let c = clipped(&long, 8);
+        assert_eq!(c, "aaaaaa … (994 characters) … zz");
+        // Characters, not bytes: no multi-byte character is cut.
+        assert_eq!(clipped("ééééééééééé", 4), "ééé … (7 characters) … é");
+    }
 
     #[test]
     fn devices_folders_and_long_files_are_errors() {

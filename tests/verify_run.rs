@@ -165,6 +165,15 @@ fn a_changed_value_is_named_with_its_epoch_column_and_both_texts() {
         (v.mismatches[0].epoch, v.mismatches[0].column.as_str()),
         (3, "alpha")
     );
+
+    // A value of a megabyte is quoted clipped, both ends kept.
+    edit_metric(&run, 3, "alpha", &format!("1{}9", "0".repeat(1 << 20)));
+    let v = verify_run(&run, Epochs::All, tmp.path(), &mut quiet, None).unwrap();
+    let quoted = &v.mismatches[0].recorded;
+    assert!(quoted.chars().count() < 300, "{} characters", quoted.len());
+    assert!(
+        quoted.starts_with("100") && quoted.ends_with("009") && quoted.contains(" characters) ")
+    );
 }
 
 #[test]
@@ -240,6 +249,10 @@ fn folders_that_cannot_be_replayed_are_errors_naming_what_is_wrong() {
             good.replacen(",unsolved_fraction\n", ",unsolved\n", 1),
             "a run of another version",
         ),
+        (
+            format!("{}\n1\n", "x".repeat(1 << 20)),
+            "expected a header starting with `epoch`, got `xxx",
+        ),
     ];
     for (text, expected) in cases {
         std::fs::write(&metrics, &text).unwrap();
@@ -248,6 +261,7 @@ fn folders_that_cannot_be_replayed_are_errors_naming_what_is_wrong() {
             e.contains(expected) && e.contains("metrics.csv"),
             "{expected}: {e}"
         );
+        assert!(e.len() < 1000, "{expected}: an error of {} bytes", e.len());
     }
     std::fs::write(&metrics, &good).unwrap();
 

@@ -110,21 +110,10 @@ pub fn solve_line(line: &str) -> Result<Solution, String> {
     solve_input(line).map(|(sol, _)| sol)
 }
 
-/// `msg` with its middle left out past [`ECHO_CHARS`] characters: serde quotes the offending
+/// `msg` clipped in the middle past [`ECHO_CHARS`] characters: serde quotes the offending
 /// value, which can be a line of megabytes, and ends with where it was (`at line 1 column …`).
 fn clipped(msg: &str) -> String {
-    let chars: Vec<char> = msg.chars().collect();
-    if chars.len() <= ECHO_CHARS {
-        return msg.to_string();
-    }
-    let (head, tail) = (ECHO_CHARS * 3 / 4, ECHO_CHARS / 4);
-    let middle = chars.len() - head - tail;
-    let text = |cs: &[char]| cs.iter().collect::<String>();
-    format!(
-        "{} … ({middle} characters) … {}",
-        text(&chars[..head]),
-        text(&chars[chars.len() - tail..])
-    )
+    crate::files::clipped(msg, ECHO_CHARS)
 }
 
 /// How much of an error message about an input line is kept.

@@ -32,7 +32,7 @@ pub struct Mismatch {
     pub epoch: u64,
     /// The column, e.g. `critic_loss`.
     pub column: String,
-    /// The recorded text of the value.
+    /// The recorded text of the value (its middle left out past 200 characters).
     pub recorded: String,
     /// The text this build computed.
     pub computed: String,
@@ -145,6 +145,13 @@ pub enum VerifyError {
     },
 }
 
+/// How much of a quoted header or value an error or a [`Mismatch`] keeps.
+const QUOTE_CHARS: usize = 200;
+
+fn quote(text: &str) -> String {
+    crate::files::clipped(text, QUOTE_CHARS)
+}
+
 /// The recorded `metrics.csv`: its header fields and its complete rows (a last line without
 /// its newline, from a run stopped mid-write, is not a row).
 struct Recorded {
@@ -176,7 +183,7 @@ fn read_metrics(path: &Path) -> Result<Recorded, VerifyError> {
             1,
             format!(
                 "expected a header starting with `epoch`, got `{}`",
-                header.join(",")
+                quote(&header.join(","))
             ),
         ));
     }
@@ -198,7 +205,7 @@ fn read_metrics(path: &Path) -> Result<Recorded, VerifyError> {
         if fields[0] != expected {
             return Err(bad(
                 line,
-                format!("epoch `{}`, expected {expected}", fields[0]),
+                format!("epoch `{}`, expected {expected}", quote(&fields[0])),
             ));
         }
         rows.push(fields);
@@ -265,7 +272,7 @@ pub fn verify_run(
     if recorded.header.join(",") != computed_header {
         return Err(VerifyError::Columns {
             path: metrics_path,
-            recorded: recorded.header.join(","),
+            recorded: quote(&recorded.header.join(",")),
             computed: computed_header,
         });
     }
@@ -329,7 +336,7 @@ pub fn verify_run(
                 mismatches.push(Mismatch {
                     epoch,
                     column: column.clone(),
-                    recorded: rec[c].clone(),
+                    recorded: quote(&rec[c]),
                     computed,
                 });
             }
