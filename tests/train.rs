@@ -402,6 +402,13 @@ fn cli_train_writes_the_run_folder_and_refuses_to_overwrite_it() {
     };
     let first = run();
     assert!(first.status.success(), "{first:?}");
+    // stderr is a pipe here, as in a Slurm or sweep log: one plain line per epoch, no bar.
+    let log = String::from_utf8_lossy(&first.stderr);
+    assert!(
+        log.lines()
+            .any(|l| l.starts_with("epoch 1/1: 300/300 steps, eval return ")),
+        "{log}"
+    );
     let metrics = std::fs::read_to_string(dir.join("metrics.csv")).unwrap();
     assert!(metrics.starts_with("epoch,env_steps,eval_return_mean,eval_return_std,"));
     assert_eq!(metrics.lines().count(), 2);

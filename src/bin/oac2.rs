@@ -408,12 +408,14 @@ fn verify_run(args: VerifyRunArgs) -> ExitCode {
     let mut ok = true;
     for run in &args.runs {
         let bar = progress_bar(0, 0);
+        let mut log = EpochLog::new(0);
         let mut on_progress = |p: &Progress| {
             bar.set_length(p.total_steps);
             bar.set_position(p.env_steps);
             if p.eval_return_mean.is_some() {
                 bar.set_message(format!("replayed epoch {}", p.epoch));
             }
+            log.epoch(p);
         };
         let result = verify::verify_run(
             run,
@@ -525,6 +527,48 @@ fn progress_bar(total: u64, start: u64) -> ProgressBar {
     bar
 }
 
+/// Where stderr is not a terminal (a Slurm log, a sweep cell's log, `2> file`), the progress
+/// bar draws nothing; there a run prints one plain line per epoch instead, so a log shows how
+/// far a run of hours has got.
+struct EpochLog {
+    /// `None` when stderr is a terminal (the bar shows the same).
+    since: Option<(std::time::Instant, u64)>,
+}
+
+impl EpochLog {
+    fn new(start_steps: u64) -> Self {
+        use std::io::IsTerminal;
+        let plain = !std::io::stderr().is_terminal();
+        EpochLog {
+            since: plain.then(|| (std::time::Instant::now(), start_steps)),
+        }
+    }
+
+    /// After an epoch: `epoch 12/90: 22000/100000 steps, eval return 345.2, 118/s, eta 11m`.
+    fn epoch(&mut self, p: &Progress) {
+        let (Some((t0, s0)), Some(r)) = (self.since, p.eval_return_mean) else {
+            return;
+        };
+        eprintln!("{}", epoch_line(p, r, t0.elapsed().as_secs_f64(), s0));
+    }
+}
+
+/// The text of an [`EpochLog`] line: `secs` seconds since the log began at `start_steps`.
+fn epoch_line(p: &Progress, eval_return: f64, secs: f64, start_steps: u64) -> String {
+    let mut line = format!(
+        "epoch {}/{}: {}/{} steps, eval return {eval_return:.1}",
+        p.epoch, p.epochs, p.env_steps, p.total_steps
+    );
+    let done = p.env_steps.saturating_sub(start_steps);
+    if secs > 0.0 && done > 0 {
+        let per_sec = done as f64 / secs;
+        let left = p.total_steps.saturating_sub(p.env_steps) as f64 / per_sec;
+        let eta = indicatif::HumanDuration(std::time::Duration::from_secs_f64(left));
+        line.push_str(&format!(", {}, eta {eta}", rate(per_sec)));
+    }
+    line
+}
+
 /// Steps per second as a person reads it: `73/s`, `4.5/s`, `12300/s`.
 fn rate(per_sec: f64) -> String {
     if per_sec >= 10.0 {
@@ -578,6 +622,7 @@ fn drive(
 ) -> Result<ExitCode, train::TrainError> {
     let flag = stop_flag();
     let bar = progress_bar(total, start);
+    let mut log = EpochLog::new(start);
     let mut on_progress = |p: &Progress| {
         bar.set_position(p.env_steps);
         if let Some(r) = p.eval_return_mean {
@@ -586,6 +631,7 @@ fn drive(
                 p.epoch, p.epochs
             ));
         }
+        log.epoch(p);
         ControlFlow::Continue(())
     };
     let outcome = go(train::Hooks {
@@ -805,6 +851,27 @@ mod tests {
         assert_eq!(rate(73.3126), "73/s");
         assert_eq!(rate(4.5123), "4.5/s");
         assert_eq!(rate(12345.6), "12346/s");
+    }
+
+    #[test]
+    fn an_epoch_line_says_where_the_run_is_its_rate_and_the_time_left() {
+        let p = Progress {
+            env_steps: 22_000,
+            total_steps: 100_000,
+            epoch: 12,
+            epochs: 90,
+            eval_return_mean: Some(345.25),
+        };
+        // 12 000 steps since the start (10 000) in 100 s: 120/s, 78 000 left = 650 s (about 11 minutes).
+        assert_eq!(
+            epoch_line(&p, 345.25, 100.0, 10_000),
+            "epoch 12/90: 22000/100000 steps, eval return 345.2, 120/s, eta 11 minutes"
+        );
+        // Nothing done since the start (a resume's first line): no rate.
+        assert_eq!(
+            epoch_line(&p, -1.0, 5.0, 22_000),
+            "epoch 12/90: 22000/100000 steps, eval return -1.0"
+        );
     }
 
     #[test]
