@@ -685,12 +685,21 @@ fn train(args: TrainArgs) -> Result<ExitCode, train::TrainError> {
     })
 }
 
-fn resume(args: ResumeArgs) -> Result<ExitCode, train::TrainError> {
-    let config = TrainConfig::load(&args.run.join("config.toml"))?;
-    let done = std::fs::read_to_string(args.run.join("metrics.csv"))
+/// Where a resumed run starts, for its progress display: the warm-up and the epochs its
+/// `metrics.csv` records (read bounded, like every file a user names).
+fn resume_start(run: &std::path::Path, config: &TrainConfig) -> u64 {
+    let done = oac2::files::read_text(&run.join("metrics.csv"))
         .map(|m| m.lines().count().saturating_sub(1) as u64)
         .unwrap_or(0);
-    let start = (config.warmup_steps() + done * config.epoch_steps).min(config.run_steps());
+    config
+        .warmup_steps()
+        .saturating_add(done.saturating_mul(config.epoch_steps))
+        .min(config.run_steps())
+}
+
+fn resume(args: ResumeArgs) -> Result<ExitCode, train::TrainError> {
+    let config = TrainConfig::load(&args.run.join("config.toml"))?;
+    let start = resume_start(&args.run, &config);
     drive(&args.run, config.run_steps(), start, |hooks| {
         train::resume(&args.run, args.checkpoint.as_deref(), hooks)
     })

@@ -218,7 +218,7 @@ fn train_or_resume(cell: &Cell, run: &Path) -> Result<ExitCode, train::TrainErro
     if has_checkpoint {
         eprintln!("cell {} {}: resuming", cell.index, cell.name());
         let resumed = TrainConfig::load(&run.join("config.toml"))?;
-        let start = resumed.warmup_steps();
+        let start = super::resume_start(run, &resumed);
         return drive(run, resumed.run_steps(), start, |hooks| {
             train::resume(run, None, hooks)
         });
