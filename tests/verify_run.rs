@@ -126,8 +126,21 @@ fn every_epoch_and_the_parameter_hash_of_a_finished_run_replay() {
     assert_eq!(recorded, computed);
     assert_eq!(recorded.len(), 64);
     // Fewer epochs than the run has: the hash after them is not recorded anywhere.
-    let two = verify_run(&run, Epochs::First(2), tmp.path(), &mut quiet, None).unwrap();
+    let mut seen = Vec::new();
+    let mut watch = |p: &Progress| seen.push(*p);
+    let two = verify_run(&run, Epochs::First(2), tmp.path(), &mut watch, None).unwrap();
     assert!(two.passed() && two.params_sha256.is_none() && two.epochs == 2);
+    // The progress is the replay's: 200 warm-up steps and 2 epochs of 100, out of 400.
+    let ends: Vec<_> = seen
+        .iter()
+        .filter(|p| p.eval_return_mean.is_some())
+        .collect();
+    assert_eq!(ends.len(), 2);
+    assert!(
+        seen.iter().all(|p| p.total_steps == 400 && p.epochs == 2),
+        "{seen:?}"
+    );
+    assert_eq!(seen.last().map(|p| (p.env_steps, p.epoch)), Some((400, 2)));
 }
 
 #[test]

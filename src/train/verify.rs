@@ -242,7 +242,8 @@ fn recorded_params(run: &Path) -> Result<Option<(u64, String)>, VerifyError> {
 
 /// Trains the first epochs of the run in `run` again, from its `config.toml`, in a scratch
 /// folder made in `scratch_parent` (removed afterwards), and compares the `metrics.csv` rows
-/// value by value; see the module doc. `progress` sees the replay's steps; a raised `stop`
+/// value by value; see the module doc. `progress` sees the replay's steps (out of the replay's
+/// own total and `n` epochs); a raised `stop`
 /// ends it with [`VerifyError::Stopped`].
 pub fn verify_run(
     run: &Path,
@@ -301,8 +302,16 @@ pub fn verify_run(
             source,
         })?;
     let out = scratch.path().join("run");
+    // What `progress` sees is the replay's own length (its ETA, its "epoch k of n").
+    let replay_steps = config
+        .warmup_steps()
+        .saturating_add(n.saturating_mul(config.epoch_steps));
     let mut on_progress = |p: &Progress| {
-        progress(p);
+        progress(&Progress {
+            total_steps: replay_steps.min(p.total_steps),
+            epochs: n,
+            ..*p
+        });
         if p.eval_return_mean.is_some() && p.epoch >= n {
             ControlFlow::Break(())
         } else {
