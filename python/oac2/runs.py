@@ -343,7 +343,7 @@ def verify_run(
     """
     if epochs == "all":
         count: int | None = None
-    elif isinstance(epochs, str) or isinstance(epochs, bool):
+    elif isinstance(epochs, (str, bool)):
         raise _error(f"`epochs` = {epochs!r}: expected an integer >= 1 or 'all'", "invalid_config", field="epochs")
     else:
         count = _integer(epochs, "epochs", 1, 2**64 - 1)

@@ -408,7 +408,7 @@ fn verify_run(args: VerifyRunArgs) -> ExitCode {
     let mut ok = true;
     for run in &args.runs {
         let bar = progress_bar(0, 0);
-        let mut log = EpochLog::new(0);
+        let log = EpochLog::new(0);
         let mut on_progress = |p: &Progress| {
             bar.set_length(p.total_steps);
             bar.set_position(p.env_steps);
@@ -545,19 +545,24 @@ impl EpochLog {
     }
 
     /// After an epoch: `epoch 12/90: 22000/100000 steps, eval return 345.2, 118/s, eta 11m`.
-    fn epoch(&mut self, p: &Progress) {
-        let (Some((t0, s0)), Some(r)) = (self.since, p.eval_return_mean) else {
+    fn epoch(&self, p: &Progress) {
+        let (Some((t0, s0)), Some(_)) = (self.since, p.eval_return_mean) else {
             return;
         };
-        eprintln!("{}", epoch_line(p, r, t0.elapsed().as_secs_f64(), s0));
+        eprintln!("{}", epoch_line(p, t0.elapsed().as_secs_f64(), s0));
     }
 }
 
-/// The text of an [`EpochLog`] line: `secs` seconds since the log began at `start_steps`.
-fn epoch_line(p: &Progress, eval_return: f64, secs: f64, start_steps: u64) -> String {
+/// The text of an [`EpochLog`] line after an epoch (`p.eval_return_mean` set): `secs` seconds
+/// since the log began at `start_steps`.
+fn epoch_line(p: &Progress, secs: f64, start_steps: u64) -> String {
     let mut line = format!(
-        "epoch {}/{}: {}/{} steps, eval return {eval_return:.1}",
-        p.epoch, p.epochs, p.env_steps, p.total_steps
+        "epoch {}/{}: {}/{} steps, eval return {:.1}",
+        p.epoch,
+        p.epochs,
+        p.env_steps,
+        p.total_steps,
+        p.eval_return_mean.unwrap_or(f64::NAN)
     );
     let done = p.env_steps.saturating_sub(start_steps);
     if secs > 0.0 && done > 0 {
@@ -622,7 +627,7 @@ fn drive(
 ) -> Result<ExitCode, train::TrainError> {
     let flag = stop_flag();
     let bar = progress_bar(total, start);
-    let mut log = EpochLog::new(start);
+    let log = EpochLog::new(start);
     let mut on_progress = |p: &Progress| {
         bar.set_position(p.env_steps);
         if let Some(r) = p.eval_return_mean {
@@ -873,12 +878,16 @@ mod tests {
         };
         // 12 000 steps since the start (10 000) in 100 s: 120/s, 78 000 left = 650 s (about 11 minutes).
         assert_eq!(
-            epoch_line(&p, 345.25, 100.0, 10_000),
+            epoch_line(&p, 100.0, 10_000),
             "epoch 12/90: 22000/100000 steps, eval return 345.2, 120/s, eta 11 minutes"
         );
         // Nothing done since the start (a resume's first line): no rate.
+        let first = Progress {
+            eval_return_mean: Some(-1.0),
+            ..p
+        };
         assert_eq!(
-            epoch_line(&p, -1.0, 5.0, 22_000),
+            epoch_line(&first, 5.0, 22_000),
             "epoch 12/90: 22000/100000 steps, eval return -1.0"
         );
     }

@@ -50,13 +50,18 @@ fn to_py(py: Python<'_>, e: &TrainError) -> PyErr {
         E::RunMismatch { path, .. } => (None, Some(path), "run_mismatch"),
         E::AlreadyFinished { path } => (None, Some(path), "already_finished"),
     };
-    let err = with_attrs(
-        py,
-        PyTrainError::new_err(e.to_string()),
-        &[],
-        field.as_deref(),
-        kind,
-    );
+    train_error(py, e.to_string(), field.as_deref(), path, kind)
+}
+
+/// A `TrainError` with its attributes `field`, `path` and `kind` set.
+fn train_error(
+    py: Python<'_>,
+    message: String,
+    field: Option<&str>,
+    path: Option<&Path>,
+    kind: &str,
+) -> PyErr {
+    let err = with_attrs(py, PyTrainError::new_err(message), &[], field, kind);
     let _ = err
         .value(py)
         .setattr("path", path.map(|p| p.display().to_string()));
@@ -64,15 +69,7 @@ fn to_py(py: Python<'_>, e: &TrainError) -> PyErr {
 }
 
 fn export_to_py(py: Python<'_>, e: &ExportError) -> PyErr {
-    let err = with_attrs(
-        py,
-        PyTrainError::new_err(e.to_string()),
-        &[],
-        None,
-        "export",
-    );
-    let _ = err.value(py).setattr("path", None::<String>);
-    err
+    train_error(py, e.to_string(), None, None, "export")
 }
 
 /// A Python value as a TOML value; `key` (dotted) names it in errors.
@@ -264,11 +261,7 @@ fn verify_to_py(py: Python<'_>, e: &VerifyError) -> PyErr {
         V::Scratch { dir, .. } => (Some(dir), "scratch", None),
         V::Stopped { .. } => (None, "stopped", None),
     };
-    let err = with_attrs(py, PyTrainError::new_err(e.to_string()), &[], field, kind);
-    let _ = err
-        .value(py)
-        .setattr("path", path.map(|p| p.display().to_string()));
-    err
+    train_error(py, e.to_string(), field, path, kind)
 }
 
 /// Replays the first `epochs` epochs (`None`: all) of the run in `run_dir` with
