@@ -1,6 +1,10 @@
 #!/usr/bin/env bash
 # The long runs behind docs/reproduction.md: sac, oac, oac2 on Hopper-v5, HalfCheetah-v5, Ant-v5,
 # seeds 0-2, 100 000 environment steps each, and Stable-Baselines3's SAC on Hopper-v5 beside them.
+# STEPS=1000000 (the paper's budget) gives the same cells another budget, with their own run
+# folders ($HOME/oac2-runs/reproduction-1m) and their own committed folder (docs/reproduction-1m/);
+# CELLS=<regex> keeps only the cells whose name matches, e.g.
+#   STEPS=1000000 CELLS='^Hopper-v5_(sac|oac2)_' scripts/reproduce.sh run
 #
 #   scripts/reproduce.sh run [RUNS]      run (or continue) every cell, JOBS at a time (default 2)
 #   scripts/reproduce.sh status [RUNS]   one line per cell: done / partial (steps) / not started
@@ -28,10 +32,23 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 ROOT=$PWD
 cmd=${1:-status}
-RUNS=${2:-$HOME/oac2-runs/reproduction}
 JOBS=${JOBS:-2}
 STEPS=${STEPS:-100000}
+[[ $STEPS =~ ^[1-9][0-9]*$ ]] || { echo "STEPS=$STEPS: expected a positive whole number of environment steps" >&2; exit 2; }
+# The budget's name in folder names: none for the first budget (100k), -1m, -300k, ... otherwise.
+if ((STEPS == 100000)); then
+    BUDGET=""
+elif ((STEPS % 1000000 == 0)); then
+    BUDGET=-$((STEPS / 1000000))m
+elif ((STEPS % 1000 == 0)); then
+    BUDGET=-$((STEPS / 1000))k
+else
+    BUDGET=-$STEPS
+fi
+RUNS=${2:-$HOME/oac2-runs/reproduction$BUDGET}
+DOCS=docs/reproduction$BUDGET
 SEEDS=${SEEDS:-"0 1 2"}
+CELLS=${CELLS:-}
 # Checkpoint every 5 epochs (5 000 steps) instead of 10: a killed run loses less. Checkpointing
 # never changes a number of the run.
 CKPT_EVERY=${CKPT_EVERY:-5}
@@ -39,7 +56,7 @@ CKPT_EVERY=${CKPT_EVERY:-5}
 # The cells in the order they are started: the SB3 comparison on Hopper first (done, committed),
 # then one seed of every other cell before the next seed, so that a session cut short still
 # leaves a whole seed of each task and algorithm.
-cells() {
+all_cells() {
     for s in $SEEDS; do
         echo "sb3 Hopper-v5 sb3-sac $s"
         echo "oac2 Hopper-v5 sac $s"
@@ -50,6 +67,14 @@ cells() {
             for algo in oac2 sac; do echo "oac2 $env $algo $s"; done
         done
         for env in HalfCheetah-v5 Ant-v5 Hopper-v5; do echo "oac2 $env oac $s"; done
+    done
+}
+
+# The cells of this call: all of them, or those whose name {env}_{algo}_s{seed} matches CELLS.
+cells() {
+    all_cells | while read -r kind env algo seed; do
+        if [[ -n $CELLS && ! ${env}_${algo}_s${seed} =~ $CELLS ]]; then continue; fi
+        echo "$kind $env $algo $seed"
     done
 }
 
@@ -89,7 +114,7 @@ run_cell() {
     export RAYON_NUM_THREADS=1
     # Collected already (docs/reproduction/ of the checkout): done, even on a new machine whose
     # RUNS is empty.
-    local kept=$ROOT/docs/reproduction/${env}_${algo}_s${seed}
+    local kept=$ROOT/$DOCS/${env}_${algo}_s${seed}
     if [[ -f $kept/summary.json ]] || { [[ $kind == sb3 ]] && [[ -f $kept/metrics.csv ]]; }; then
         return 0
     fi
@@ -125,13 +150,13 @@ case $cmd in
 run)
     freeze_binary
     export -f run_cell steps_of
-    export RUNS BIN STEPS CKPT_EVERY ROOT
+    export RUNS BIN STEPS CKPT_EVERY ROOT DOCS
     cells | xargs -P "$JOBS" -L 1 bash -c 'run_cell "$@"' _
     ;;
 status)
     cells | while read -r kind env algo seed; do
         dir=$RUNS/${env}_${algo}_s${seed}
-        kept=docs/reproduction/${env}_${algo}_s${seed}
+        kept=$DOCS/${env}_${algo}_s${seed}
         if [[ -f $dir/summary.json ]] || { [[ $kind == sb3 ]] && [[ -f $dir/metrics.csv ]]; }; then
             state=done
         elif [[ -f $kept/summary.json ]] || { [[ $kind == sb3 ]] && [[ -f $kept/metrics.csv ]]; }; then
@@ -146,7 +171,7 @@ status)
     ;;
 collect)
     # Only finished runs: a run in progress would cut every curve of its group to its length.
-    out=$ROOT/docs/reproduction
+    out=$ROOT/$DOCS
     mkdir -p "$out"
     cells | while read -r kind env algo seed; do
         name=${env}_${algo}_s${seed}
