@@ -408,7 +408,7 @@ fn verify_run(args: VerifyRunArgs) -> ExitCode {
     let mut ok = true;
     for run in &args.runs {
         let bar = progress_bar(0, 0);
-        let log = EpochLog::new(0);
+        let log = EpochLog::new();
         let mut on_progress = |p: &Progress| {
             bar.set_length(p.total_steps);
             bar.set_position(p.env_steps);
@@ -529,32 +529,52 @@ fn progress_bar(total: u64, start: u64) -> ProgressBar {
 
 /// Where stderr is not a terminal (a Slurm log, a sweep cell's log, `2> file`), the progress
 /// bar draws nothing; there a run prints one plain line per epoch instead, so a log shows how
-/// far a run of hours has got.
+/// far a run of hours has got. Its rate and ETA count from the end of the first epoch it
+/// printed (as `oac2.train(progress=True)` does): a fresh run's first epoch holds the warm-up's
+/// random steps, which run about ten times faster than training steps, so a rate from the start
+/// promised a 1M-step run in 15 minutes that took hours.
 struct EpochLog {
-    /// `None` when stderr is a terminal (the bar shows the same).
-    since: Option<(std::time::Instant, u64)>,
+    /// `false` when stderr is a terminal (the bar shows the same).
+    plain: bool,
+    /// When the first epoch line was printed, and the steps done then.
+    since: std::cell::Cell<Option<(std::time::Instant, u64)>>,
 }
 
 impl EpochLog {
-    fn new(start_steps: u64) -> Self {
+    fn new() -> Self {
         use std::io::IsTerminal;
-        let plain = !std::io::stderr().is_terminal();
         EpochLog {
-            since: plain.then(|| (std::time::Instant::now(), start_steps)),
+            plain: !std::io::stderr().is_terminal(),
+            since: std::cell::Cell::new(None),
         }
     }
 
     /// After an epoch: `epoch 12/90: 22000/100000 steps, eval return 345.2, 118/s, eta 11m`.
     fn epoch(&self, p: &Progress) {
-        let (Some((t0, s0)), Some(_)) = (self.since, p.eval_return_mean) else {
-            return;
+        if let Some(line) = self.line(p) {
+            eprintln!("{line}");
+        }
+    }
+
+    /// The line [`EpochLog::epoch`] prints, if any (only at an epoch's end, only when plain).
+    fn line(&self, p: &Progress) -> Option<String> {
+        if !self.plain || p.eval_return_mean.is_none() {
+            return None;
+        }
+        let (t0, s0) = match self.since.get() {
+            Some(since) => since,
+            None => {
+                let first = (std::time::Instant::now(), p.env_steps);
+                self.since.set(Some(first));
+                first
+            }
         };
-        eprintln!("{}", epoch_line(p, t0.elapsed().as_secs_f64(), s0));
+        Some(epoch_line(p, t0.elapsed().as_secs_f64(), s0))
     }
 }
 
 /// The text of an [`EpochLog`] line after an epoch (`p.eval_return_mean` set): `secs` seconds
-/// since the log began at `start_steps`.
+/// since the log's first line, written at `start_steps` (no rate on that line itself).
 fn epoch_line(p: &Progress, secs: f64, start_steps: u64) -> String {
     let mut line = format!(
         "epoch {}/{}: {}/{} steps, eval return {:.1}",
@@ -627,7 +647,7 @@ fn drive(
 ) -> Result<ExitCode, train::TrainError> {
     let flag = stop_flag();
     let bar = progress_bar(total, start);
-    let log = EpochLog::new(start);
+    let log = EpochLog::new();
     let mut on_progress = |p: &Progress| {
         bar.set_position(p.env_steps);
         if let Some(r) = p.eval_return_mean {
@@ -876,12 +896,13 @@ mod tests {
             epochs: 90,
             eval_return_mean: Some(345.25),
         };
-        // 12 000 steps since the start (10 000) in 100 s: 120/s, 78 000 left = 650 s (about 11 minutes).
+        // 12 000 steps since the first line (at 10 000) in 100 s: 120/s, 78 000 left = 650 s
+        // (about 11 minutes).
         assert_eq!(
             epoch_line(&p, 100.0, 10_000),
             "epoch 12/90: 22000/100000 steps, eval return 345.2, 120/s, eta 11 minutes"
         );
-        // Nothing done since the start (a resume's first line): no rate.
+        // The first line itself (nothing done since it): no rate.
         let first = Progress {
             eval_return_mean: Some(-1.0),
             ..p
@@ -890,6 +911,47 @@ mod tests {
             epoch_line(&first, 5.0, 22_000),
             "epoch 12/90: 22000/100000 steps, eval return -1.0"
         );
+    }
+
+    #[test]
+    fn the_log_counts_its_rate_from_its_first_line_not_through_the_warm_up() {
+        let log = EpochLog {
+            plain: true,
+            since: std::cell::Cell::new(None),
+        };
+        let at = |env_steps, epoch| Progress {
+            env_steps,
+            total_steps: 1_000_000,
+            epoch,
+            epochs: 990,
+            eval_return_mean: Some(10.0),
+        };
+        // The first epoch (10 000 warm-up steps and 1000 of training): no rate to give yet.
+        let first = log.line(&at(11_000, 1)).unwrap();
+        assert_eq!(first, "epoch 1/990: 11000/1000000 steps, eval return 10.0");
+        std::thread::sleep(std::time::Duration::from_millis(20));
+        // Mid-epoch progress prints nothing.
+        let mid = Progress {
+            eval_return_mean: None,
+            ..at(11_500, 2)
+        };
+        assert_eq!(log.line(&mid), None);
+        // The next: 1000 steps in ≥ 20 ms, so at most 50 000/s — a rate from the start
+        // (11 000 steps in the same time) would be above 500 000/s.
+        let second = log.line(&at(12_000, 2)).unwrap();
+        let per_sec: f64 = second
+            .split(", ")
+            .find_map(|part| part.strip_suffix("/s"))
+            .and_then(|r| r.parse().ok())
+            .unwrap_or_else(|| panic!("no rate in {second:?}"));
+        assert!(per_sec > 0.0 && per_sec <= 50_000.0, "{second}");
+        assert!(second.contains(", eta "), "{second}");
+        // A terminal draws the bar instead: no lines.
+        let terminal = EpochLog {
+            plain: false,
+            since: std::cell::Cell::new(None),
+        };
+        assert_eq!(terminal.line(&at(11_000, 1)), None);
     }
 
     #[test]
