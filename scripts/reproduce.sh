@@ -8,9 +8,12 @@
 #
 #   scripts/reproduce.sh run [RUNS]      run (or continue) every cell, JOBS at a time (default 2)
 #   scripts/reproduce.sh status [RUNS]   one line per cell: done / partial (steps) / not started
-#   scripts/reproduce.sh collect [RUNS]  copy the small outputs into docs/reproduction/
+#   scripts/reproduce.sh collect [RUNS]  copy the finished runs' small outputs into
+#                                        docs/reproduction/ (PARTIAL=1: the unfinished ones'
+#                                        too, so far as they have got)
 #   scripts/reproduce.sh report          regenerate the plots and the tables of
-#                                        docs/reproduction.md from the committed CSVs alone
+#                                        docs/reproduction.md (docs/reproduction-1m.md, ...)
+#                                        from the committed CSVs alone
 #   scripts/reproduce.sh pause [RUNS]    stop the running cells' processes (SIGSTOP) for a quiet
 #                                        benchmark window; `unpause` continues them (SIGCONT)
 #                                        and appends each pause to the run's pauses.csv, which
@@ -36,15 +39,15 @@ JOBS=${JOBS:-2}
 STEPS=${STEPS:-100000}
 [[ $STEPS =~ ^[1-9][0-9]*$ ]] || { echo "STEPS=$STEPS: expected a positive whole number of environment steps" >&2; exit 2; }
 # The budget's name in folder names: none for the first budget (100k), -1m, -300k, ... otherwise.
-if ((STEPS == 100000)); then
-    BUDGET=""
-elif ((STEPS % 1000000 == 0)); then
-    BUDGET=-$((STEPS / 1000000))m
+# LABEL is the budget in titles: 100k, 1M, 300k, ...
+if ((STEPS % 1000000 == 0)); then
+    LABEL=$((STEPS / 1000000))M BUDGET=-$((STEPS / 1000000))m
 elif ((STEPS % 1000 == 0)); then
-    BUDGET=-$((STEPS / 1000))k
+    LABEL=$((STEPS / 1000))k BUDGET=-$((STEPS / 1000))k
 else
-    BUDGET=-$STEPS
+    LABEL=$STEPS BUDGET=-$STEPS
 fi
+((STEPS == 100000)) && BUDGET=""
 RUNS=${2:-$HOME/oac2-runs/reproduction$BUDGET}
 DOCS=docs/reproduction$BUDGET
 SEEDS=${SEEDS:-"0 1 2"}
@@ -170,7 +173,8 @@ status)
     done
     ;;
 collect)
-    # Only finished runs: a run in progress would cut every curve of its group to its length.
+    # Only finished runs unless PARTIAL=1: a run in progress cuts every curve of its group to
+    # its length (the report marks it unfinished; a later collect overwrites it).
     out=$ROOT/$DOCS
     mkdir -p "$out"
     cells | while read -r kind env algo seed; do
@@ -178,6 +182,8 @@ collect)
         dir=$RUNS/$name
         if [[ $kind == sb3 ]]; then
             [[ -f $dir/metrics.csv ]] || continue
+        elif [[ ${PARTIAL:-} == 1 ]]; then
+            [[ -f $dir/metrics.csv ]] && [[ $(steps_of "$dir") -gt 0 ]] || continue
         else
             [[ -f $dir/summary.json ]] || continue
         fi
@@ -186,22 +192,26 @@ collect)
             if [[ -f $dir/$f ]]; then cp "$dir/$f" "$out/$name/$f"; fi
         done
     done
-    echo "copied the finished runs into $out" >&2
+    echo "copied the $([[ ${PARTIAL:-} == 1 ]] && echo "finished and unfinished" || echo finished) runs into $out" >&2
     ;;
 report)
-    out=docs/reproduction
+    out=$DOCS
     oac2() { cargo xtask run -- "$@"; }
     shopt -s nullglob
     ours=("$out"/*_sac_s* "$out"/*_oac_s* "$out"/*_oac2_s*)
     [[ ${#ours[@]} -gt 0 ]] || { echo "no runs in $out yet" >&2; exit 1; }
+    [[ -f $DOCS.md ]] || { echo "$DOCS.md is missing: the tables are written into it" >&2; exit 1; }
     oac2 plot "${ours[@]}" -o "$out/curves.png" --width 1800 --height 600 \
-        --title "SAC, OAC, OAC2 on MuJoCo v5, 100k steps: mean ± std over seeds"
+        --title "SAC, OAC, OAC2 on MuJoCo v5, $LABEL steps: mean ± std over seeds"
     oac2 plot "${ours[@]}" -o "$out/curves-iqm.png" --width 1800 --height 600 --aggregate iqm \
         --title "IQM over seeds with 95 % stratified-bootstrap CI"
-    sac=("$out"/Hopper-v5_sac_s* "$out"/Hopper-v5_sb3-sac_s*)
-    oac2 plot "${sac[@]}" -o "$out/hopper-sac-vs-sb3.png" --width 1000 --height 700 \
-        --title "Hopper-v5: oac2's SAC against Stable-Baselines3's SAC"
-    oac2 report "$out"/*/ --update docs/reproduction.md
+    sb3=("$out"/Hopper-v5_sb3-sac_s*)
+    if [[ ${#sb3[@]} -gt 0 ]]; then
+        sac=("$out"/Hopper-v5_sac_s* "${sb3[@]}")
+        oac2 plot "${sac[@]}" -o "$out/hopper-sac-vs-sb3.png" --width 1000 --height 700 \
+            --title "Hopper-v5: oac2's SAC against Stable-Baselines3's SAC"
+    fi
+    oac2 report "$out"/*/ --total-steps "$STEPS" --update "$DOCS.md"
     ;;
 pause)
     paused=$RUNS/paused

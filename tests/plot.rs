@@ -826,6 +826,50 @@ fn report_counts_a_folder_given_twice_as_one_seed() {
     );
 }
 
+/// `oac2 report --total-steps 1000000` tabulates 250k / 500k / 1M (a quarter, half and all of
+/// the budget); `--at` picks the columns; a step count of 0 is refused by name.
+#[test]
+fn report_columns_follow_the_budget_or_at() {
+    let dir = tempfile::tempdir().unwrap();
+    let json = r#"{"env": "Hopper-v5", "algo": "sac", "seed": 0}"#;
+    let rows: Vec<(f64, f64)> = [100_000, 250_000, 500_000, 1_000_000]
+        .iter()
+        .map(|s| (*s as f64, *s as f64 / 1000.0))
+        .collect();
+    write_run(dir.path(), "r", &rows, None, Some(json));
+    let report = |args: &[&str]| {
+        std::process::Command::new(env!("CARGO_BIN_EXE_oac2"))
+            .current_dir(dir.path())
+            .args(["report", "r"])
+            .args(args)
+            .output()
+            .unwrap()
+    };
+    let budget = report(&["--total-steps", "1000000"]);
+    let text = String::from_utf8_lossy(&budget.stdout);
+    assert!(budget.status.success(), "{budget:?}");
+    assert!(text.contains("| env | algo | 250k | 500k | 1M |"), "{text}");
+    assert!(
+        text.contains("| Hopper-v5 | sac | 250 ± 0 (1) | 500 ± 0 (1) | 1000 ± 0 (1) |"),
+        "{text}"
+    );
+    let at = report(&["--total-steps", "1000000", "--at", "100000,1000000"]);
+    let text = String::from_utf8_lossy(&at.stdout);
+    assert!(
+        text.contains("| Hopper-v5 | sac | 100 ± 0 (1) | 1000 ± 0 (1) |"),
+        "{text}"
+    );
+    for bad in [["--at", "100000,0"], ["--total-steps", "-5"]] {
+        let out = report(&bad);
+        let stderr = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.code(), Some(2), "{stderr}");
+        assert!(
+            stderr.contains("is not a whole number of environment steps >= 1"),
+            "{stderr}"
+        );
+    }
+}
+
 #[test]
 fn an_interval_out_of_range_is_refused_whatever_the_aggregate() {
     let dir = tempfile::tempdir().unwrap();

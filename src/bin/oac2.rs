@@ -193,8 +193,24 @@ struct ReportArgs {
     #[arg(long, value_name = "FILE")]
     update: Option<PathBuf>,
     /// The budget every run should reach.
-    #[arg(long, default_value_t = 100_000)]
+    #[arg(long, default_value_t = 100_000, value_parser = steps_arg, allow_hyphen_values = true)]
     total_steps: u64,
+    /// Environment steps at which returns are tabulated and compared, comma-separated
+    /// (each an evaluation row's `env_steps`) [default: a quarter, half and all of
+    /// --total-steps].
+    #[arg(long, value_name = "STEPS", value_delimiter = ',', value_parser = steps_arg,
+          allow_hyphen_values = true)]
+    at: Vec<u64>,
+}
+
+/// A count of environment steps from 1.
+fn steps_arg(s: &str) -> Result<u64, String> {
+    match s.trim().parse::<u64>() {
+        Ok(n) if n >= 1 => Ok(n),
+        _ => Err(format!(
+            "`{s}` is not a whole number of environment steps >= 1"
+        )),
+    }
 }
 
 fn report(args: ReportArgs) -> Result<(), oac2::train::plot::PlotError> {
@@ -205,10 +221,10 @@ fn report(args: ReportArgs) -> Result<(), oac2::train::plot::PlotError> {
         .iter()
         .map(|r| report::load(r))
         .collect::<Result<Vec<_>, _>>()?;
-    let opts = ReportOptions {
-        total_steps: args.total_steps,
-        ..ReportOptions::default()
-    };
+    let mut opts = ReportOptions::for_budget(args.total_steps);
+    if !args.at.is_empty() {
+        opts.at_steps = args.at;
+    }
     let tables = report::tables(&runs, &opts);
     let Some(path) = args.update else {
         print!("{tables}");

@@ -36,6 +36,26 @@ pub struct ReportOptions {
     pub total_steps: u64,
 }
 
+impl ReportOptions {
+    /// The defaults for runs of `total_steps`: returns tabulated at a quarter, half and all of it
+    /// (25k / 50k / 100k for the first reproduction, 250k / 500k / 1M at the paper's budget).
+    pub fn for_budget(total_steps: u64) -> Self {
+        ReportOptions {
+            at_steps: quarter_half_whole(total_steps),
+            total_steps,
+            ..ReportOptions::default()
+        }
+    }
+}
+
+/// `[t/4, t/2, t]`, without repeats (a budget below 4 steps has fewer distinct ones).
+pub fn quarter_half_whole(total_steps: u64) -> Vec<u64> {
+    let mut at = vec![total_steps / 4, total_steps / 2, total_steps];
+    at.retain(|s| *s > 0);
+    at.dedup();
+    at
+}
+
 impl Default for ReportOptions {
     fn default() -> Self {
         ReportOptions {
@@ -270,7 +290,9 @@ fn fmt_mean_sd(xs: &[f64], digits: usize) -> String {
 }
 
 fn steps_label(s: u64) -> String {
-    if s.is_multiple_of(1000) {
+    if s >= 1_000_000 && s.is_multiple_of(1_000_000) {
+        format!("{}M", s / 1_000_000)
+    } else if s.is_multiple_of(1000) {
         format!("{}k", s / 1000)
     } else {
         s.to_string()
@@ -484,5 +506,21 @@ mod tests {
         assert_eq!(fmt_mean_sd(&[], 0), "—");
         assert_eq!(fmt_mean_sd(&[10.0, 20.0], 1), "15.0 ± 7.1 (2)");
         assert_eq!(steps_label(25_000), "25k");
+        assert_eq!(steps_label(1_000_000), "1M");
+        assert_eq!(steps_label(1_500_000), "1500k");
+        assert_eq!(steps_label(1_234), "1234");
+    }
+
+    #[test]
+    fn a_budget_is_tabulated_at_its_quarter_half_and_end() {
+        assert_eq!(
+            ReportOptions::for_budget(100_000).at_steps,
+            ReportOptions::default().at_steps
+        );
+        let m = ReportOptions::for_budget(1_000_000);
+        assert_eq!(m.at_steps, [250_000, 500_000, 1_000_000]);
+        assert_eq!(m.total_steps, 1_000_000);
+        assert_eq!(quarter_half_whole(2), [1, 2]);
+        assert_eq!(quarter_half_whole(1), [1]);
     }
 }
