@@ -49,7 +49,8 @@ else
 fi
 ((STEPS == 100000)) && BUDGET=""
 RUNS=${2:-$HOME/oac2-runs/reproduction$BUDGET}
-DOCS=docs/reproduction$BUDGET
+# Where the budget's runs are committed (DOCS=<folder> elsewhere: the script's tests).
+DOCS=${DOCS:-$ROOT/docs/reproduction$BUDGET}
 SEEDS=${SEEDS:-"0 1 2"}
 CELLS=${CELLS:-}
 # Checkpoint every 5 epochs (5 000 steps) instead of 10: a killed run loses less. Checkpointing
@@ -117,7 +118,7 @@ run_cell() {
     export RAYON_NUM_THREADS=1
     # Collected already (docs/reproduction/ of the checkout): done, even on a new machine whose
     # RUNS is empty.
-    local kept=$ROOT/$DOCS/${env}_${algo}_s${seed}
+    local kept=$DOCS/${env}_${algo}_s${seed}
     if [[ -f $kept/summary.json ]] || { [[ $kind == sb3 ]] && [[ -f $kept/metrics.csv ]]; }; then
         return 0
     fi
@@ -163,7 +164,7 @@ status)
         if [[ -f $dir/summary.json ]] || { [[ $kind == sb3 ]] && [[ -f $dir/metrics.csv ]]; }; then
             state=done
         elif [[ -f $kept/summary.json ]] || { [[ $kind == sb3 ]] && [[ -f $kept/metrics.csv ]]; }; then
-            state="done (collected in $kept)"
+            state="done (collected in ${kept#"$ROOT"/})"
         elif [[ -d $dir ]]; then
             state="partial ($(steps_of "$dir") steps)"
         else
@@ -175,7 +176,7 @@ status)
 collect)
     # Only finished runs unless PARTIAL=1: a run in progress cuts every curve of its group to
     # its length (the report marks it unfinished; a later collect overwrites it).
-    out=$ROOT/$DOCS
+    out=$DOCS
     mkdir -p "$out"
     cells | while read -r kind env algo seed; do
         name=${env}_${algo}_s${seed}

@@ -1,0 +1,127 @@
+//! `scripts/reproduce.sh`'s bookkeeping, without training anything: which cells a budget and
+//! `CELLS` select, where a budget's runs live, what `status` says of them, what `collect` copies
+//! (finished runs, or with `PARTIAL=1` unfinished ones too), and a bad `STEPS` refused.
+
+use std::path::Path;
+use std::process::{Command, Output};
+
+fn script(runs: &Path, cmd: &str, env: &[(&str, &str)]) -> Output {
+    let mut c = Command::new("bash");
+    c.arg(concat!(env!("CARGO_MANIFEST_DIR"), "/scripts/reproduce.sh"))
+        .arg(cmd)
+        .arg(runs);
+    for var in ["STEPS", "CELLS", "PARTIAL", "DOCS", "SEEDS"] {
+        c.env_remove(var);
+    }
+    c.envs(env.iter().copied()).output().unwrap()
+}
+
+fn stdout(o: &Output) -> String {
+    assert!(o.status.success(), "{o:?}");
+    String::from_utf8_lossy(&o.stdout).into_owned()
+}
+
+/// A run folder of ours that reached `steps` (finished: with a summary.json).
+fn fake_run(runs: &Path, name: &str, steps: u64, finished: bool) {
+    let dir = runs.join(name);
+    std::fs::create_dir_all(&dir).unwrap();
+    std::fs::write(
+        dir.join("metrics.csv"),
+        format!("epoch,env_steps,eval_return_mean\n1,11000,5\n2,{steps},7\n"),
+    )
+    .unwrap();
+    std::fs::write(dir.join("config.toml"), "env = \"Hopper-v5\"\n").unwrap();
+    if finished {
+        std::fs::write(dir.join("summary.json"), "{}").unwrap();
+    }
+}
+
+#[test]
+fn a_budget_and_cells_select_the_runs_and_status_says_where_they_are() {
+    let tmp = tempfile::tempdir().unwrap();
+    let runs = tmp.path().join("runs");
+    let docs = tmp.path().join("docs");
+    fake_run(&runs, "Hopper-v5_oac2_s0", 250_000, false);
+    fake_run(&runs, "Hopper-v5_sac_s0", 1_000_000, true);
+    let env = [
+        ("STEPS", "1000000"),
+        ("CELLS", "^Hopper-v5_(sac|oac2)_"),
+        ("DOCS", docs.to_str().unwrap()),
+    ];
+    let status = stdout(&script(&runs, "status", &env));
+    let lines: Vec<&str> = status.lines().collect();
+    // Seed by seed, SAC then OAC2; no SB3, no OAC, no other task.
+    let names: Vec<&str> = lines
+        .iter()
+        .map(|l| l.split_whitespace().next().unwrap())
+        .collect();
+    assert_eq!(
+        names,
+        [
+            "Hopper-v5_sac_s0",
+            "Hopper-v5_oac2_s0",
+            "Hopper-v5_sac_s1",
+            "Hopper-v5_oac2_s1",
+            "Hopper-v5_sac_s2",
+            "Hopper-v5_oac2_s2"
+        ],
+        "{status}"
+    );
+    assert!(lines[0].ends_with(" done"), "{status}");
+    assert!(lines[1].ends_with(" partial (250000 steps)"), "{status}");
+    assert!(lines[2].ends_with(" not started"), "{status}");
+
+    // Only the finished run is collected, with its small files...
+    stdout(&script(&runs, "collect", &env));
+    assert!(docs.join("Hopper-v5_sac_s0/metrics.csv").is_file());
+    assert!(docs.join("Hopper-v5_sac_s0/summary.json").is_file());
+    assert!(!docs.join("Hopper-v5_oac2_s0").exists());
+    // ...and with PARTIAL=1 the unfinished one too, so far as it has got.
+    let partial = [env[0], env[1], env[2], ("PARTIAL", "1")];
+    stdout(&script(&runs, "collect", &partial));
+    let got = std::fs::read_to_string(docs.join("Hopper-v5_oac2_s0/metrics.csv")).unwrap();
+    assert!(got.ends_with("2,250000,7\n"), "{got}");
+    assert!(!docs.join("Hopper-v5_oac2_s0/summary.json").exists());
+    // A run collected whole counts as done wherever its run folder is.
+    std::fs::remove_dir_all(runs.join("Hopper-v5_sac_s0")).unwrap();
+    let status = stdout(&script(&runs, "status", &env));
+    assert!(
+        status
+            .lines()
+            .next()
+            .unwrap()
+            .contains("done (collected in"),
+        "{status}"
+    );
+}
+
+#[test]
+fn the_first_budget_keeps_its_cells_and_folders() {
+    let tmp = tempfile::tempdir().unwrap();
+    let status = stdout(&script(tmp.path(), "status", &[]));
+    // All 30 cells: SB3 and our three algorithms, three tasks, three seeds; the committed
+    // 100k runs count as done.
+    assert_eq!(status.lines().count(), 30, "{status}");
+    assert!(
+        status
+            .lines()
+            .all(|l| l.contains("done (collected in docs/reproduction/")),
+        "{status}"
+    );
+}
+
+#[test]
+fn a_bad_budget_is_refused_by_name() {
+    let tmp = tempfile::tempdir().unwrap();
+    for bad in ["abc", "0", "-5", "1e6"] {
+        let out = script(tmp.path(), "status", &[("STEPS", bad)]);
+        let stderr = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.code(), Some(2), "{bad}: {stderr}");
+        assert!(
+            stderr.contains(&format!(
+                "STEPS={bad}: expected a positive whole number of environment steps"
+            )),
+            "{stderr}"
+        );
+    }
+}
