@@ -870,6 +870,61 @@ fn report_columns_follow_the_budget_or_at() {
     }
 }
 
+/// `last 10 %` is each run's mean over its evaluations after 90 % of the budget up to the
+/// budget, then mean ± std over the runs that reached the budget: a run cut short, or one with
+/// a missing evaluation in that span, does not count.
+#[test]
+fn report_last_tenth_is_the_mean_of_each_runs_final_evaluations() {
+    use oac2::train::report::{ReportOptions, load, tables};
+    let dir = tempfile::tempdir().unwrap();
+    let rows = |last: u64, offset: f64| -> Vec<(f64, f64)> {
+        (80..=last)
+            .map(|k| (k as f64 * 1000.0, k as f64 + offset))
+            .collect()
+    };
+    // Returns 91 … 100 after 90k: mean 95.5; the second seed 13 higher: 108.5.
+    let a = write_run(dir.path(), "Hopper-v5_sac_s0", &rows(100, 0.0), None, None);
+    let b = write_run(dir.path(), "Hopper-v5_sac_s1", &rows(100, 13.0), None, None);
+    // Stopped at 95k: not in `last 10 %` (its 95k evaluation still counts at 95k).
+    let c = write_run(dir.path(), "Hopper-v5_sac_s2", &rows(95, 0.0), None, None);
+    let runs = [a, b, c].map(|r| load(&r).unwrap());
+    assert_eq!(
+        runs[0].last_tenth_mean("eval_return_mean", 100_000),
+        Some(95.5)
+    );
+    assert_eq!(runs[2].last_tenth_mean("eval_return_mean", 100_000), None);
+    // At a budget of 90k the span is 82k … 90k (after 81k): returns 82 … 90, mean 86.
+    assert_eq!(
+        runs[2].last_tenth_mean("eval_return_mean", 90_000),
+        Some(86.0)
+    );
+    let md = tables(&runs, &ReportOptions::default());
+    // At 100k: 100, 113 and nothing from the run cut short; last 10 %: 95.5 and 108.5, mean
+    // 102, sample std 9.19.
+    assert!(
+        md.contains("| Hopper-v5 | sac | — | — | 106 ± 9 (2) | 102 ± 9 (2) |"),
+        "{md}"
+    );
+    assert!(md.contains("| 25k | 50k | 100k | last 10 % |"), "{md}");
+    // A gap in the span: that run no longer counts.
+    let gap = dir.path().join("Hopper-v5_sac_s1/metrics.csv");
+    let text = std::fs::read_to_string(&gap).unwrap();
+    let cut: String = text
+        .lines()
+        .map(|l| {
+            if l.split(',').nth(1) == Some("93000") {
+                "14,93000,,1.0".to_string()
+            } else {
+                l.to_string()
+            }
+        })
+        .collect::<Vec<_>>()
+        .join("\n");
+    std::fs::write(&gap, cut + "\n").unwrap();
+    let run = load(&dir.path().join("Hopper-v5_sac_s1")).unwrap();
+    assert_eq!(run.last_tenth_mean("eval_return_mean", 100_000), None);
+}
+
 #[test]
 fn an_interval_out_of_range_is_refused_whatever_the_aggregate() {
     let dir = tempfile::tempdir().unwrap();

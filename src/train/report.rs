@@ -5,7 +5,8 @@
 //! an empty cell is "does not apply"), and its wall clock — `timing.csv` (ours, seconds per
 //! epoch) or a cumulative `wall_s` column in `metrics.csv` (the SB3 peer script's), less the
 //! pauses listed in `pauses.csv` (see [`PAUSES_FILE`]). Tables:
-//! evaluation return at given steps (mean ± std over seeds), Welch's t-test between pairs of
+//! evaluation return at given steps and over the budget's last tenth (mean ± std over seeds),
+//! Welch's t-test between pairs of
 //! algorithms, OAC2's concave and entropy-infeasible fractions beside the paper's Table 1, and
 //! environment steps per second after the warm-up.
 
@@ -28,7 +29,8 @@ pub const PAPER_CONCAVE_PERCENT: &[(&str, f64, f64)] = &[
 pub struct ReportOptions {
     /// Environment steps at which evaluation returns are tabulated.
     pub at_steps: Vec<u64>,
-    /// Pairs `(a, b)` of algorithms compared per env by Welch's t-test at each of `at_steps`.
+    /// Pairs `(a, b)` of algorithms compared per env by Welch's t-test at each of `at_steps`
+    /// and over the last tenth of `total_steps`.
     pub compare: Vec<(String, String)>,
     /// Steps per second are measured from the evaluation row at this step to the last.
     pub speed_from: u64,
@@ -95,6 +97,26 @@ impl RunCsv {
     pub fn at(&self, column: &str, step: u64) -> Option<f64> {
         let row = self.steps().iter().position(|s| *s == Some(step as f64))?;
         self.columns.get(column)?.get(row).copied().flatten()
+    }
+
+    /// The mean of `column` over the rows after `total_steps · 9/10` up to `total_steps`, if the
+    /// run has reached `total_steps` (a row there) and every one of those rows has the cell —
+    /// a run's final performance over its last evaluations rather than at one, which swings.
+    pub fn last_tenth_mean(&self, column: &str, total_steps: u64) -> Option<f64> {
+        let total = total_steps as f64;
+        let from = total - total / 10.0;
+        let steps = self.steps();
+        if !steps.contains(&Some(total)) {
+            return None;
+        }
+        let cells = self.columns.get(column)?;
+        let vals: Vec<f64> = steps
+            .iter()
+            .zip(cells)
+            .filter(|(st, _)| st.is_some_and(|st| st > from && st <= total))
+            .map(|(_, v)| *v)
+            .collect::<Option<_>>()?;
+        Some(vals.iter().sum::<f64>() / vals.len() as f64)
     }
 
     /// The mean over rows of `column`'s non-empty cells.
@@ -299,6 +321,25 @@ fn steps_label(s: u64) -> String {
     }
 }
 
+/// Where a table reads a run's evaluation return.
+#[derive(Clone, Copy, Debug, PartialEq)]
+enum Point {
+    /// The evaluation at this many environment steps.
+    At(u64),
+    /// The mean of the evaluations over the budget's last tenth
+    /// ([`RunCsv::last_tenth_mean`]).
+    LastTenth,
+}
+
+impl Point {
+    fn label(self) -> String {
+        match self {
+            Point::At(st) => steps_label(st),
+            Point::LastTenth => "last 10 %".into(),
+        }
+    }
+}
+
 /// The paper's order: SAC, OAC, OAC2, then others by name.
 fn algo_key(algo: &str) -> (usize, String) {
     let rank = ["sac", "oac", "oac2"]
@@ -317,32 +358,47 @@ pub fn tables(runs: &[RunCsv], opts: &ReportOptions) -> String {
             .or_default()
             .push(r);
     }
-    let values = |env: &str, algo: &str, step: u64| -> Vec<f64> {
+    let column = "eval_return_mean";
+    let values = |env: &str, algo: &str, point: Point| -> Vec<f64> {
         groups
             .get(&(env.to_string(), algo_key(algo)))
             .map(|g| {
                 g.iter()
-                    .filter_map(|r| r.at("eval_return_mean", step))
+                    .filter_map(|r| match point {
+                        Point::At(step) => r.at(column, step),
+                        Point::LastTenth => r.last_tenth_mean(column, opts.total_steps),
+                    })
                     .collect()
             })
             .unwrap_or_default()
     };
+    let points: Vec<Point> = opts
+        .at_steps
+        .iter()
+        .map(|&st| Point::At(st))
+        .chain([Point::LastTenth])
+        .collect();
     let mut s = String::new();
 
     let _ = writeln!(
         s,
         "### Evaluation return\n\nMean ± sample std over seeds (number of seeds), 10 deterministic \
-         episodes per evaluation.\n"
+         episodes per evaluation. `last 10 %`: each run's mean over its evaluations after {} \
+         steps up to {} (a run's final performance, steadier than one evaluation), then over \
+         seeds; only runs that reached {} count.\n",
+        steps_label(opts.total_steps - opts.total_steps / 10),
+        steps_label(opts.total_steps),
+        steps_label(opts.total_steps),
     );
     let _ = write!(s, "| env | algo |");
-    for &st in &opts.at_steps {
-        let _ = write!(s, " {} |", steps_label(st));
+    for p in &points {
+        let _ = write!(s, " {} |", p.label());
     }
-    let _ = writeln!(s, "\n|---|---|{}", "---:|".repeat(opts.at_steps.len()));
+    let _ = writeln!(s, "\n|---|---|{}", "---:|".repeat(points.len()));
     for (env, (_, algo)) in groups.keys() {
         let _ = write!(s, "| {env} | {algo} |");
-        for &st in &opts.at_steps {
-            let _ = write!(s, " {} |", fmt_mean_sd(&values(env, algo, st), 0));
+        for &p in &points {
+            let _ = write!(s, " {} |", fmt_mean_sd(&values(env, algo, p), 0));
         }
         let _ = writeln!(s);
     }
@@ -362,8 +418,8 @@ pub fn tables(runs: &[RunCsv], opts: &ReportOptions) -> String {
     };
     for env in &envs {
         for (a, b) in &opts.compare {
-            for &st in &opts.at_steps {
-                let (va, vb) = (values(env, a, st), values(env, b, st));
+            for &p in &points {
+                let (va, vb) = (values(env, a, p), values(env, b, p));
                 if va.is_empty() || vb.is_empty() {
                     continue;
                 }
@@ -374,7 +430,7 @@ pub fn tables(runs: &[RunCsv], opts: &ReportOptions) -> String {
                 let _ = writeln!(
                     s,
                     "| {env} | {} | {a} | {} | {b} | {} | {} | {} | {} |",
-                    steps_label(st),
+                    p.label(),
                     fmt_mean_sd(&va, 0),
                     fmt_mean_sd(&vb, 0),
                     cell(&|w| format!("{:.2}", w.t)),
