@@ -3,6 +3,7 @@
 # seeds 0-2, 100 000 environment steps each, and Stable-Baselines3's SAC on Hopper-v5 beside them.
 # STEPS=1000000 (the paper's budget) gives the same cells another budget, with their own run
 # folders ($HOME/oac2-runs/reproduction-1m) and their own committed folder (docs/reproduction-1m/);
+# SMOOTH=<N> sets the report's curve smoothing (`oac2 plot --smooth`; 20 evaluations at 1M);
 # CELLS=<regex> keeps only the cells whose name matches, e.g.
 #   STEPS=1000000 CELLS='^Hopper-v5_(sac|oac2)_' scripts/reproduce.sh run
 #
@@ -53,6 +54,9 @@ RUNS=${2:-$HOME/oac2-runs/reproduction$BUDGET}
 DOCS=${DOCS:-$ROOT/docs/reproduction$BUDGET}
 SEEDS=${SEEDS:-"0 1 2"}
 CELLS=${CELLS:-}
+# The report's curves: each run's trailing mean over SMOOTH evaluations (oac2 plot --smooth);
+# none at 100k (the committed plots), 2 % of the budget above 200k (20 evaluations at 1M).
+SMOOTH=${SMOOTH:-$((STEPS >= 200000 ? STEPS / 50000 : 1))}
 # Checkpoint every 5 epochs (5 000 steps) instead of 10: a killed run loses less. Checkpointing
 # never changes a number of the run.
 CKPT_EVERY=${CKPT_EVERY:-5}
@@ -202,10 +206,10 @@ report)
     ours=("$out"/*_sac_s* "$out"/*_oac_s* "$out"/*_oac2_s*)
     [[ ${#ours[@]} -gt 0 ]] || { echo "no runs in $out yet" >&2; exit 1; }
     [[ -f $DOCS.md ]] || { echo "$DOCS.md is missing: the tables are written into it" >&2; exit 1; }
-    oac2 plot "${ours[@]}" -o "$out/curves.png" --width 1800 --height 600 \
+    oac2 plot "${ours[@]}" -o "$out/curves.png" --width 1800 --height 600 --smooth "$SMOOTH" \
         --title "SAC, OAC, OAC2 on MuJoCo v5, $LABEL steps: mean ± std over seeds"
     oac2 plot "${ours[@]}" -o "$out/curves-iqm.png" --width 1800 --height 600 --aggregate iqm \
-        --title "IQM over seeds with 95 % stratified-bootstrap CI"
+        --smooth "$SMOOTH" --title "IQM over seeds with 95 % stratified-bootstrap CI"
     sb3=("$out"/Hopper-v5_sb3-sac_s*)
     if [[ ${#sb3[@]} -gt 0 ]]; then
         sac=("$out"/Hopper-v5_sac_s* "${sb3[@]}")

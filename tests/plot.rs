@@ -7,8 +7,9 @@ use std::path::{Path, PathBuf};
 use oac2::rng::{Purpose, standard_normal, stream};
 use oac2::train::plot::{
     Aggregate, MetaSource, PlotError, PlotOptions, aggregate, aggregate_with, concave_table,
-    interpolate, load_run, mean_std, parse_run_name, plot_runs,
+    interpolate, load_run, mean_std, parse_run_name, plot_runs, trailing_mean,
 };
+use proptest::prelude::*;
 
 const HEADER: &str = "epoch,env_steps,eval_return_mean,eval_return_std";
 
@@ -962,4 +963,124 @@ fn an_interval_out_of_range_is_refused_whatever_the_aggregate() {
             assert!(!out.exists());
         }
     }
+}
+
+proptest! {
+    /// The trailing mean over `n` obeys the sliding-window recurrence once the window is full
+    /// (`n·m[i] − n·m[i−1] = y[i] − y[i−n]`), is the running mean before that, and lies within
+    /// its window's range; `n = 1` is the identity.
+    #[test]
+    fn trailing_mean_is_a_sliding_window(
+        ys in prop::collection::vec(-5000.0f64..5000.0, 1..60),
+        n in 1usize..20,
+    ) {
+        let m = trailing_mean(&ys, n);
+        prop_assert_eq!(m.len(), ys.len());
+        prop_assert_eq!(trailing_mean(&ys, 1), ys.clone());
+        let mut running = 0.0;
+        for i in 0..ys.len() {
+            if i < n {
+                running += ys[i];
+                let want = running / (i + 1) as f64;
+                prop_assert!((m[i] - want).abs() <= 1e-9 * (1.0 + want.abs()), "{} vs {}", m[i], want);
+            } else {
+                let lhs = n as f64 * (m[i] - m[i - 1]);
+                let rhs = ys[i] - ys[i - n];
+                prop_assert!((lhs - rhs).abs() <= 1e-8 * 5000.0 * n as f64, "{lhs} vs {rhs}");
+            }
+            let window = &ys[(i + 1).saturating_sub(n)..=i];
+            let lo = window.iter().copied().fold(f64::INFINITY, f64::min);
+            let hi = window.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+            prop_assert!(m[i] >= lo - 1e-9 && m[i] <= hi + 1e-9);
+        }
+    }
+}
+
+/// `oac2 plot --smooth 10` ends each curve at the mean of each run's last ten evaluations —
+/// what `oac2 report` computes independently as `last 10 %` of a 100k budget evaluated every
+/// 1000 steps; `--smooth 0` is refused by name and writes no image.
+#[test]
+fn plot_smoothing_ends_where_the_reports_last_tenth_does() {
+    use oac2::train::report::{load, quarter_half_whole};
+    let dir = tempfile::tempdir().unwrap();
+    let json = |seed: u64| format!(r#"{{"env": "Hopper-v5", "algo": "sac", "seed": {seed}}}"#);
+    let mut runs = Vec::new();
+    for seed in 0..3u64 {
+        let mut noise = stream(seed, Purpose::Testing, 7);
+        let rows: Vec<(f64, f64)> = (11..=100)
+            .map(|k| {
+                (
+                    k as f64 * 1000.0,
+                    10.0 * k as f64 + 300.0 * standard_normal(&mut noise),
+                )
+            })
+            .collect();
+        runs.push(write_run(
+            dir.path(),
+            &format!("r{seed}"),
+            &rows,
+            None,
+            Some(&json(seed)),
+        ));
+    }
+    let out = dir.path().join("s.png");
+    let plotted = plot_runs(
+        &runs,
+        &out,
+        &PlotOptions {
+            smooth: 10,
+            ..PlotOptions::default()
+        },
+    )
+    .unwrap();
+    let curve = &plotted.curves[0];
+    let last = curve.mean.len() - 1;
+    assert_eq!(curve.steps[last], 100_000.0);
+    let finals: Vec<f64> = runs
+        .iter()
+        .map(|r| {
+            load(r)
+                .unwrap()
+                .last_tenth_mean("eval_return_mean", 100_000)
+                .unwrap()
+        })
+        .collect();
+    let want = finals.iter().sum::<f64>() / 3.0;
+    assert!(
+        (curve.mean[last] - want).abs() < 1e-9,
+        "{} vs {want}",
+        curve.mean[last]
+    );
+    // Unsmoothed it ends at the 100k evaluations themselves, which differ.
+    let raw = plot_runs(&runs, &out, &PlotOptions::default()).unwrap();
+    assert!((raw.curves[0].mean[last] - want).abs() > 1e-6);
+    assert_eq!(quarter_half_whole(100_000).last(), Some(&100_000));
+
+    let refused = dir.path().join("refused.png");
+    let cli = std::process::Command::new(env!("CARGO_BIN_EXE_oac2"))
+        .arg("plot")
+        .args(&runs)
+        .args(["--smooth", "0", "-o"])
+        .arg(&refused)
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&cli.stderr);
+    assert!(!cli.status.success(), "{stderr}");
+    assert!(
+        stderr.contains("smoothing over 0 evaluations: expected 1 (no smoothing) to 10000"),
+        "{stderr}"
+    );
+    assert!(!refused.exists());
+    let smoothed = std::process::Command::new(env!("CARGO_BIN_EXE_oac2"))
+        .arg("plot")
+        .args(&runs)
+        .args(["--smooth", "10", "-o"])
+        .arg(&refused)
+        .output()
+        .unwrap();
+    let stdout = String::from_utf8_lossy(&smoothed.stdout);
+    assert!(
+        stdout.starts_with("mean ± std over seeds, each run smoothed over its last 10 evaluations"),
+        "{stdout}"
+    );
 }

@@ -180,6 +180,10 @@ struct PlotArgs {
     /// Bootstrap resamples of the IQM interval (100 to 1 000 000).
     #[arg(long, default_value_t = 2000)]
     resamples: usize,
+    /// Draw each run's trailing mean over this many evaluations (1: as recorded), before the
+    /// seeds are aggregated; the legend says so.
+    #[arg(long, value_name = "EVALUATIONS", default_value_t = 1)]
+    smooth: usize,
 }
 
 #[derive(clap::Args)]
@@ -201,6 +205,15 @@ struct ReportArgs {
     #[arg(long, value_name = "STEPS", value_delimiter = ',', value_parser = steps_arg,
           allow_hyphen_values = true)]
     at: Vec<u64>,
+}
+
+/// `, each run smoothed over its last 10 evaluations` (nothing for 1).
+fn smoothing_note(n: usize) -> String {
+    if n > 1 {
+        format!(", each run smoothed over its last {n} evaluations")
+    } else {
+        String::new()
+    }
 }
 
 /// A count of environment steps from 1.
@@ -297,11 +310,12 @@ fn plot(args: PlotArgs) -> Result<(), oac2::train::plot::PlotError> {
         height: args.height,
         title: args.title,
         aggregate,
+        smooth: args.smooth,
         ..PlotOptions::default()
     };
     let runs = oac2::sweep::expand_sweep_dirs(&args.runs);
     let report = plot_runs(&runs, &args.out, &opts)?;
-    println!("{}", aggregate.describe());
+    println!("{}{}", aggregate.describe(), smoothing_note(args.smooth));
     for c in &report.curves {
         let last = c.mean.len() - 1;
         let fin = match aggregate {

@@ -47,7 +47,14 @@ pub struct PlotOptions {
     pub title: Option<String>,
     /// What the line and the band of each (env, algo) group show.
     pub aggregate: Aggregate,
+    /// Each run's evaluation returns are replaced by their trailing mean over this many
+    /// evaluations ([`trailing_mean`]) before the seeds are aggregated; 1 draws them as they
+    /// are. A 1M-step run has 990 evaluations that swing by thousands between neighbours.
+    pub smooth: usize,
 }
+
+/// The widest smoothing window [`PlotOptions::smooth`] takes.
+pub const MAX_SMOOTH: usize = 10_000;
 
 impl Default for PlotOptions {
     fn default() -> Self {
@@ -57,6 +64,7 @@ impl Default for PlotOptions {
             grid_points: 200,
             title: None,
             aggregate: Aggregate::MeanStd,
+            smooth: 1,
         }
     }
 }
@@ -253,6 +261,12 @@ pub enum PlotError {
         /// The number of resamples given.
         resamples: usize,
     },
+    /// A smoothing window of 0 or above [`MAX_SMOOTH`] evaluations.
+    #[error("smoothing over {value} evaluations: expected 1 (no smoothing) to {MAX_SMOOTH}")]
+    BadSmooth {
+        /// The window given.
+        value: usize,
+    },
     /// The image is smaller than 200×150.
     #[error("image size {width}×{height} is too small (need at least 200×150)")]
     ImageTooSmall {
@@ -428,6 +442,9 @@ pub fn plot_runs(
             height: opts.height,
         });
     }
+    if !(1..=MAX_SMOOTH).contains(&opts.smooth) {
+        return Err(PlotError::BadSmooth { value: opts.smooth });
+    }
     let format = OutputFormat::of(out)?;
     if let Some(parent) = out.parent()
         && !parent.as_os_str().is_empty()
@@ -441,7 +458,14 @@ pub fn plot_runs(
         .iter()
         .map(|r| load_run(r))
         .collect::<Result<Vec<_>, _>>()?;
-    let mut curves = aggregate_with(&data, opts.grid_points, opts.aggregate)?;
+    let smoothed: Vec<RunData> = data
+        .iter()
+        .map(|r| RunData {
+            eval_return_mean: trailing_mean(&r.eval_return_mean, opts.smooth),
+            ..r.clone()
+        })
+        .collect();
+    let mut curves = aggregate_with(&smoothed, opts.grid_points, opts.aggregate)?;
     let mut concave = concave_table(&data);
     // Report in the paper's order per environment: SAC, OAC, OAC2, then others by name.
     curves.sort_by(|a, b| {
@@ -696,6 +720,19 @@ pub fn mean_std(series: &[Vec<f64>]) -> (Vec<f64>, Vec<f64>) {
         std[i] = var.sqrt();
     }
     (mean, std)
+}
+
+/// Point `i` becomes the mean of `ys[i + 1 - n ..= i]` (fewer at the start, where the run has
+/// fewer evaluations behind it): a trailing window, so a point never uses later evaluations.
+/// Summed in index order; `n = 1` returns `ys`.
+pub fn trailing_mean(ys: &[f64], n: usize) -> Vec<f64> {
+    let n = n.max(1);
+    (0..ys.len())
+        .map(|i| {
+            let window = &ys[(i + 1).saturating_sub(n)..=i];
+            window.iter().sum::<f64>() / window.len() as f64
+        })
+        .collect()
 }
 
 /// Groups runs by (env, algo) (sorted by name) and computes each group's mean ± std band on a
@@ -990,6 +1027,15 @@ fn corners(xs: &[f64], ys: &[f64], dx: f64, dy: f64) -> Vec<(f64, f64)> {
     out
 }
 
+/// A panel's caption: its task, and the smoothing when there is one.
+fn caption(env: &str, smooth: usize) -> String {
+    if smooth > 1 {
+        format!("{env} (each run: mean of its last {smooth} evaluations)")
+    } else {
+        env.to_string()
+    }
+}
+
 fn draw_on<DB: DrawingBackend>(
     root: DrawingArea<DB, Shift>,
     curves: &[Curve],
@@ -1034,7 +1080,7 @@ fn draw_on<DB: DrawingBackend>(
         let pad = if y1 > y0 { 0.05 * (y1 - y0) } else { 1.0 };
         let (y0, y1) = (y0 - pad, y1 + pad);
         let mut chart = ChartBuilder::on(area)
-            .caption(*env, (FONT, 24).into_font())
+            .caption(caption(env, opts.smooth), (FONT, 24).into_font())
             .margin(12)
             .margin_right(30)
             .x_label_area_size(50)
