@@ -194,7 +194,13 @@ collect)
         fi
         mkdir -p "$out/$name"
         for f in metrics.csv config.toml summary.json timing.csv run.json pauses.csv; do
-            if [[ -f $dir/$f ]]; then cp "$dir/$f" "$out/$name/$f"; fi
+            if [[ -f $dir/$f ]]; then
+                cp "$dir/$f" "$out/$name/$f"
+                # A run still going may be mid-line: keep the copy's whole lines only.
+                if [[ -s $out/$name/$f && $(tail -c 1 "$out/$name/$f" | od -An -tx1 | tr -d ' ') != 0a ]]; then
+                    sed -i '$d' "$out/$name/$f"
+                fi
+            fi
         done
     done
     echo "copied the $([[ ${PARTIAL:-} == 1 ]] && echo "finished and unfinished" || echo finished) runs into $out" >&2

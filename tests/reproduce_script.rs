@@ -76,11 +76,17 @@ fn a_budget_and_cells_select_the_runs_and_status_says_where_they_are() {
     assert!(docs.join("Hopper-v5_sac_s0/metrics.csv").is_file());
     assert!(docs.join("Hopper-v5_sac_s0/summary.json").is_file());
     assert!(!docs.join("Hopper-v5_oac2_s0").exists());
-    // ...and with PARTIAL=1 the unfinished one too, so far as it has got.
+    // ...and with PARTIAL=1 the unfinished one too, so far as it has got: its whole lines (a
+    // run still going may be caught mid-line).
+    let live = runs.join("Hopper-v5_oac2_s0/metrics.csv");
+    let mut text = std::fs::read_to_string(&live).unwrap();
+    text.push_str("3,251000,8.");
+    std::fs::write(&live, text).unwrap();
     let partial = [env[0], env[1], env[2], ("PARTIAL", "1")];
     stdout(&script(&runs, "collect", &partial));
     let got = std::fs::read_to_string(docs.join("Hopper-v5_oac2_s0/metrics.csv")).unwrap();
-    assert!(got.ends_with("2,250000,7\n"), "{got}");
+    assert!(got.ends_with("\n2,250000,7\n"), "{got}");
+    assert!(std::fs::read_to_string(&live).unwrap().ends_with("8."));
     assert!(!docs.join("Hopper-v5_oac2_s0/summary.json").exists());
     // A run collected whole counts as done wherever its run folder is.
     std::fs::remove_dir_all(runs.join("Hopper-v5_sac_s0")).unwrap();
