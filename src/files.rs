@@ -57,6 +57,22 @@ pub(crate) fn clipped(text: &str, keep: usize) -> String {
     )
 }
 
+/// The lines of `text` with their 1-based numbers, each without its `\n` (or `\r\n`), and
+/// whether a last line without a newline was left out: a CSV that a run is still appending to
+/// (or one killed mid-write) can be read in the middle of a line, and that piece is not a row.
+/// `oac2 plot`, `report` and `verify-run` read `metrics.csv` through it.
+pub(crate) fn whole_lines(text: &str) -> (Vec<(usize, &str)>, bool) {
+    let cut = !text.is_empty() && !text.ends_with('\n');
+    let lines = text
+        .split_inclusive('\n')
+        .filter(|l| l.ends_with('\n'))
+        .map(|l| l.trim_end_matches('\n').trim_end_matches('\r'))
+        .enumerate()
+        .map(|(i, l)| (i + 1, l))
+        .collect();
+    (lines, cut)
+}
+
 fn too_long(limit: u64) -> io::Error {
     io::Error::new(
         io::ErrorKind::InvalidInput,
@@ -67,6 +83,20 @@ fn too_long(limit: u64) -> io::Error {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn whole_lines_leave_out_a_last_line_without_its_newline() {
+        assert_eq!(
+            whole_lines("a,b\r\n1,2\n\n3,4\n"),
+            (vec![(1, "a,b"), (2, "1,2"), (3, ""), (4, "3,4")], false)
+        );
+        assert_eq!(
+            whole_lines("a,b\n1,2\n3,"),
+            (vec![(1, "a,b"), (2, "1,2")], true)
+        );
+        assert_eq!(whole_lines("a,b"), (vec![], true));
+        assert_eq!(whole_lines(""), (vec![], false));
+    }
 
     #[test]
     fn clipped_keeps_short_text_and_both_ends_of_long_text() {

@@ -1084,3 +1084,52 @@ fn plot_smoothing_ends_where_the_reports_last_tenth_does() {
         "{stdout}"
     );
 }
+
+/// A `metrics.csv` that a run is still appending to can be read mid-line: `oac2 plot` and
+/// `oac2 report` leave that unfinished last line out (and say so on stderr) instead of failing
+/// on it or reading a cut number (`8.` of `8.5`) as a value.
+#[test]
+fn plot_and_report_leave_out_a_last_line_without_its_newline() {
+    let dir = tempfile::tempdir().unwrap();
+    let run = write_run(
+        dir.path(),
+        "Hopper-v5_sac_s0",
+        &[(11_000.0, 5.0), (12_000.0, 7.0)],
+        None,
+        None,
+    );
+    let csv = run.join("metrics.csv");
+    let mut text = fs::read_to_string(&csv).unwrap();
+    text.push_str("3,13000,8.");
+    fs::write(&csv, &text).unwrap();
+    let data = load_run(&run).unwrap();
+    assert_eq!(data.env_steps, [11_000.0, 12_000.0]);
+    assert!(data.unfinished_line);
+    let table = oac2::train::report::load(&run).unwrap();
+    assert!(table.unfinished_line);
+    assert_eq!(table.at("eval_return_mean", 12_000), Some(7.0));
+    assert_eq!(table.at("eval_return_mean", 13_000), None);
+    let out = dir.path().join("cut.png");
+    let report = plot_runs(std::slice::from_ref(&run), &out, &PlotOptions::default()).unwrap();
+    assert_eq!(report.unfinished, std::slice::from_ref(&csv));
+    for args in [vec!["plot", "-o", out.to_str().unwrap()], vec!["report"]] {
+        let cli = std::process::Command::new(env!("CARGO_BIN_EXE_oac2"))
+            .args(&args)
+            .arg(&run)
+            .output()
+            .unwrap();
+        let stderr = String::from_utf8_lossy(&cli.stderr);
+        assert!(cli.status.success(), "{args:?}: {stderr}");
+        assert!(
+            stderr.contains("its last line has no newline") && stderr.contains("left out"),
+            "{args:?}: {stderr}"
+        );
+    }
+    // Finished with its newline, the row counts and nothing is said.
+    text.push_str("5,1\n");
+    fs::write(&csv, &text).unwrap();
+    let whole = load_run(&run).unwrap();
+    assert_eq!(whole.env_steps, [11_000.0, 12_000.0, 13_000.0]);
+    assert_eq!(whole.eval_return_mean[2], 8.5);
+    assert!(!whole.unfinished_line);
+}

@@ -207,6 +207,15 @@ struct ReportArgs {
     at: Vec<u64>,
 }
 
+/// Says on stderr that a `metrics.csv`'s last line had no newline and was left out.
+fn unfinished_line_note(path: &std::path::Path) {
+    eprintln!(
+        "note: {}: its last line has no newline (a run still writing it, or stopped mid-write); \
+         left out",
+        path.display()
+    );
+}
+
 /// `, each run smoothed over its last 10 evaluations` (nothing for 1).
 fn smoothing_note(n: usize) -> String {
     if n > 1 {
@@ -234,6 +243,9 @@ fn report(args: ReportArgs) -> Result<(), oac2::train::plot::PlotError> {
         .iter()
         .map(|r| report::load(r))
         .collect::<Result<Vec<_>, _>>()?;
+    for r in runs.iter().filter(|r| r.unfinished_line) {
+        unfinished_line_note(&r.dir.join("metrics.csv"));
+    }
     let mut opts = ReportOptions::for_budget(args.total_steps);
     if !args.at.is_empty() {
         opts.at_steps = args.at;
@@ -315,6 +327,9 @@ fn plot(args: PlotArgs) -> Result<(), oac2::train::plot::PlotError> {
     };
     let runs = oac2::sweep::expand_sweep_dirs(&args.runs);
     let report = plot_runs(&runs, &args.out, &opts)?;
+    for path in &report.unfinished {
+        unfinished_line_note(path);
+    }
     println!("{}{}", aggregate.describe(), smoothing_note(args.smooth));
     for c in &report.curves {
         let last = c.mean.len() - 1;

@@ -358,6 +358,9 @@ pub struct RunData {
     pub eval_return_mean: Vec<f64>,
     /// Per-row concave fraction, when the column exists (empty cells skipped).
     pub concave_fraction: Option<Vec<f64>>,
+    /// Whether `metrics.csv` ended in a line without its newline, which was left out (a run
+    /// still writing it, or one killed mid-write: [`crate::files::whole_lines`]).
+    pub unfinished_line: bool,
 }
 
 /// The summary of one (env, algo) group on its common step grid.
@@ -409,6 +412,8 @@ pub struct PlotReport {
     pub concave: Vec<ConcaveRow>,
     /// The concave table as aligned text (empty when no run has the column).
     pub concave_table: String,
+    /// The `metrics.csv` files whose unfinished last line was left out.
+    pub unfinished: Vec<PathBuf>,
 }
 
 /// The keys read from `run.json` and `summary.json` (others are ignored).
@@ -480,6 +485,11 @@ pub fn plot_runs(
         curves,
         concave_table: format_concave_table(&concave),
         concave,
+        unfinished: data
+            .iter()
+            .filter(|r| r.unfinished_line)
+            .map(|r| r.dir.join("metrics.csv"))
+            .collect(),
     })
 }
 
@@ -519,6 +529,7 @@ pub fn load_run(dir: &Path) -> Result<RunData, PlotError> {
         env_steps,
         eval_return_mean,
         concave_fraction,
+        unfinished_line: crate::files::whole_lines(&text).1,
     })
 }
 
@@ -608,10 +619,8 @@ pub fn parse_run_name(name: &str) -> Option<RunMeta> {
 type Parsed = (Vec<f64>, Vec<f64>, Option<Vec<f64>>);
 
 fn parse_metrics(text: &str, path: &Path) -> Result<Parsed, PlotError> {
-    let mut lines = text
-        .lines()
-        .enumerate()
-        .filter(|(_, l)| !l.trim().is_empty());
+    let (lines, _) = crate::files::whole_lines(text);
+    let mut lines = lines.into_iter().filter(|(_, l)| !l.trim().is_empty());
     let header: Vec<&str> = match lines.next() {
         Some((_, h)) => h.split(',').map(str::trim).collect(),
         // An empty file: a run that was started and stopped before its first epoch.
@@ -632,8 +641,7 @@ fn parse_metrics(text: &str, path: &Path) -> Result<Parsed, PlotError> {
     let mut steps = Vec::new();
     let mut ret = Vec::new();
     let mut concave = i_concave.map(|_| Vec::new());
-    for (i, line) in lines {
-        let line_no = i + 1;
+    for (line_no, line) in lines {
         let fields: Vec<&str> = line.split(',').map(str::trim).collect();
         if fields.len() != header.len() {
             return Err(PlotError::RowLength {

@@ -86,6 +86,9 @@ pub struct RunCsv {
     pub wall: Option<Vec<f64>>,
     /// Whether the run wrote `summary.json` (it finished).
     pub finished: bool,
+    /// Whether `metrics.csv` ended in a line without its newline, which was left out (a run
+    /// still writing it: [`crate::files::whole_lines`]).
+    pub unfinished_line: bool,
 }
 
 impl RunCsv {
@@ -150,7 +153,10 @@ impl RunCsv {
 }
 
 /// Reads a CSV file into columns (cells that are empty become `None`).
-fn read_columns(path: &Path) -> Result<BTreeMap<String, Vec<Option<f64>>>, PlotError> {
+/// A CSV by column, and whether its unfinished last line was left out.
+type Columns = (BTreeMap<String, Vec<Option<f64>>>, bool);
+
+fn read_columns(path: &Path) -> Result<Columns, PlotError> {
     let text = fs::read_to_string(path).map_err(|source| match source.kind() {
         std::io::ErrorKind::NotFound => PlotError::NoMetrics {
             path: path.parent().unwrap_or(path).to_path_buf(),
@@ -160,10 +166,8 @@ fn read_columns(path: &Path) -> Result<BTreeMap<String, Vec<Option<f64>>>, PlotE
             source,
         },
     })?;
-    let mut lines = text
-        .lines()
-        .enumerate()
-        .filter(|(_, l)| !l.trim().is_empty());
+    let (lines, cut) = crate::files::whole_lines(&text);
+    let mut lines = lines.into_iter().filter(|(_, l)| !l.trim().is_empty());
     let header: Vec<String> = match lines.next() {
         Some((_, h)) => h.split(',').map(|s| s.trim().to_string()).collect(),
         None => {
@@ -173,12 +177,12 @@ fn read_columns(path: &Path) -> Result<BTreeMap<String, Vec<Option<f64>>>, PlotE
         }
     };
     let mut cols: Vec<Vec<Option<f64>>> = vec![Vec::new(); header.len()];
-    for (i, line) in lines {
+    for (line_no, line) in lines {
         let fields: Vec<&str> = line.split(',').map(str::trim).collect();
         if fields.len() != header.len() {
             return Err(PlotError::RowLength {
                 path: path.to_path_buf(),
-                line: i + 1,
+                line: line_no,
                 expected: header.len(),
                 found: fields.len(),
             });
@@ -193,7 +197,7 @@ fn read_columns(path: &Path) -> Result<BTreeMap<String, Vec<Option<f64>>>, PlotE
                         .filter(|v| v.is_finite())
                         .ok_or_else(|| PlotError::BadNumber {
                             path: path.to_path_buf(),
-                            line: i + 1,
+                            line: line_no,
                             column: header[k].clone(),
                             value: f.to_string(),
                         })?,
@@ -202,7 +206,7 @@ fn read_columns(path: &Path) -> Result<BTreeMap<String, Vec<Option<f64>>>, PlotE
             cols[k].push(v);
         }
     }
-    Ok(header.into_iter().zip(cols).collect())
+    Ok((header.into_iter().zip(cols).collect(), cut))
 }
 
 /// Loads one run folder.
@@ -213,7 +217,7 @@ pub fn load(dir: &Path) -> Result<RunCsv, PlotError> {
         });
     }
     let meta = run_meta(dir)?;
-    let columns = read_columns(&dir.join("metrics.csv"))?;
+    let (columns, unfinished_line) = read_columns(&dir.join("metrics.csv"))?;
     if !columns.contains_key("env_steps") {
         return Err(PlotError::MissingColumn {
             path: dir.join("metrics.csv"),
@@ -224,7 +228,7 @@ pub fn load(dir: &Path) -> Result<RunCsv, PlotError> {
     let timing_path = dir.join("timing.csv");
     let wall: Option<Vec<f64>> = if timing_path.is_file() {
         // Ours: seconds per epoch, one row per metrics row.
-        let t = read_columns(&timing_path)?;
+        let (t, _) = read_columns(&timing_path)?;
         t.get("wall_s").filter(|w| w.len() == rows).map(|w| {
             w.iter()
                 .scan(0.0, |acc, x| {
@@ -240,7 +244,7 @@ pub fn load(dir: &Path) -> Result<RunCsv, PlotError> {
     };
     let wall = match wall {
         Some(mut w) if dir.join(PAUSES_FILE).is_file() => {
-            let pauses = read_columns(&dir.join(PAUSES_FILE))?;
+            let (pauses, _) = read_columns(&dir.join(PAUSES_FILE))?;
             let column = |column: &'static str| {
                 pauses.get(column).ok_or_else(|| PlotError::MissingColumn {
                     path: dir.join(PAUSES_FILE),
@@ -267,6 +271,7 @@ pub fn load(dir: &Path) -> Result<RunCsv, PlotError> {
         columns,
         wall,
         finished: dir.join("summary.json").is_file(),
+        unfinished_line,
     })
 }
 

@@ -169,13 +169,10 @@ fn read_metrics(path: &Path) -> Result<Recorded, VerifyError> {
         line,
         detail,
     };
-    let mut lines = text.split_inclusive('\n').filter(|l| l.ends_with('\n'));
+    let (lines, _) = crate::files::whole_lines(&text);
+    let mut lines = lines.into_iter();
     let header: Vec<String> = match lines.next() {
-        Some(h) => h
-            .trim_end_matches(['\n', '\r'])
-            .split(',')
-            .map(str::to_string)
-            .collect(),
+        Some((_, h)) => h.split(',').map(str::to_string).collect(),
         None => return Err(bad(1, "no header line".into())),
     };
     if header.first().map(String::as_str) != Some("epoch") {
@@ -188,13 +185,8 @@ fn read_metrics(path: &Path) -> Result<Recorded, VerifyError> {
         ));
     }
     let mut rows = Vec::new();
-    for (i, l) in lines.enumerate() {
-        let fields: Vec<String> = l
-            .trim_end_matches(['\n', '\r'])
-            .split(',')
-            .map(str::to_string)
-            .collect();
-        let line = i + 2;
+    for (line, l) in lines {
+        let fields: Vec<String> = l.split(',').map(str::to_string).collect();
         if fields.len() != header.len() {
             return Err(bad(
                 line,
