@@ -359,7 +359,7 @@ pub struct RunData {
     /// Per-row concave fraction, when the column exists (empty cells skipped).
     pub concave_fraction: Option<Vec<f64>>,
     /// Whether `metrics.csv` ended in a line without its newline, which was left out (a run
-    /// still writing it, or one killed mid-write: [`crate::files::whole_lines`]).
+    /// still writing it, or one killed mid-write: `files::whole_lines`).
     pub unfinished_line: bool,
 }
 

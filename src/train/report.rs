@@ -87,7 +87,7 @@ pub struct RunCsv {
     /// Whether the run wrote `summary.json` (it finished).
     pub finished: bool,
     /// Whether `metrics.csv` ended in a line without its newline, which was left out (a run
-    /// still writing it: [`crate::files::whole_lines`]).
+    /// still writing it: `files::whole_lines`).
     pub unfinished_line: bool,
 }
 
