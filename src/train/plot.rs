@@ -522,14 +522,15 @@ pub fn load_run(dir: &Path) -> Result<RunData, PlotError> {
         }
         Err(source) => return Err(PlotError::Io { path, source }),
     };
-    let (env_steps, eval_return_mean, concave_fraction) = parse_metrics(&text, &path)?;
+    let (env_steps, eval_return_mean, concave_fraction, unfinished_line) =
+        parse_metrics(&text, &path)?;
     Ok(RunData {
         dir: dir.to_path_buf(),
         meta,
         env_steps,
         eval_return_mean,
         concave_fraction,
-        unfinished_line: crate::files::whole_lines(&text).1,
+        unfinished_line,
     })
 }
 
@@ -616,10 +617,11 @@ pub fn parse_run_name(name: &str) -> Option<RunMeta> {
     })
 }
 
-type Parsed = (Vec<f64>, Vec<f64>, Option<Vec<f64>>);
+/// Steps, returns, concave fractions, and whether an unfinished last line was left out.
+type Parsed = (Vec<f64>, Vec<f64>, Option<Vec<f64>>, bool);
 
 fn parse_metrics(text: &str, path: &Path) -> Result<Parsed, PlotError> {
-    let (lines, _) = crate::files::whole_lines(text);
+    let (lines, cut) = crate::files::whole_lines(text);
     let mut lines = lines.into_iter().filter(|(_, l)| !l.trim().is_empty());
     let header: Vec<&str> = match lines.next() {
         Some((_, h)) => h.split(',').map(str::trim).collect(),
@@ -687,7 +689,7 @@ fn parse_metrics(text: &str, path: &Path) -> Result<Parsed, PlotError> {
             path: path.to_path_buf(),
         });
     }
-    Ok((steps, ret, concave))
+    Ok((steps, ret, concave, cut))
 }
 
 /// Linear interpolation of the piecewise-linear curve through `(xs, ys)` (`xs` strictly

@@ -6,9 +6,8 @@
 //! epoch) or a cumulative `wall_s` column in `metrics.csv` (the SB3 peer script's), less the
 //! pauses listed in `pauses.csv` (see [`PAUSES_FILE`]). Tables:
 //! evaluation return at given steps and over the budget's last tenth (mean ± std over seeds),
-//! Welch's t-test between pairs of
-//! algorithms, OAC2's concave and entropy-infeasible fractions beside the paper's Table 1, and
-//! environment steps per second after the warm-up.
+//! Welch's t-test between pairs of algorithms, OAC2's concave and entropy-infeasible fractions
+//! beside the paper's Table 1, and environment steps per second after the warm-up.
 
 use super::plot::{PlotError, RunMeta, run_meta};
 use super::stats::welch_t_test;
@@ -152,10 +151,11 @@ impl RunCsv {
     }
 }
 
-/// Reads a CSV file into columns (cells that are empty become `None`).
 /// A CSV by column, and whether its unfinished last line was left out.
 type Columns = (BTreeMap<String, Vec<Option<f64>>>, bool);
 
+/// Reads a CSV file into columns (cells that are empty become `None`), leaving out a last line
+/// without its newline.
 fn read_columns(path: &Path) -> Result<Columns, PlotError> {
     let text = fs::read_to_string(path).map_err(|source| match source.kind() {
         std::io::ErrorKind::NotFound => PlotError::NoMetrics {
