@@ -212,8 +212,19 @@ report)
     ours=("$out"/*_sac_s* "$out"/*_oac_s* "$out"/*_oac2_s*)
     [[ ${#ours[@]} -gt 0 ]] || { echo "no runs in $out yet" >&2; exit 1; }
     [[ -f $DOCS.md ]] || { echo "$DOCS.md is missing: the tables are written into it" >&2; exit 1; }
+    # The title names the algorithms and tasks the runs hold (at 1M: SAC and OAC2 on Hopper-v5).
+    names=() tasks=()
+    for a in sac oac oac2; do
+        for d in "$out"/*_"${a}"_s*; do names+=("${a^^}"); break; done
+    done
+    for d in "${ours[@]}"; do
+        t=$(basename "$d"); t=${t%_*_s*}
+        [[ " ${tasks[*]} " == *" $t "* ]] || tasks+=("$t")
+    done
+    what=$(printf '%s, ' "${names[@]}"); what=${what%, }
+    where="MuJoCo v5"; ((${#tasks[@]} == 1)) && where=${tasks[0]}
     oac2 plot "${ours[@]}" -o "$out/curves.png" --width 1800 --height 600 --smooth "$SMOOTH" \
-        --title "SAC, OAC, OAC2 on MuJoCo v5, $LABEL steps: mean ± std over seeds"
+        --title "$what on $where, $LABEL steps: mean ± std over seeds"
     oac2 plot "${ours[@]}" -o "$out/curves-iqm.png" --width 1800 --height 600 --aggregate iqm \
         --smooth "$SMOOTH" --title "IQM over seeds with 95 % stratified-bootstrap CI"
     sb3=("$out"/Hopper-v5_sb3-sac_s*)
