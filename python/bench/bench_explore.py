@@ -10,6 +10,7 @@ Usage: ``python python/bench/bench_explore.py [--peers DIR] [--reps 9]``.
 from __future__ import annotations
 
 import argparse
+import importlib.metadata
 import importlib.util
 import os
 import pathlib
@@ -36,6 +37,9 @@ def main() -> None:
     peer = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(peer)
     print(f"load average before: {os.getloadavg()}")
+    # SLSQP's speed is its scipy release's as much as the machine's.
+    packages = ("oac2", "numpy", "scipy")
+    print("versions:", ", ".join(f"{p} {importlib.metadata.version(p)}" for p in packages))
     rng = np.random.default_rng(0)
     insts = [peer.make_instance(rng, 6) for _ in range(256)]
     mean = np.array([p["mu_T"] for p in insts])

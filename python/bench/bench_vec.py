@@ -19,6 +19,7 @@ Prints a table of median env steps/s and, per contender, the median over repetit
 from __future__ import annotations
 
 import argparse
+import importlib.metadata
 import os
 import statistics
 import time
@@ -102,6 +103,14 @@ def time_steps(step: Stepper, actions: np.ndarray, n: int, seconds: float) -> fl
             return done / (time.perf_counter() - t0)
 
 
+def _version(package: str) -> str:
+    """The installed version of ``package``, or ``missing``."""
+    try:
+        return importlib.metadata.version(package)
+    except importlib.metadata.PackageNotFoundError:
+        return "missing"
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--reps", type=int, default=5)
@@ -110,6 +119,8 @@ def main() -> None:
     ap.add_argument("--sizes", default="1,16,64")
     args = ap.parse_args()
     print(f"load average before: {os.getloadavg()}")
+    packages = ("oac2", "gymnasium", "mujoco", "envpool")
+    print("versions:", ", ".join(f"{p} {_version(p)}" for p in packages))
     for env_id in args.envs.split(","):
         for n in (int(s) for s in args.sizes.split(",")):
             contenders = make_contenders(env_id, n)

@@ -553,19 +553,69 @@ fn flag_note(p: &PeerSamples) -> String {
     }
 }
 
-/// `lscpu`'s "Model name" line.
+/// `lscpu`'s "Model name" line, with its family and model numbers ([`cpu_said`]).
 fn cpu_model() -> String {
     Command::new("lscpu")
         .output()
         .ok()
-        .and_then(|o| {
-            String::from_utf8_lossy(&o.stdout).lines().find_map(|l| {
-                l.trim()
-                    .strip_prefix("Model name:")
-                    .map(|m| m.trim().to_string())
-            })
-        })
+        .and_then(|o| cpu_said(&String::from_utf8_lossy(&o.stdout)))
         .unwrap_or_else(|| "unknown (lscpu gave no model name)".into())
+}
+
+/// The CPU as `lscpu` names it, e.g. `AMD EPYC (family 26, model 2)`: a VM's model name is
+/// often the vendor's line alone, the same for a Zen 3 and a Zen 5, and the family and model
+/// numbers tell the generations apart. `None` without a "Model name" line.
+pub fn cpu_said(lscpu: &str) -> Option<String> {
+    let field = |name: &str| {
+        lscpu.lines().find_map(|l| {
+            let (k, v) = l.split_once(':')?;
+            (k.trim() == name).then(|| v.trim().to_string())
+        })
+    };
+    let name = field("Model name").filter(|n| !n.is_empty())?;
+    Some(match (field("CPU family"), field("Model")) {
+        (Some(f), Some(m)) if !f.is_empty() && !m.is_empty() => {
+            format!("{name} (family {f}, model {m})")
+        }
+        _ => name,
+    })
+}
+
+/// What the peers' Python prints for [`peer_versions`]: its version, then a line per package.
+const VERSIONS_PY: &str = r#"import sys, importlib.metadata as m
+print("Python", sys.version.split()[0])
+for p in ("numpy", "scipy", "jax", "jaxlib", "torch", "stable-baselines3", "sbx-rl", "gymnasium", "mujoco"):
+    try:
+        print(p, m.version(p))
+    except m.PackageNotFoundError:
+        print(p, "missing")
+"#;
+
+/// The versions of the peers' Python and packages, one line for the file's head: a peer's
+/// speed is its version's as much as the machine's (a scipy or JAX release can move a ratio
+/// more than our code did), so a table names what it measured against.
+fn peer_versions(ctx: &Ctx) -> String {
+    Cmd::new(&ctx.root, &ctx.py)
+        .args(["-c", VERSIONS_PY])
+        .run(ctx)
+        .map_or_else(|e| format!("not read ({e})"), |out| versions_said(&out))
+}
+
+/// `name version` lines joined as `Python 3.11.7; numpy 2.4.6, scipy 1.17.1, …`.
+pub fn versions_said(out: &str) -> String {
+    let mut python = None;
+    let mut packages = Vec::new();
+    for l in out.lines().map(str::trim).filter(|l| !l.is_empty()) {
+        match l.split_once(' ') {
+            Some(("Python", v)) => python = Some(v.trim()),
+            Some((p, v)) => packages.push(format!("{p} {}", v.trim())),
+            None => packages.push(l.to_string()),
+        }
+    }
+    match python {
+        Some(v) => format!("Python {v}; {}", packages.join(", ")),
+        None => packages.join(", "),
+    }
 }
 
 /// The widest x86 SIMD level in `/proc/cpuinfo`'s flags line.
@@ -1575,6 +1625,7 @@ fn measure(ctx: &Ctx, rows: &[u8], command: &str, out_path: &Path) -> Result<boo
         date,
         cpu: cpu_model(),
         simd: simd_level(&std::fs::read_to_string("/proc/cpuinfo").unwrap_or_default()),
+        peers: peer_versions(ctx),
         cores,
         start_load,
         others_busy,
@@ -1592,6 +1643,8 @@ struct Header {
     date: String,
     cpu: String,
     simd: &'static str,
+    /// The peers' Python and package versions ([`versions_said`]).
+    peers: String,
     cores: usize,
     start_load: f64,
     /// The share of all cores busy over [`QUIET_CHECK_SECS`] before the first row (`None`
@@ -1746,6 +1799,11 @@ fn render(h: &Header, sections: &[Section]) -> String {
         h.cpu, h.cores
     );
     let _ = writeln!(s, "- SIMD: {}", h.simd);
+    let _ = writeln!(
+        s,
+        "- peers (the versions in the venv of `$PY`): {}",
+        h.peers
+    );
     let busy = h
         .others_busy
         .map_or("not measured (no /proc/stat)".into(), |b| {
@@ -1861,6 +1919,7 @@ mod tests {
             date: "2026-12-17 06:00 UTC".into(),
             cpu: "AMD EPYC".into(),
             simd: "AVX2 + FMA",
+            peers: "Python 3.11.7; scipy 1.17.1".into(),
             cores: 2,
             start_load: 2.0,
             others_busy: Some(0.25),
@@ -1870,6 +1929,31 @@ mod tests {
             steal: Some(0.012),
             command: "`cargo xtask bench-peers`".into(),
         }
+    }
+
+    #[test]
+    fn the_cpu_is_named_with_its_family_and_model() {
+        let lscpu = "Architecture:   x86_64\nModel name:     AMD EPYC\nCPU family:     26\n\
+                     Model:          2\nStepping:       1\n";
+        assert_eq!(cpu_said(lscpu).unwrap(), "AMD EPYC (family 26, model 2)");
+        // Without the numbers, the name alone; without a name, nothing.
+        assert_eq!(
+            cpu_said("Model name: Neoverse-N1\n").unwrap(),
+            "Neoverse-N1"
+        );
+        assert_eq!(cpu_said("CPU family: 25\nModel: 1\n"), None);
+        assert_eq!(cpu_said("Model name:   \n"), None);
+    }
+
+    #[test]
+    fn peer_versions_make_one_line() {
+        let out = "Python 3.11.7\nnumpy 2.4.6\nscipy 1.17.1\ntorch missing\n\n";
+        assert_eq!(
+            versions_said(out),
+            "Python 3.11.7; numpy 2.4.6, scipy 1.17.1, torch missing"
+        );
+        assert_eq!(versions_said("jax 0.10.2\n"), "jax 0.10.2");
+        assert_eq!(versions_said(""), "");
     }
 
     #[test]
