@@ -213,13 +213,13 @@ report)
     [[ ${#ours[@]} -gt 0 ]] || { echo "no runs in $out yet" >&2; exit 1; }
     [[ -f $DOCS.md ]] || { echo "$DOCS.md is missing: the tables are written into it" >&2; exit 1; }
     # The title names the algorithms and tasks the runs hold (at 1M: SAC and OAC2 on Hopper-v5).
+    # `ours` is in the paper's order (SAC, OAC, OAC2), each name TASK_ALGO_sSEED.
     names=() tasks=()
-    for a in sac oac oac2; do
-        for d in "$out"/*_"${a}"_s*; do names+=("${a^^}"); break; done
-    done
     for d in "${ours[@]}"; do
-        t=$(basename "$d"); t=${t%_*_s*}
-        [[ " ${tasks[*]} " == *" $t "* ]] || tasks+=("$t")
+        run=$(basename "$d") task=${run%_*_s*} algo=${run%_s*}
+        algo=${algo##*_} algo=${algo^^}
+        [[ " ${names[*]} " == *" $algo "* ]] || names+=("$algo")
+        [[ " ${tasks[*]} " == *" $task "* ]] || tasks+=("$task")
     done
     what=$(printf '%s, ' "${names[@]}"); what=${what%, }
     where="MuJoCo v5"; ((${#tasks[@]} == 1)) && where=${tasks[0]}
