@@ -7,7 +7,7 @@
 //! `N×d×d` (state `k`'s Hessian is `hess[k·d·d..(k+1)·d·d]`, itself row-major). The answer holds
 //! `N×d` means, `N×d×d` factors (`Σ_k = L_k L_kᵀ`) and `N` [`Stats`].
 
-use super::{ExploreError, Field, Method, Problem, Stats, Workspace, solve_into, solve_pair_into};
+use super::{ExploreError, Field, Method, Problem, Stats, Workspace, solve_group_into, solve_into};
 use rayon::prelude::*;
 
 /// Many states sharing `δ` and `ε`.
@@ -125,20 +125,22 @@ pub fn solve_batch(batch: &Batch<'_>, method: Method) -> Result<BatchSolution, E
 }
 
 /// Solves every state of `batch` in parallel into `out` (resized; no allocation when `out`
-/// already has the right size, apart from two [`Workspace`]s per rayon task). On error — the
-/// failing state with the lowest index, whatever the thread count — `out` is unspecified.
+/// already has the right size, apart from [`GROUP`] [`Workspace`]s per rayon task). On error —
+/// the failing state with the lowest index, whatever the thread count — `out` is unspecified.
 ///
-/// States are taken two at a time, so that their eigendecompositions can overlap in the core
-/// (each answer is bit-identical to [`solve_into`]'s on that state alone).
+/// Each worker takes states in groups of up to [`GROUP`], so that their Cholesky factorisations,
+/// eigendecompositions and root searches overlap in the core (each answer is bit-identical to
+/// [`solve_into`]'s on that state alone; a group is smaller when the batch is too small to give
+/// every thread its groups).
 pub fn solve_batch_into(
     batch: &Batch<'_>,
     method: Method,
     out: &mut BatchSolution,
 ) -> Result<(), ExploreError> {
-    solve_batch_impl(batch, method, out, true)
+    solve_batch_impl(batch, method, out, GROUP)
 }
 
-/// [`solve_batch_into`] one state at a time (the path before pairing; for benchmarks and the
+/// [`solve_batch_into`] one state at a time (the path before grouping; for benchmarks and the
 /// bit-identity test).
 #[doc(hidden)]
 pub fn solve_batch_into_one_by_one(
@@ -146,14 +148,20 @@ pub fn solve_batch_into_one_by_one(
     method: Method,
     out: &mut BatchSolution,
 ) -> Result<(), ExploreError> {
-    solve_batch_impl(batch, method, out, false)
+    solve_batch_impl(batch, method, out, 1)
 }
+
+/// The largest group [`solve_batch_into`] gives a worker. Eight rotation chains in flight keep
+/// a core's floating-point units busier than four or two: a batch of 256 OAC2 states at d = 6
+/// took 274 / 291 / 332 µs on one Zen 5 thread in groups of 8 / 4 / 2 (sixteen: 282), against
+/// 401 one by one (docs/performance-history.md).
+pub const GROUP: usize = 8;
 
 fn solve_batch_impl(
     batch: &Batch<'_>,
     method: Method,
     out: &mut BatchSolution,
-    paired: bool,
+    largest_group: usize,
 ) -> Result<(), ExploreError> {
     let n = batch.check()?;
     let d = batch.dim;
@@ -163,46 +171,18 @@ fn solve_batch_impl(
     // Hessian): a failed allocation is an error, not an abort.
     super::resize_blocks(&mut out.factor, n, d)?;
     out.stats.resize(n, placeholder());
-    let run = if paired {
-        out.mean
-            .par_chunks_mut(2 * d)
-            .zip(out.factor.par_chunks_mut(2 * d * d))
-            .zip(out.stats.par_chunks_mut(2))
-            .enumerate()
-            .try_for_each_init(
-                || (Workspace::new(d), Workspace::new(d)),
-                |(ws0, ws1), (k, ((mean, factor), stats))| {
-                    if let ([s0, s1], true) = (&mut *stats, mean.len() == 2 * d) {
-                        let (m0, m1) = mean.split_at_mut(d);
-                        let (f0, f1) = factor.split_at_mut(d * d);
-                        let [r0, r1] = solve_pair_into(
-                            [&batch.state(2 * k), &batch.state(2 * k + 1)],
-                            method,
-                            [ws0, ws1],
-                            [m0, m1],
-                            [f0, f1],
-                        );
-                        *s0 = r0?;
-                        *s1 = r1?;
-                    } else {
-                        stats[0] = solve_into(&batch.state(2 * k), method, ws0, mean, factor)?;
-                    }
-                    Ok::<(), ExploreError>(())
-                },
-            )
-    } else {
-        out.mean
-            .par_chunks_mut(d)
-            .zip(out.factor.par_chunks_mut(d * d))
-            .zip(out.stats.par_iter_mut())
-            .enumerate()
-            .try_for_each_init(
-                || Workspace::new(d),
-                |ws, (k, ((mean, factor), stats))| {
-                    *stats = solve_into(&batch.state(k), method, ws, mean, factor)?;
-                    Ok::<(), ExploreError>(())
-                },
-            )
+    // Groups only as large as leave every thread a group (which group a state falls in changes
+    // no bit of its answer).
+    let threads = rayon::current_num_threads();
+    let group = [8, 4, 2]
+        .into_iter()
+        .find(|&k| k <= largest_group && n >= k * threads)
+        .unwrap_or(1);
+    let run = match group {
+        8 => solve_in_groups::<8>(batch, method, out),
+        4 => solve_in_groups::<4>(batch, method, out),
+        2 => solve_in_groups::<2>(batch, method, out),
+        _ => solve_in_groups::<1>(batch, method, out),
     };
     if run.is_ok() {
         return Ok(());
@@ -221,6 +201,47 @@ fn solve_batch_impl(
     }
     // Not reached: a state's answer depends only on its inputs.
     run
+}
+
+/// Every state of `batch` into `out` (sized already), `K` states to a rayon task: a whole group
+/// through [`solve_group_into`] (`K > 1`), the rest one by one. The first error met, if any.
+fn solve_in_groups<const K: usize>(
+    batch: &Batch<'_>,
+    method: Method,
+    out: &mut BatchSolution,
+) -> Result<(), ExploreError> {
+    let d = batch.dim;
+    out.mean
+        .par_chunks_mut(K * d)
+        .zip(out.factor.par_chunks_mut(K * d * d))
+        .zip(out.stats.par_chunks_mut(K))
+        .enumerate()
+        .try_for_each_init(
+            || core::array::from_fn::<_, K, _>(|_| Workspace::new(d)),
+            |ws, (t, ((mean, factor), stats))| {
+                let first = t * K;
+                if K > 1 && stats.len() == K {
+                    let mut means = mean.chunks_exact_mut(d);
+                    let mut factors = factor.chunks_exact_mut(d * d);
+                    let results = solve_group_into(
+                        core::array::from_fn(|k| batch.state(first + k)).each_ref(),
+                        method,
+                        ws.each_mut(),
+                        core::array::from_fn(|_| means.next().unwrap_or_default()),
+                        core::array::from_fn(|_| factors.next().unwrap_or_default()),
+                    );
+                    for (s, r) in stats.iter_mut().zip(results) {
+                        *s = r?;
+                    }
+                } else {
+                    let blocks = mean.chunks_mut(d).zip(factor.chunks_mut(d * d));
+                    for (k, (s, (m, f))) in stats.iter_mut().zip(blocks).enumerate() {
+                        *s = solve_into(&batch.state(first + k), method, &mut ws[0], m, f)?;
+                    }
+                }
+                Ok::<(), ExploreError>(())
+            },
+        )
 }
 
 fn placeholder() -> Stats {

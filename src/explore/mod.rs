@@ -608,6 +608,7 @@ pub fn solve_into(
 }
 
 /// What [`prepare`] learnt about a state, for the steps after it.
+#[derive(Clone, Copy)]
 struct Prep {
     d: usize,
     /// `Ĥ` has no off-diagonal entry.
@@ -742,131 +743,114 @@ fn prepare(
     })
 }
 
-/// Two states at once on one thread (for [`batch`]): each result is bit-identical to
-/// [`solve_into`]'s, but when both need [`symeig`] at the same dimension their
-/// eigendecompositions run interleaved ([`symeig::sym_eigen_pair`]).
+/// `K` states at once on one thread (for [`batch`]): each result is bit-identical to
+/// [`solve_into`]'s, but the states that need a Cholesky, an eigendecomposition ([`symeig`]) or a
+/// root search at the same dimension run it in lockstep, one step of each in turn, so that
+/// their dependency chains overlap in the core.
 #[doc(hidden)]
-pub fn solve_pair_into(
-    problems: [&Problem<'_>; 2],
+pub fn solve_group_into<const K: usize>(
+    problems: [&Problem<'_>; K],
     method: Method,
-    ws: [&mut Workspace; 2],
-    means: [&mut [f64]; 2],
-    factors: [&mut [f64]; 2],
-) -> [Result<Stats, ExploreError>; 2] {
-    let [ws0, ws1] = ws;
-    let [m0, m1] = means;
-    let [f0, f1] = factors;
+    mut ws: [&mut Workspace; K],
+    mut means: [&mut [f64]; K],
+    mut factors: [&mut [f64]; K],
+) -> [Result<Stats, ExploreError>; K] {
     let Some((mode, strict)) = method.oac2() else {
-        return [
-            solve_into(problems[0], method, ws0, m0, f0),
-            solve_into(problems[1], method, ws1, m1, f1),
-        ];
+        return core::array::from_fn(|k| {
+            solve_into(problems[k], method, ws[k], means[k], factors[k])
+        });
     };
-    let r0 = prepare(problems[0], method, ws0, m0, f0);
-    let r1 = prepare(problems[1], method, ws1, m1, f1);
-    // Paper mode tests concavity by a Cholesky of −Ĥ: both in lockstep if both need one.
-    let mut nd = [None, None];
-    if let (Ok(p0), Ok(p1), Oac2Mode::Paper) = (&r0, &r1, mode)
-        && p0.d == p1.d
-        && !p0.diagonal
-        && !p1.diagonal
-    {
-        let [a, b] = oac::negative_definite_pair([ws0, ws1], p0.d);
-        nd = [Some(a), Some(b)];
-    }
-    let s0 = pair_begin(problems[0], (mode, strict), r0, nd[0], ws0);
-    let s1 = pair_begin(problems[1], (mode, strict), r1, nd[1], ws1);
-    let mut small = [None, None];
-    if let (Ok((p0, _, None)), Ok((p1, _, None))) = (&s0, &s1) {
-        let d = p0.d;
-        if p1.d == d
-            && oac2::uses_symeig(ws0, d, p0.diagonal)
-            && oac2::uses_symeig(ws1, d, p1.diagonal)
-            && ws0.ensure_eigen().is_ok()
-            && ws1.ensure_eigen().is_ok()
-        {
-            let [ok0, ok1] = symeig::sym_eigen_pair_unsorted(
-                d,
-                [&ws0.hmat, &ws1.hmat],
-                [&mut ws0.eta, &mut ws1.eta],
-                [&mut ws0.v, &mut ws1.v],
-            );
-            small = [Some(ok0), Some(ok1)];
+    // Each state's progress lives in place, lane by lane (moving whole per-state results from
+    // step to step cost a tenth of the batch's time). A state leaves the steps at its error or
+    // at its answer in whitened coordinates.
+    let mut error: [Option<ExploreError>; K] = [const { None }; K];
+    let mut prep: [Option<(Prep, oac2::Oac2Setup)>; K] = [None; K];
+    for k in 0..K {
+        match prepare(problems[k], method, ws[k], means[k], factors[k]) {
+            Ok(p) => prep[k] = Some((p, p.oac2(problems[k], mode, strict))),
+            Err(e) => error[k] = Some(e),
         }
     }
-    let t0 = pair_middle(s0, small[0], ws0);
-    let t1 = pair_middle(s1, small[1], ws1);
-    // Both need a root search: run the two in lockstep.
-    let mut found = [None, None];
-    if let (Ok((p0, _, Ok(r0))), Ok((p1, _, Ok(r1)))) = (&t0, &t1)
-        && r0.needs_search()
-        && r1.needs_search()
-    {
-        let [a, b] = oac2::find_tau_pair(
-            [ws0, ws1],
-            [r0, r1],
-            [p0.d, p1.d],
-            [problems[0].delta, problems[1].delta],
-        );
-        found = [Some(a), Some(b)];
-    }
-    [
-        pair_end(problems[0], t0, found[0], ws0, m0, f0),
-        pair_end(problems[1], t1, found[1], ws1, m1, f1),
-    ]
-}
-
-/// [`solve_pair_into`]'s first part for one state: up to the eigendecomposition (`None`) or the
-/// answer, if decided before it.
-type Begun = Result<(Prep, oac2::Oac2Setup, Option<Whitened>), ExploreError>;
-
-/// The second part: through the eigendecomposition to the root search (`Ok`) or the answer.
-type Middle = Result<(Prep, oac2::Oac2Setup, Result<oac2::RootPlan, Whitened>), ExploreError>;
-
-#[inline(always)]
-fn pair_begin(
-    problem: &Problem<'_>,
-    (mode, strict): (Oac2Mode, bool),
-    prepared: Result<Prep, ExploreError>,
-    negative_definite: Option<bool>,
-    ws: &mut Workspace,
-) -> Begun {
-    let prep = prepared?;
-    let setup = prep.oac2(problem, mode, strict);
-    let w = oac2::begin(ws, &setup, negative_definite)?;
-    Ok((prep, setup, w))
-}
-
-#[inline(always)]
-fn pair_middle(begun: Begun, small: Option<bool>, ws: &mut Workspace) -> Middle {
-    let (prep, setup, w) = begun?;
-    if let Some(w) = w {
-        return Ok((prep, setup, Err(w)));
-    }
-    oac2::eigen(ws, prep.d, prep.diagonal, small)?;
-    let plan = oac2::before_root(ws, &setup);
-    Ok((prep, setup, plan))
-}
-
-/// The last part: the root (`found`, if already searched for), the answer, its checks.
-#[inline(always)]
-fn pair_end(
-    problem: &Problem<'_>,
-    middle: Middle,
-    found: Option<Option<(f64, oac2::Eval)>>,
-    ws: &mut Workspace,
-    mean_out: &mut [f64],
-    factor_out: &mut [f64],
-) -> Result<Stats, ExploreError> {
-    let (prep, setup, plan) = middle?;
-    let w = match plan {
-        Err(w) => w,
-        Ok(plan) => {
-            let found = found.unwrap_or_else(|| oac2::root(ws, &plan, prep.d, problem.delta));
-            oac2::at_root(ws, &setup, &plan, found)?
-        }
+    // Paper mode tests concavity by a Cholesky of −Ĥ.
+    let cholesky = prep.map(|lane| match lane {
+        Some((p, _)) if mode == Oac2Mode::Paper && !p.diagonal => Some(p.d),
+        _ => None,
+    });
+    let nd = match same_dim(cholesky) {
+        Some((d, take)) => oac::negative_definite_group(&mut ws, take, d),
+        None => [None; K],
     };
-    conclude(problem, &prep, &w, ws, mean_out, factor_out)
+    let mut whitened: [Option<Whitened>; K] = [None; K];
+    let mut needs_eigen = [false; K];
+    for k in 0..K {
+        if let Some((_, setup)) = &prep[k] {
+            match oac2::begin(ws[k], setup, nd[k]) {
+                Ok(Some(w)) => whitened[k] = Some(w),
+                Ok(None) => needs_eigen[k] = true,
+                Err(e) => error[k] = Some(e),
+            }
+        }
+    }
+    let symeig_dims: [Option<usize>; K] = core::array::from_fn(|k| match prep[k] {
+        Some((p, _)) if needs_eigen[k] && oac2::uses_symeig(ws[k], p.d, p.diagonal) => Some(p.d),
+        _ => None,
+    });
+    let mut small = [None; K];
+    if let Some((d, take)) = same_dim(symeig_dims) {
+        let mut jobs = [const { None }; K];
+        for ((w, job), take) in ws.iter_mut().zip(&mut jobs).zip(take) {
+            if take && w.ensure_eigen().is_ok() {
+                *job = Some(symeig::EigenJob {
+                    a: &w.hmat,
+                    eta: &mut w.eta,
+                    v: &mut w.v,
+                });
+            }
+        }
+        small = symeig::sym_eigen_group_unsorted(d, jobs);
+    }
+    let mut plans: [Option<oac2::RootPlan>; K] = [None; K];
+    for k in 0..K {
+        let Some((p, setup)) = &prep[k] else { continue };
+        if !needs_eigen[k] {
+            continue;
+        }
+        if let Err(e) = oac2::eigen(ws[k], p.d, p.diagonal, small[k]) {
+            error[k] = Some(e);
+            continue;
+        }
+        match oac2::before_root(ws[k], setup) {
+            Ok(plan) => plans[k] = Some(plan),
+            Err(w) => whitened[k] = Some(w),
+        }
+    }
+    let found = oac2::find_tau_group::<K>(core::array::from_fn(|k| match (&plans[k], &prep[k]) {
+        (Some(plan), Some((p, _))) if plan.needs_search() => {
+            Some((&*ws[k], plan, p.d, problems[k].delta))
+        }
+        _ => None,
+    }));
+    for k in 0..K {
+        if let (Some(plan), Some((p, setup))) = (&plans[k], &prep[k]) {
+            let root = found[k].unwrap_or_else(|| oac2::root(ws[k], plan, p.d, problems[k].delta));
+            match oac2::at_root(ws[k], setup, plan, root) {
+                Ok(w) => whitened[k] = Some(w),
+                Err(e) => error[k] = Some(e),
+            }
+        }
+    }
+    core::array::from_fn(|k| match (error[k].take(), &prep[k], &whitened[k]) {
+        (Some(e), _, _) => Err(e),
+        (None, Some((p, _)), Some(w)) => conclude(problems[k], p, w, ws[k], means[k], factors[k]),
+        // Every step above leaves a state with its error or its whitened answer.
+        (None, _, _) => unreachable!("state {k} of a group left without an answer"),
+    })
+}
+
+/// The dimension of the first lane that has one, and which lanes share it.
+fn same_dim<const K: usize>(dims: [Option<usize>; K]) -> Option<(usize, [bool; K])> {
+    let d = dims.iter().flatten().next().copied()?;
+    Some((d, dims.map(|x| x == Some(d))))
 }
 
 /// Back from whitened coordinates, and the last checks on the answer.

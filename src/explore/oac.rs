@@ -65,15 +65,22 @@ pub(crate) fn negative_definite(ws: &mut Workspace, d: usize) -> bool {
     (0..d).all(|j| cholesky_column(ws, d, j))
 }
 
-/// [`negative_definite`] for two workspaces of dimension `d`, one column of each in turn.
-pub(crate) fn negative_definite_pair(ws: [&mut Workspace; 2], d: usize) -> [bool; 2] {
-    let [ws0, ws1] = ws;
-    let (mut ok0, mut ok1) = (true, true);
+/// [`negative_definite`] for the workspaces `ws[k]` with `take[k]` (each of dimension `d`),
+/// one column of each in turn: `Some(answer)` for those, `None` for the others.
+pub(crate) fn negative_definite_group<const K: usize>(
+    ws: &mut [&mut Workspace; K],
+    take: [bool; K],
+    d: usize,
+) -> [Option<bool>; K] {
+    let mut ok = take.map(|t| t.then_some(true));
     for j in 0..d {
-        ok0 = ok0 && cholesky_column(ws0, d, j);
-        ok1 = ok1 && cholesky_column(ws1, d, j);
+        for (w, ok) in ws.iter_mut().zip(&mut ok) {
+            if *ok == Some(true) {
+                *ok = Some(cholesky_column(w, d, j));
+            }
+        }
     }
-    [ok0, ok1]
+    ok
 }
 
 /// Column `j` of the Cholesky factor of `−Ĥ` (columns `< j` done); `false` if the pivot is

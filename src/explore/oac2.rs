@@ -351,8 +351,8 @@ pub(crate) fn begin(
     Ok(None)
 }
 
-/// Whether [`eigen`] would use [`sym_eigen_unsorted`] (so two such states can share
-/// [`super::symeig::sym_eigen_pair`]).
+/// Whether [`eigen`] would use [`sym_eigen_unsorted`] (so such states can share
+/// [`super::symeig::sym_eigen_group`]).
 pub(crate) fn uses_symeig(ws: &Workspace, d: usize, diagonal: bool) -> bool {
     !diagonal && ws.eigensolver == EigenSolver::Auto && (2..=SMALL_MAX_DIM).contains(&d)
 }
@@ -526,29 +526,34 @@ pub(crate) fn root(ws: &Workspace, plan: &RootPlan, d: usize, delta: f64) -> Opt
     }
 }
 
-/// [`find_tau`] for two states in lockstep, one dual evaluation of each in turn (each search
-/// does exactly what it does alone).
-pub(crate) fn find_tau_pair(
-    ws: [&Workspace; 2],
-    plans: [&RootPlan; 2],
-    d: [usize; 2],
-    delta: [f64; 2],
-) -> [Option<(f64, Eval)>; 2] {
-    let (dual0, dual1) = (plans[0].dual(ws[0]), plans[1].dual(ws[1]));
-    let mut a = TauSearch::new(&dual0, d[0], delta[0]);
-    let mut b = TauSearch::new(&dual1, d[1], delta[1]);
+/// One root search of [`find_tau_group`]: the workspace and plan of its state, `d`, `δ`.
+pub(crate) type TauJob<'a> = (&'a Workspace, &'a RootPlan, usize, f64);
+
+/// [`find_tau`] for several states in lockstep, one dual evaluation of each in turn (each
+/// search does exactly what it does alone): `Some(root)` for each job, `None` for no job.
+pub(crate) fn find_tau_group<const K: usize>(
+    jobs: [Option<TauJob<'_>>; K],
+) -> [Option<Option<(f64, Eval)>>; K] {
+    let duals = jobs.map(|j| j.map(|(ws, plan, d, delta)| (plan.dual(ws), d, delta)));
+    let mut searches = duals.each_ref().map(|j| {
+        j.as_ref()
+            .map(|(dual, d, delta)| TauSearch::new(dual, *d, *delta))
+    });
     loop {
-        match (a.out.is_none(), b.out.is_none()) {
-            (true, true) => {
-                a.step(&dual0);
-                b.step(&dual1);
+        let mut any = false;
+        for (search, job) in searches.iter_mut().zip(&duals) {
+            if let (Some(search), Some((dual, _, _))) = (search, job)
+                && search.out.is_none()
+            {
+                search.step(dual);
+                any = true;
             }
-            (true, false) => a.step(&dual0),
-            (false, true) => b.step(&dual1),
-            (false, false) => break,
+        }
+        if !any {
+            break;
         }
     }
-    [a.out.flatten(), b.out.flatten()]
+    searches.map(|s| s.map(|s| s.out.flatten()))
 }
 
 /// Step 3 at the root `found` (`None`: the search failed, the entropy bound is infeasible).

@@ -45,50 +45,54 @@ pub(crate) fn sym_eigen_unsorted(d: usize, a: &[f64], eta: &mut [f64], v: &mut [
     sym_eigen_in::<false>(d, a, eta, v)
 }
 
-/// [`sym_eigen`] on two matrices of the same dimension `d` at once (results bit-identical to
-/// two calls of [`sym_eigen`]; faster, as the two solves' dependency chains overlap).
-pub fn sym_eigen_pair(
+/// [`sym_eigen`] on `K` matrices of the same dimension `d` at once (results bit-identical to
+/// `K` calls of [`sym_eigen`]; faster, as the solves' dependency chains overlap in the core).
+pub fn sym_eigen_group<const K: usize>(
     d: usize,
-    a: [&[f64]; 2],
-    eta: [&mut [f64]; 2],
-    v: [&mut [f64]; 2],
-) -> [bool; 2] {
-    sym_eigen_pair_in::<true>(d, a, eta, v)
+    a: [&[f64]; K],
+    eta: [&mut [f64]; K],
+    v: [&mut [f64]; K],
+) -> [bool; K] {
+    let mut jobs = a.into_iter().zip(eta).zip(v);
+    let jobs = core::array::from_fn(|_| jobs.next().map(|((a, eta), v)| EigenJob { a, eta, v }));
+    sym_eigen_group_in::<K, true>(d, jobs).map(|ok| ok == Some(true))
 }
 
-/// [`sym_eigen_pair`] unsorted, as [`sym_eigen_unsorted`].
-pub(crate) fn sym_eigen_pair_unsorted(
-    d: usize,
-    a: [&[f64]; 2],
-    eta: [&mut [f64]; 2],
-    v: [&mut [f64]; 2],
-) -> [bool; 2] {
-    sym_eigen_pair_in::<false>(d, a, eta, v)
+/// One matrix of a group: its input and its outputs, as [`sym_eigen`] takes them.
+pub(crate) struct EigenJob<'a> {
+    pub a: &'a [f64],
+    pub eta: &'a mut [f64],
+    pub v: &'a mut [f64],
 }
 
-fn sym_eigen_pair_in<const SORT: bool>(
+/// [`sym_eigen_group`] unsorted (as [`sym_eigen_unsorted`]) on the jobs present: `Some(ok)`
+/// for each `Some` job, `None` for the others.
+pub(crate) fn sym_eigen_group_unsorted<const K: usize>(
     d: usize,
-    a: [&[f64]; 2],
-    eta: [&mut [f64]; 2],
-    v: [&mut [f64]; 2],
-) -> [bool; 2] {
-    let sizes_ok = (0..2).all(|k| a[k].len() >= d * d && eta[k].len() >= d && v[k].len() >= d * d);
+    jobs: [Option<EigenJob<'_>>; K],
+) -> [Option<bool>; K] {
+    sym_eigen_group_in::<K, false>(d, jobs)
+}
+
+fn sym_eigen_group_in<const K: usize, const SORT: bool>(
+    d: usize,
+    jobs: [Option<EigenJob<'_>>; K],
+) -> [Option<bool>; K] {
+    let sizes_ok = jobs
+        .iter()
+        .flatten()
+        .all(|j| j.a.len() >= d * d && j.eta.len() >= d && j.v.len() >= d * d);
     if !sizes_ok || !(2..=SMALL_MAX_DIM).contains(&d) {
-        let [e0, e1] = eta;
-        let [v0, v1] = v;
-        return [
-            sym_eigen_in::<SORT>(d, a[0], e0, v0),
-            sym_eigen_in::<SORT>(d, a[1], e1, v1),
-        ];
+        return jobs.map(|j| j.map(|j| sym_eigen_in::<SORT>(d, j.a, j.eta, j.v)));
     }
     match d {
-        2 => fixed_pair::<2, SORT>(a, eta, v),
-        3 => fixed_pair::<3, SORT>(a, eta, v),
-        4 => fixed_pair::<4, SORT>(a, eta, v),
-        5 => fixed_pair::<5, SORT>(a, eta, v),
-        6 => fixed_pair::<6, SORT>(a, eta, v),
-        7 => fixed_pair::<7, SORT>(a, eta, v),
-        _ => fixed_pair::<8, SORT>(a, eta, v),
+        2 => fixed_group::<2, K, SORT>(jobs),
+        3 => fixed_group::<3, K, SORT>(jobs),
+        4 => fixed_group::<4, K, SORT>(jobs),
+        5 => fixed_group::<5, K, SORT>(jobs),
+        6 => fixed_group::<6, K, SORT>(jobs),
+        7 => fixed_group::<7, K, SORT>(jobs),
+        _ => fixed_group::<8, K, SORT>(jobs),
     }
 }
 
@@ -133,11 +137,11 @@ fn hypot_scaled(x: f64, y: f64) -> f64 {
     if s >= 1e-200 { s.sqrt() } else { x.hypot(y) }
 }
 
-/// The first part of [`fixed`]: the scaled full matrix and its power-of-two shift, or the
-/// answer already (a non-finite entry, or the zero matrix).
-enum Start<const N: usize> {
+/// The first part of [`fixed`]: the power-of-two shift of the scaled full matrix (written to
+/// `a`), or the answer already (a non-finite entry, or the zero matrix).
+enum Start {
     Done(bool),
-    Run { a: [[f64; N]; N], shift: i32 },
+    Run { shift: i32 },
 }
 
 #[inline(always)]
@@ -150,9 +154,13 @@ fn identity<const N: usize>() -> [[f64; N]; N] {
 }
 
 #[inline(always)]
-fn start<const N: usize>(a_flat: &[f64], eta: &mut [f64], v_flat: &mut [f64]) -> Start<N> {
+fn start<const N: usize>(
+    a_flat: &[f64],
+    eta: &mut [f64],
+    v_flat: &mut [f64],
+    a: &mut [[f64; N]; N],
+) -> Start {
     // Lower triangle into a full symmetric array.
-    let mut a = [[0.0f64; N]; N];
     // max |a_ij| as the integer maximum of the bits of |a_ij| (monotone; a NaN's bits exceed
     // infinity's, so a NaN anywhere makes `max` non-finite too).
     let mut max_bits = 0u64;
@@ -188,7 +196,7 @@ fn start<const N: usize>(a_flat: &[f64], eta: &mut [f64], v_flat: &mut [f64]) ->
             *x = *x * f1 * f2;
         }
     }
-    Start::Run { a, shift }
+    Start::Run { shift }
 }
 
 /// The last part of [`fixed`]: sort (if `SORT`), undo the scaling, write the outputs.
@@ -236,9 +244,10 @@ fn fixed<const N: usize, const SORT: bool>(
     eta: &mut [f64],
     v_flat: &mut [f64],
 ) -> bool {
-    let (mut a, shift) = match start::<N>(a_flat, eta, v_flat) {
+    let mut a = [[0.0f64; N]; N];
+    let shift = match start::<N>(a_flat, eta, v_flat, &mut a) {
         Start::Done(ok) => return ok,
-        Start::Run { a, shift } => (a, shift),
+        Start::Run { shift } => shift,
     };
     // `q[j]` is column j of Q (then of V), stored as a row for contiguous updates.
     let mut q = identity::<N>();
@@ -251,42 +260,73 @@ fn fixed<const N: usize, const SORT: bool>(
     finish::<N, SORT>(&mut d, &mut q, shift, eta, v_flat)
 }
 
-/// Two problems of the same size at once: each gets exactly the arithmetic of [`fixed`], but
-/// their QL rotation chains run in lockstep, so the two dependency chains overlap in the core.
-fn fixed_pair<const N: usize, const SORT: bool>(
-    a_flat: [&[f64]; 2],
-    eta: [&mut [f64]; 2],
-    v_flat: [&mut [f64]; 2],
-) -> [bool; 2] {
-    let [eta0, eta1] = eta;
-    let [v0, v1] = v_flat;
-    let s0 = start::<N>(a_flat[0], eta0, v0);
-    let s1 = start::<N>(a_flat[1], eta1, v1);
-    let ((mut a0, shift0), (mut a1, shift1)) = match (s0, s1) {
-        (Start::Run { a: a0, shift: h0 }, Start::Run { a: a1, shift: h1 }) => ((a0, h0), (a1, h1)),
-        (s0, s1) => {
-            // At most one needs QL: nothing to overlap.
-            let one = |s: Start<N>, a_flat: &[f64], eta: &mut [f64], v: &mut [f64]| match s {
-                Start::Done(ok) => ok,
-                Start::Run { .. } => fixed::<N, SORT>(a_flat, eta, v),
-            };
-            return [one(s0, a_flat[0], eta0, v0), one(s1, a_flat[1], eta1, v1)];
+/// One problem of [`fixed_group`] between [`start`] and [`finish`].
+struct Lane<const N: usize> {
+    a: [[f64; N]; N],
+    q: [[f64; N]; N],
+    d: [f64; N],
+    e: [f64; N],
+    /// `Some(shift)` while the problem needs QL.
+    shift: Option<i32>,
+}
+
+/// Up to `K` problems of the same size at once: each gets exactly the arithmetic of [`fixed`],
+/// but one reflector of each in turn and their QL rotation chains in lockstep, so the
+/// dependency chains overlap in the core.
+fn fixed_group<const N: usize, const K: usize, const SORT: bool>(
+    mut jobs: [Option<EigenJob<'_>>; K],
+) -> [Option<bool>; K] {
+    let mut out = [None; K];
+    // Built in place (moving a lane would copy its arrays).
+    let mut lanes: [Lane<N>; K] = core::array::from_fn(|_| Lane {
+        a: [[0.0; N]; N],
+        q: identity::<N>(),
+        d: [0.0; N],
+        e: [0.0; N],
+        shift: None,
+    });
+    for ((job, l), out) in jobs.iter_mut().zip(&mut lanes).zip(&mut out) {
+        let Some(job) = job else { continue };
+        match start::<N>(job.a, job.eta, job.v, &mut l.a) {
+            Start::Done(ok) => *out = Some(ok),
+            Start::Run { shift } => l.shift = Some(shift),
         }
-    };
-    let (mut q0, mut q1) = (identity::<N>(), identity::<N>());
-    let (mut d0, mut d1) = ([0.0f64; N], [0.0f64; N]);
-    let (mut e0, mut e1) = ([0.0f64; N], [0.0f64; N]);
-    tridiagonalise_pair(
-        [&mut a0, &mut a1],
-        [&mut q0, &mut q1],
-        [&mut d0, &mut d1],
-        [&mut e0, &mut e1],
-    );
-    let [ok0, ok1] = ql_pair([&mut d0, &mut d1], [&mut e0, &mut e1], [&mut q0, &mut q1]);
-    [
-        ok0 && finish::<N, SORT>(&mut d0, &mut q0, shift0, eta0, v0),
-        ok1 && finish::<N, SORT>(&mut d1, &mut q1, shift1, eta1, v1),
-    ]
+    }
+    // Step 1 (`tridiagonalise`), one reflector of each problem in turn.
+    for k in 0..N.saturating_sub(2) {
+        for l in lanes.iter_mut().filter(|l| l.shift.is_some()) {
+            reflect(&mut l.a, &mut l.q, &mut l.d, &mut l.e, k);
+        }
+    }
+    for l in lanes.iter_mut().filter(|l| l.shift.is_some()) {
+        tridiagonal_tail(&l.a, &mut l.d, &mut l.e);
+    }
+    // Step 2 (`ql`), one rotation of each problem in turn (one that has finished, or waits,
+    // idles).
+    let mut runs = lanes.each_mut().map(|l| {
+        l.shift
+            .is_some()
+            .then(|| QlRun::new(&mut l.d, &mut l.e, &mut l.q))
+    });
+    loop {
+        let mut any = false;
+        for run in runs.iter_mut().flatten() {
+            if run.ready() {
+                run.step();
+                any = true;
+            }
+        }
+        if !any {
+            break;
+        }
+    }
+    let converged = runs.map(|r| r.is_some_and(|r| r.done == Some(true)));
+    for (((job, l), ok), out) in jobs.iter_mut().zip(&mut lanes).zip(converged).zip(&mut out) {
+        if let (Some(job), Some(shift)) = (job, l.shift) {
+            *out = Some(ok && finish::<N, SORT>(&mut l.d, &mut l.q, shift, job.eta, job.v));
+        }
+    }
+    out
 }
 
 /// `v[i][j] = q[j][i]`: eigenvectors as the columns of the row-major output.
@@ -312,23 +352,6 @@ fn tridiagonalise<const N: usize>(
         reflect(a, q, d, e, k);
     }
     tridiagonal_tail(a, d, e);
-}
-
-/// [`tridiagonalise`] on two problems, one reflector of each in turn.
-#[inline]
-fn tridiagonalise_pair<const N: usize>(
-    a: [&mut [[f64; N]; N]; 2],
-    q: [&mut [[f64; N]; N]; 2],
-    d: [&mut [f64; N]; 2],
-    e: [&mut [f64; N]; 2],
-) {
-    let ([a0, a1], [q0, q1], [d0, d1], [e0, e1]) = (a, q, d, e);
-    for k in 0..N.saturating_sub(2) {
-        reflect(a0, q0, d0, e0, k);
-        reflect(a1, q1, d1, e1, k);
-    }
-    tridiagonal_tail(a0, d0, e0);
-    tridiagonal_tail(a1, d1, e1);
 }
 
 /// Column `k` of [`tridiagonalise`]: the reflector `P_k` applied to `A` and accumulated in `Q`.
@@ -656,31 +679,4 @@ impl<'a, const N: usize> QlRun<'a, N> {
         }
         self.in_chain
     }
-}
-
-/// [`ql`] on two problems in lockstep: the same operations on each, interleaved one rotation
-/// at a time (a problem that has finished, or waits, idles).
-#[inline]
-fn ql_pair<const N: usize>(
-    d: [&mut [f64; N]; 2],
-    e: [&mut [f64; N]; 2],
-    q: [&mut [[f64; N]; N]; 2],
-) -> [bool; 2] {
-    let [d0, d1] = d;
-    let [e0, e1] = e;
-    let [q0, q1] = q;
-    let mut x = QlRun::new(d0, e0, q0);
-    let mut y = QlRun::new(d1, e1, q1);
-    loop {
-        match (x.ready(), y.ready()) {
-            (true, true) => {
-                x.step();
-                y.step();
-            }
-            (true, false) => x.step(),
-            (false, true) => y.step(),
-            (false, false) => break,
-        }
-    }
-    [x.done == Some(true), y.done == Some(true)]
 }

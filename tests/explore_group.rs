@@ -1,14 +1,14 @@
-//! Two states solved together (the batch's pairing) give exactly the bits of solving each
-//! alone: answers, and errors state by state.
+//! States solved together (the batch's groups of `GROUP`, and groups of two) give exactly the
+//! bits of solving each alone: answers, and errors state by state.
 #![allow(clippy::needless_range_loop)]
 
 mod explore_common;
 
 use explore_common::*;
-use oac2::explore::symeig::{sym_eigen, sym_eigen_pair};
+use oac2::explore::symeig::{sym_eigen, sym_eigen_group};
 use oac2::explore::{
     Batch, BatchSolution, ExploreError, Method, Oac2Mode, Stats, Workspace, solve_batch_into,
-    solve_batch_into_one_by_one, solve_into, solve_pair_into,
+    solve_batch_into_one_by_one, solve_group_into, solve_into,
 };
 use oac2::rng::{self, Purpose};
 use rand_chacha::ChaCha8Rng;
@@ -65,52 +65,68 @@ fn alone(c: &Case, method: Method) -> Result<Vec<u64>, String> {
     bits(&r, &m, &f)
 }
 
-#[test]
-fn pair_solve_is_bit_identical_to_two_single_solves() {
-    let mut r = rng::stream(7, Purpose::Testing, 1);
+/// `K` random cases solved together equal each solved alone, for every method; `cases` groups
+/// of mostly equal dimensions (the batch's case), sometimes mixed, some lanes invalid.
+fn check_group<const K: usize>(seed: u64, cases: u64) {
+    let mut r = rng::stream(seed, Purpose::Testing, 1);
     // Reused workspaces (of whatever dimension came before), as in the batch.
-    let (mut ws0, mut ws1) = (Workspace::new(3), Workspace::new(3));
-    for k in 0..3000u64 {
+    let mut ws: [Workspace; K] = std::array::from_fn(|_| Workspace::new(3));
+    for t in 0..cases {
         let d0 = pick(&mut r, 1, 17usize + 1);
-        // Mostly equal dimensions (the paired case), sometimes mixed.
-        let d1 = if pick(&mut r, 0, 4) == 0 {
-            pick(&mut r, 1, 17usize + 1)
-        } else {
-            d0
-        };
-        let (c0, c1) = (random_case(d0, 2 * k), random_case(d1, 2 * k + 1));
+        let group: [Case; K] = std::array::from_fn(|k| {
+            let d = if pick(&mut r, 0, 4) == 0 {
+                pick(&mut r, 1, 17usize + 1)
+            } else {
+                d0
+            };
+            random_case(d, K as u64 * t + k as u64)
+        });
+        let problems = group.each_ref().map(Case::problem);
         for method in METHODS {
-            let (mut m0, mut f0) = (vec![0.0; d0], vec![0.0; d0 * d0]);
-            let (mut m1, mut f1) = (vec![0.0; d1], vec![0.0; d1 * d1]);
-            let [r0, r1] = solve_pair_into(
-                [&c0.problem(), &c1.problem()],
+            let mut means = group.each_ref().map(|c| vec![0.0; c.d]);
+            let mut factors = group.each_ref().map(|c| vec![0.0; c.d * c.d]);
+            let results = solve_group_into(
+                problems.each_ref(),
                 method,
-                [&mut ws0, &mut ws1],
-                [&mut m0, &mut m1],
-                [&mut f0, &mut f1],
+                ws.each_mut(),
+                means.each_mut().map(Vec::as_mut_slice),
+                factors.each_mut().map(Vec::as_mut_slice),
             );
-            assert_eq!(
-                bits(&r0, &m0, &f0),
-                alone(&c0, method),
-                "pair {k}, first, {method:?}"
-            );
-            assert_eq!(
-                bits(&r1, &m1, &f1),
-                alone(&c1, method),
-                "pair {k}, second, {method:?}"
-            );
+            for k in 0..K {
+                assert_eq!(
+                    bits(&results[k], &means[k], &factors[k]),
+                    alone(&group[k], method),
+                    "group of {K} number {t}, lane {k} (d = {}), {method:?}",
+                    group[k].d
+                );
+            }
         }
     }
 }
 
 #[test]
-fn sym_eigen_pair_is_bit_identical_to_two_single_calls() {
-    let mut r = rng::stream(8, Purpose::Testing, 0);
-    for k in 0..4000 {
+fn a_pair_solves_bit_identically_to_two_single_solves() {
+    check_group::<2>(7, 3000);
+}
+
+#[test]
+fn a_group_of_four_solves_bit_identically_to_four_single_solves() {
+    check_group::<4>(17, 1500);
+}
+
+#[test]
+fn a_group_of_eight_solves_bit_identically_to_eight_single_solves() {
+    check_group::<8>(27, 800);
+}
+
+/// `K` random symmetric matrices (sometimes with exact zeros, scaled far, or a NaN) decomposed
+/// together equal each decomposed alone.
+fn check_eigen_group<const K: usize>(seed: u64, cases: usize) {
+    let mut r = rng::stream(seed, Purpose::Testing, 0);
+    for t in 0..cases {
         let d = pick(&mut r, 1, 8usize + 1);
-        let mut mats = [vec![0.0; d * d], vec![0.0; d * d]];
+        let mut mats: [Vec<f64>; K] = std::array::from_fn(|_| vec![0.0; d * d]);
         for a in &mut mats {
-            // Random symmetric, sometimes with exact zeros (early deflation) or scaled far.
             let scale = [1.0, 1e-150, 1e150, 1e-310][pick(&mut r, 0, 4)];
             for i in 0..d {
                 for j in 0..=i {
@@ -124,36 +140,59 @@ fn sym_eigen_pair_is_bit_identical_to_two_single_calls() {
                 }
             }
         }
-        if k % 50 == 0 {
-            mats[1][0] = f64::NAN;
+        if t % 50 == 0 {
+            mats[K - 1][0] = f64::NAN;
         }
-        let (mut e0, mut e1) = (vec![0.0; d], vec![0.0; d]);
-        let (mut v0, mut v1) = (vec![0.0; d * d], vec![0.0; d * d]);
-        let ok = sym_eigen_pair(
+        let mut etas: [Vec<f64>; K] = std::array::from_fn(|_| vec![0.0; d]);
+        let mut vecs: [Vec<f64>; K] = std::array::from_fn(|_| vec![0.0; d * d]);
+        let ok = sym_eigen_group(
             d,
-            [&mats[0], &mats[1]],
-            [&mut e0, &mut e1],
-            [&mut v0, &mut v1],
+            mats.each_ref().map(Vec::as_slice),
+            etas.each_mut().map(Vec::as_mut_slice),
+            vecs.each_mut().map(Vec::as_mut_slice),
         );
-        for (j, (e, v)) in [(&e0, &v0), (&e1, &v1)].into_iter().enumerate() {
+        for j in 0..K {
             let (mut es, mut vs) = (vec![0.0; d], vec![0.0; d * d]);
             let ok_single = sym_eigen(d, &mats[j], &mut es, &mut vs);
-            assert_eq!(ok[j], ok_single, "case {k}, matrix {j}");
+            assert_eq!(ok[j], ok_single, "group of {K}, case {t}, matrix {j}");
             if ok_single {
                 let b = |x: &[f64]| x.iter().map(|y| y.to_bits()).collect::<Vec<_>>();
-                assert_eq!(b(e), b(&es), "case {k}, matrix {j}: eigenvalues");
-                assert_eq!(b(v), b(&vs), "case {k}, matrix {j}: eigenvectors");
+                assert_eq!(
+                    b(&etas[j]),
+                    b(&es),
+                    "group of {K}, case {t}, matrix {j}: eigenvalues"
+                );
+                assert_eq!(
+                    b(&vecs[j]),
+                    b(&vs),
+                    "group of {K}, case {t}, matrix {j}: eigenvectors"
+                );
             }
         }
     }
 }
 
 #[test]
-fn paired_batch_is_bit_identical_to_one_by_one_batch() {
+fn sym_eigen_of_a_pair_is_bit_identical_to_two_single_calls() {
+    check_eigen_group::<2>(8, 4000);
+}
+
+#[test]
+fn sym_eigen_of_a_group_of_four_is_bit_identical_to_four_single_calls() {
+    check_eigen_group::<4>(18, 2000);
+}
+
+#[test]
+fn sym_eigen_of_a_group_of_eight_is_bit_identical_to_eight_single_calls() {
+    check_eigen_group::<8>(28, 1000);
+}
+
+#[test]
+fn grouped_batch_is_bit_identical_to_one_by_one_batch() {
     let mut r = rng::stream(9, Purpose::Testing, 0);
     for t in 0..60u64 {
         let d = pick(&mut r, 1, 17usize + 1);
-        let n = [1, 2, 3, 7, 64, 65][t as usize % 6];
+        let n = [1, 2, 3, 4, 5, 7, 64, 66][t as usize % 8];
         // Invalid states only in some batches, so most batches compare full answers.
         let with_errors = t % 3 == 0;
         let (mut m, mut s, mut g, mut h) = (vec![], vec![], vec![], vec![]);
