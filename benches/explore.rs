@@ -6,7 +6,7 @@
 //! (Session 3 compared the solver with a frozen copy of its previous version, `_old` rows; the
 //! copy is in git history at commit 991321c, `benches/explore_old/`.)
 //! Each batch also runs one state at a time (`…/batch256_1thread_one_by_one`, the path before
-//! states were paired), for a paired/one-by-one ratio.
+//! states were grouped), for a grouped/one-by-one ratio.
 //!
 //! `cargo bench --bench explore -- --warm-up-time 1 --measurement-time 3`
 //! (`OAC2_EXPLORE_TABLE=0`: criterion only)
@@ -320,7 +320,7 @@ fn benches(c: &mut Criterion) {
             g.bench_function(BenchmarkId::new(name, "batch256_1thread"), |b| {
                 pool.install(|| b.iter(|| solve_batch_into(&batch, method, &mut out).unwrap()))
             });
-            // The same batch one state at a time (no pairing), for a paired/one-by-one ratio.
+            // The same batch one state at a time (no grouping), for a grouped/one-by-one ratio.
             g.bench_function(BenchmarkId::new(name, "batch256_1thread_one_by_one"), |b| {
                 pool.install(|| {
                     b.iter(|| solve_batch_into_one_by_one(&batch, method, &mut out).unwrap())
