@@ -1,10 +1,15 @@
 //! Arbitrary bytes → one exploration problem. Invariants: no panic; every `Ok` is finite,
 //! has `λ, ω ≥ 0`, and is feasible (`KL ≤ δ(1 + tol)`, recomputed from the returned mean and
-//! factor, and `entropy ≥ ε − tol` for second-order answers).
+//! factor, and `entropy ≥ ε − tol` for second-order answers); solved in a group of four beside
+//! a second problem (the batch's lockstep path), each answer or error has the bits of the
+//! problem solved alone.
 #![no_main]
 
 use libfuzzer_sys::fuzz_target;
-use oac2::explore::{Method, MethodUsed, Oac2Mode, Problem, solve};
+use oac2::explore::{
+    ExploreError, Method, MethodUsed, Oac2Mode, Problem, Stats, Workspace, solve, solve_group_into,
+    solve_into,
+};
 
 struct Bytes<'a>(&'a [u8]);
 
@@ -77,6 +82,7 @@ fuzz_target!(|data: &[u8]| {
         delta,
         min_entropy,
     };
+    grouped_equals_alone(&p, method);
     let Ok(sol) = solve(&p, method) else { return };
     let st = sol.stats;
     assert!(sol.mean.iter().chain(&sol.factor).all(|x| x.is_finite()));
@@ -130,6 +136,53 @@ fuzz_target!(|data: &[u8]| {
         );
     }
 });
+
+/// Everything an answer holds, as bits, or the error as text (it may carry a NaN).
+fn bits(r: &Result<Stats, ExploreError>, mean: &[f64], factor: &[f64]) -> Result<Vec<u64>, String> {
+    match r {
+        Ok(st) => {
+            let mut v: Vec<u64> = mean.iter().chain(factor).map(|x| x.to_bits()).collect();
+            v.extend([st.lambda, st.omega, st.kl, st.entropy, st.objective].map(f64::to_bits));
+            v.extend([st.concave as u64, st.method_used as u64]);
+            v.push(st.fallback.is_some() as u64);
+            Ok(v)
+        }
+        Err(e) => Err(format!("{e:?}")),
+    }
+}
+
+/// `p` and a second problem (the gradient negated: another path through the solver) in the
+/// lanes of a group of four, against each solved alone.
+fn grouped_equals_alone(p: &Problem<'_>, method: Method) {
+    let d = p.mean.len();
+    let neg: Vec<f64> = p.grad.iter().map(|g| -g).collect();
+    let q = Problem { grad: &neg, ..*p };
+    let alone = |x: &Problem<'_>| {
+        let (mut m, mut f) = (vec![0.0; d], vec![0.0; d * d]);
+        let r = solve_into(x, method, &mut Workspace::new(d), &mut m, &mut f);
+        bits(&r, &m, &f)
+    };
+    let lanes = [p, &q, p, &q];
+    let mut ws: [Workspace; 4] = std::array::from_fn(|_| Workspace::new(d));
+    let mut means: [Vec<f64>; 4] = std::array::from_fn(|_| vec![0.0; d]);
+    let mut factors: [Vec<f64>; 4] = std::array::from_fn(|_| vec![0.0; d * d]);
+    let results = solve_group_into(
+        lanes,
+        method,
+        ws.each_mut(),
+        means.each_mut().map(Vec::as_mut_slice),
+        factors.each_mut().map(Vec::as_mut_slice),
+    );
+    let (want_p, want_q) = (alone(p), alone(&q));
+    for k in 0..4 {
+        let want = if k % 2 == 0 { &want_p } else { &want_q };
+        assert_eq!(
+            &bits(&results[k], &means[k], &factors[k]),
+            want,
+            "lane {k} of the group"
+        );
+    }
+}
 
 /// `ln |det A|` by LU with partial pivoting; `None` if singular.
 fn ln_abs_det(d: usize, a: &[f64]) -> Option<f64> {
