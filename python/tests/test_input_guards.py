@@ -48,6 +48,17 @@ def test_a_covariance_that_overflows_is_an_error_for_its_state(method: str) -> N
     assert np.isfinite(solve(mean, std, grad, method=method).cov).all()  # type: ignore[arg-type]
 
 
+@pytest.mark.parametrize("method", ["oac", "oac2"])
+def test_of_several_overflowing_covariances_the_lowest_state_is_named(method: str) -> None:
+    """The covariances are formed in parallel; the error is still the first state's."""
+    mean, std, grad = _problem(n=64)
+    for k in (57, 9, 40):
+        std[k] = 1e200
+    with pytest.raises(oac2.ExploreError) as e:
+        solve(mean, std, grad, method=method)  # type: ignore[arg-type]
+    assert (e.value.state, e.value.kind) == (9, "overflow")
+
+
 def test_outputs_too_large_to_allocate_are_an_error_not_an_abort() -> None:
     if pathlib.Path("/proc/sys/vm/overcommit_memory").read_text().strip() == "1":
         pytest.skip("this kernel grants any allocation (vm.overcommit_memory = 1)")

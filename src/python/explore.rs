@@ -9,6 +9,7 @@ use numpy::{PyArray1, PyArrayMethods, PyUntypedArray, PyUntypedArrayMethods};
 use pyo3::exceptions::PyValueError;
 use pyo3::prelude::*;
 use pyo3::types::PyDict;
+use rayon::prelude::*;
 
 /// `(field, index, kind)` of an error of one state.
 fn describe(e: &ExploreError) -> (Option<String>, Option<usize>, &'static str) {
@@ -114,14 +115,24 @@ pub(super) fn explore_solve<'py>(
         crate::explore::resize_blocks(&mut cov, n, d)?;
         solve_batch_into(&batch, method, &mut sol)?;
         // As `oac2 explore` (`Solution::try_cov`): a finite factor whose `L Lᵀ` overflows
-        // (σ = 1e200) is an error for its state, not an infinite covariance.
-        for (k, c) in cov.chunks_mut(d * d).enumerate() {
-            try_cov_from_factor(d, sol.factor_of(k), c).map_err(|e| ExploreError::InState {
-                state: k,
+        // (σ = 1e200) is an error for its state, not an infinite covariance. On the pool, like
+        // the solve: each state's `L Lᵀ` is its own, and the error named is the lowest state's.
+        let failed = cov
+            .par_chunks_mut(d * d)
+            .enumerate()
+            .filter_map(|(k, c)| {
+                try_cov_from_factor(d, sol.factor_of(k), c)
+                    .err()
+                    .map(|e| (k, e))
+            })
+            .min_by_key(|(k, _)| *k);
+        match failed {
+            Some((state, e)) => Err(ExploreError::InState {
+                state,
                 source: Box::new(e),
-            })?;
+            }),
+            None => Ok(()),
         }
-        Ok::<(), ExploreError>(())
     })
     .map_err(|e| to_py(py, &e))?;
     let st = &sol.stats;
