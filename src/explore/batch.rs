@@ -174,12 +174,12 @@ fn solve_batch_impl(
     // Groups only as large as leave every thread a group (which group a state falls in changes
     // no bit of its answer).
     let threads = rayon::current_num_threads();
-    let group = [8, 4, 2]
+    let group = [GROUP, 4, 2]
         .into_iter()
         .find(|&k| k <= largest_group && n >= k * threads)
         .unwrap_or(1);
     let run = match group {
-        8 => solve_in_groups::<8>(batch, method, out),
+        GROUP => solve_in_groups::<GROUP>(batch, method, out),
         4 => solve_in_groups::<4>(batch, method, out),
         2 => solve_in_groups::<2>(batch, method, out),
         _ => solve_in_groups::<1>(batch, method, out),
