@@ -277,6 +277,12 @@ fn benches(c: &mut Criterion) {
         .num_threads(1)
         .build()
         .unwrap();
+    // Two threads, as `oac2.explore.solve` runs on a 2-core machine: the 1-thread line over
+    // this one is the batch's scaling (the Python call is held against it, issue 15).
+    let pool2 = rayon::ThreadPoolBuilder::new()
+        .num_threads(2)
+        .build()
+        .unwrap();
     for d in DIMS {
         let inp = inputs(d, BATCH);
         let mut g = c.benchmark_group(format!("explore_d{d}"));
@@ -319,6 +325,9 @@ fn benches(c: &mut Criterion) {
             g.throughput(Throughput::Elements(BATCH as u64));
             g.bench_function(BenchmarkId::new(name, "batch256_1thread"), |b| {
                 pool.install(|| b.iter(|| solve_batch_into(&batch, method, &mut out).unwrap()))
+            });
+            g.bench_function(BenchmarkId::new(name, "batch256_2threads"), |b| {
+                pool2.install(|| b.iter(|| solve_batch_into(&batch, method, &mut out).unwrap()))
             });
             // The same batch one state at a time (no grouping), for a grouped/one-by-one ratio.
             g.bench_function(BenchmarkId::new(name, "batch256_1thread_one_by_one"), |b| {

@@ -248,6 +248,73 @@ fn grouped_batch_is_bit_identical_to_one_by_one_batch() {
     }
 }
 
+/// A batch's workspaces go back to their thread when its tasks end and serve the next batch,
+/// of any dimension, also after a state that failed halfway: every answer (or the error, and
+/// the state it names) still equals solving that state alone with a fresh workspace.
+#[test]
+fn workspaces_kept_between_batches_change_no_answer() {
+    let pools = [1, 2].map(|t| {
+        rayon::ThreadPoolBuilder::new()
+            .num_threads(t)
+            .build()
+            .unwrap()
+    });
+    let mut r = rng::stream(11, Purpose::Testing, 0);
+    for t in 0..48u64 {
+        // Dimensions change from batch to batch (33 is above the size kept), n up to 40.
+        let d = [6, 17, 1, 6, 3, 33, 6, 2][t as usize % 8];
+        let n = pick(&mut r, 1, 41);
+        let (mut m, mut s, mut g, mut h) = (vec![], vec![], vec![], vec![]);
+        for k in 0..n as u64 {
+            let seed = 5000 * t + k;
+            // One state in about twelve is made invalid or infeasible.
+            let c = if pick(&mut r, 0, 12) == 0 {
+                random_case(d, seed)
+            } else {
+                gen_case(d, seed, KINDS[k as usize % KINDS.len()])
+            };
+            m.extend(&c.mean);
+            s.extend(&c.std);
+            g.extend(&c.grad);
+            h.extend(c.hess_dense());
+        }
+        let batch = Batch {
+            dim: d,
+            mean: &m,
+            std: &s,
+            grad: &g,
+            hess: Some(&h),
+            delta: 2.0,
+            min_entropy: -6.0,
+        };
+        for method in METHODS {
+            let want: Vec<_> = (0..n)
+                .map(|k| {
+                    let mut ws = Workspace::new(d);
+                    let (mut mean, mut factor) = (vec![0.0; d], vec![0.0; d * d]);
+                    let r = solve_into(&batch.state(k), method, &mut ws, &mut mean, &mut factor);
+                    bits(&r, &mean, &factor)
+                })
+                .collect();
+            let mut out = BatchSolution::default();
+            let got = pools[t as usize % 2].install(|| solve_batch_into(&batch, method, &mut out));
+            match (got, want.iter().position(|w| w.is_err())) {
+                (Ok(()), None) => {
+                    for k in 0..n {
+                        let b = bits(&Ok(out.stats[k]), out.mean_of(k), out.factor_of(k));
+                        assert_eq!(b, want[k], "batch {t} (d = {d}), state {k}, {method:?}");
+                    }
+                }
+                (Err(ExploreError::InState { state, source }), Some(first)) => {
+                    assert_eq!(state, first, "batch {t}, {method:?}");
+                    assert_eq!(Err(format!("{:?}", *source)), want[first], "batch {t}");
+                }
+                (got, first) => panic!("batch {t}, {method:?}: {got:?}, first failing {first:?}"),
+            }
+        }
+    }
+}
+
 /// Whether this kernel refuses an allocation larger than its memory (Linux's default
 /// heuristic overcommit, or strict accounting); with `vm.overcommit_memory = 1` it would grant
 /// the address space and the zero fill would meet the OOM killer instead.

@@ -9,6 +9,7 @@
 
 use super::{ExploreError, Field, Method, Problem, Stats, Workspace, solve_group_into, solve_into};
 use rayon::prelude::*;
+use std::cell::RefCell;
 
 /// Many states sharing `δ` and `ε`.
 #[derive(Clone, Copy, Debug)]
@@ -217,8 +218,9 @@ fn solve_in_groups<const K: usize>(
         .zip(out.stats.par_chunks_mut(K))
         .enumerate()
         .try_for_each_init(
-            || core::array::from_fn::<_, K, _>(|_| Workspace::new(d)),
-            |ws, (t, ((mean, factor), stats))| {
+            || Lent::<K>::new(d),
+            |lent, (t, ((mean, factor), stats))| {
+                let ws = &mut lent.0;
                 let first = t * K;
                 if K > 1 && stats.len() == K {
                     let mut means = mean.chunks_exact_mut(d);
@@ -242,6 +244,47 @@ fn solve_in_groups<const K: usize>(
                 Ok::<(), ExploreError>(())
             },
         )
+}
+
+thread_local! {
+    /// The workspaces a thread's finished batch tasks gave back, for its next task.
+    static SPARE: RefCell<Vec<Workspace>> = const { RefCell::new(Vec::new()) };
+}
+
+/// Workspaces kept for later tasks only up to this dimension (≈ 30 KB each at 32), so that a
+/// thread holds at most [`GROUP`] small ones and never the memory of a large batch.
+const KEEP_MAX_DIM: usize = 32;
+
+/// `K` workspaces lent to one rayon task (a piece of a batch) by its thread and given back
+/// when the task ends: rayon cuts a batch into several tasks per thread, and building eight
+/// workspaces took 2.7 µs on a Zen 3 (fourteen allocations each) against 1.2 µs per state
+/// solved on two threads, so a batch of 256 spent ≈ 7 % of its time allocating. A workspace's
+/// contents never reach an answer ([`Workspace`]), and a solve resizes one of another
+/// dimension first, so which workspace a task gets changes no bit.
+struct Lent<const K: usize>([Workspace; K]);
+
+impl<const K: usize> Lent<K> {
+    fn new(d: usize) -> Self {
+        let spare = |s: &mut Vec<Workspace>| s.pop().unwrap_or_else(|| Workspace::new(d));
+        // `try_with` fails only while the thread is being torn down: then allocate.
+        let lent = SPARE
+            .try_with(|s| core::array::from_fn(|_| spare(&mut s.borrow_mut())))
+            .unwrap_or_else(|_| core::array::from_fn(|_| Workspace::new(d)));
+        Lent(lent)
+    }
+}
+
+impl<const K: usize> Drop for Lent<K> {
+    fn drop(&mut self) {
+        let _ = SPARE.try_with(|s| {
+            let mut s = s.borrow_mut();
+            for ws in &mut self.0 {
+                if ws.dim <= KEEP_MAX_DIM && s.len() < GROUP {
+                    s.push(std::mem::take(ws));
+                }
+            }
+        });
+    }
 }
 
 fn placeholder() -> Stats {
