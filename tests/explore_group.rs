@@ -187,6 +187,36 @@ fn sym_eigen_of_a_group_of_eight_is_bit_identical_to_eight_single_calls() {
     check_eigen_group::<8>(28, 1000);
 }
 
+/// Cases laid out as a batch's rows: means, stds, gradients and dense Hessians.
+#[derive(Default)]
+struct Rows {
+    mean: Vec<f64>,
+    std: Vec<f64>,
+    grad: Vec<f64>,
+    hess: Vec<f64>,
+}
+
+impl Rows {
+    fn push(&mut self, c: &Case) {
+        self.mean.extend(&c.mean);
+        self.std.extend(&c.std);
+        self.grad.extend(&c.grad);
+        self.hess.extend(c.hess_dense());
+    }
+
+    fn batch(&self, d: usize) -> Batch<'_> {
+        Batch {
+            dim: d,
+            mean: &self.mean,
+            std: &self.std,
+            grad: &self.grad,
+            hess: Some(&self.hess),
+            delta: 2.0,
+            min_entropy: -6.0,
+        }
+    }
+}
+
 #[test]
 fn grouped_batch_is_bit_identical_to_one_by_one_batch() {
     let mut r = rng::stream(9, Purpose::Testing, 0);
@@ -195,7 +225,7 @@ fn grouped_batch_is_bit_identical_to_one_by_one_batch() {
         let n = [1, 2, 3, 4, 5, 7, 64, 66][t as usize % 8];
         // Invalid states only in some batches, so most batches compare full answers.
         let with_errors = t % 3 == 0;
-        let (mut m, mut s, mut g, mut h) = (vec![], vec![], vec![], vec![]);
+        let mut rows = Rows::default();
         for k in 0..n as u64 {
             let seed = 1000 * t + k;
             let c = if with_errors {
@@ -209,20 +239,9 @@ fn grouped_batch_is_bit_identical_to_one_by_one_batch() {
                 ][k as usize % 4];
                 gen_case(d, seed, kind)
             };
-            m.extend(&c.mean);
-            s.extend(&c.std);
-            g.extend(&c.grad);
-            h.extend(c.hess_dense());
+            rows.push(&c);
         }
-        let batch = Batch {
-            dim: d,
-            mean: &m,
-            std: &s,
-            grad: &g,
-            hess: Some(&h),
-            delta: 2.0,
-            min_entropy: -6.0,
-        };
+        let batch = rows.batch(d);
         for method in METHODS {
             let (mut a, mut b) = (BatchSolution::default(), BatchSolution::default());
             let ra = solve_batch_into(&batch, method, &mut a);
@@ -264,7 +283,7 @@ fn workspaces_kept_between_batches_change_no_answer() {
         // Dimensions change from batch to batch (33 is above the size kept), n up to 40.
         let d = [6, 17, 1, 6, 3, 33, 6, 2][t as usize % 8];
         let n = pick(&mut r, 1, 41);
-        let (mut m, mut s, mut g, mut h) = (vec![], vec![], vec![], vec![]);
+        let mut rows = Rows::default();
         for k in 0..n as u64 {
             let seed = 5000 * t + k;
             // One state in about twelve is made invalid or infeasible.
@@ -273,20 +292,9 @@ fn workspaces_kept_between_batches_change_no_answer() {
             } else {
                 gen_case(d, seed, KINDS[k as usize % KINDS.len()])
             };
-            m.extend(&c.mean);
-            s.extend(&c.std);
-            g.extend(&c.grad);
-            h.extend(c.hess_dense());
+            rows.push(&c);
         }
-        let batch = Batch {
-            dim: d,
-            mean: &m,
-            std: &s,
-            grad: &g,
-            hess: Some(&h),
-            delta: 2.0,
-            min_entropy: -6.0,
-        };
+        let batch = rows.batch(d);
         for method in METHODS {
             let want: Vec<_> = (0..n)
                 .map(|k| {
