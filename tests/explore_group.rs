@@ -7,8 +7,8 @@ mod explore_common;
 use explore_common::*;
 use oac2::explore::symeig::{sym_eigen, sym_eigen_group};
 use oac2::explore::{
-    Batch, BatchSolution, ExploreError, Method, Oac2Mode, Stats, Workspace, solve_batch_into,
-    solve_batch_into_one_by_one, solve_group_into, solve_into,
+    Batch, BatchSolution, ExploreError, Method, Oac2Mode, Problem, Stats, Workspace,
+    solve_batch_into, solve_batch_into_one_by_one, solve_group_into, solve_into,
 };
 use oac2::rng::{self, Purpose};
 use rand_chacha::ChaCha8Rng;
@@ -59,9 +59,15 @@ fn bits(r: &Result<Stats, ExploreError>, mean: &[f64], factor: &[f64]) -> Result
 }
 
 fn alone(c: &Case, method: Method) -> Result<Vec<u64>, String> {
-    let mut ws = Workspace::new(c.d);
-    let (mut m, mut f) = (vec![0.0; c.d], vec![0.0; c.d * c.d]);
-    let r = solve_into(&c.problem(), method, &mut ws, &mut m, &mut f);
+    alone_problem(&c.problem(), method)
+}
+
+/// `p` solved by itself with a fresh workspace, as bits.
+fn alone_problem(p: &Problem<'_>, method: Method) -> Result<Vec<u64>, String> {
+    let d = p.mean.len();
+    let mut ws = Workspace::new(d);
+    let (mut m, mut f) = (vec![0.0; d], vec![0.0; d * d]);
+    let r = solve_into(p, method, &mut ws, &mut m, &mut f);
     bits(&r, &m, &f)
 }
 
@@ -297,12 +303,7 @@ fn workspaces_kept_between_batches_change_no_answer() {
         let batch = rows.batch(d);
         for method in METHODS {
             let want: Vec<_> = (0..n)
-                .map(|k| {
-                    let mut ws = Workspace::new(d);
-                    let (mut mean, mut factor) = (vec![0.0; d], vec![0.0; d * d]);
-                    let r = solve_into(&batch.state(k), method, &mut ws, &mut mean, &mut factor);
-                    bits(&r, &mean, &factor)
-                })
+                .map(|k| alone_problem(&batch.state(k), method))
                 .collect();
             let mut out = BatchSolution::default();
             let got = pools[t as usize % 2].install(|| solve_batch_into(&batch, method, &mut out));
