@@ -27,7 +27,9 @@
 # laid anew), and every run of ours resumes exactly from its newest checkpoint, so `run` can be
 # stopped (Ctrl-C, SIGTERM, a lost machine) and called again: finished cells are skipped,
 # interrupted ones resume, nothing is redone. An SB3 run cannot resume; an unfinished one starts
-# over. Each run is one thread (RAYON_NUM_THREADS=1, torch/XLA one thread).
+# over. Each run is one thread (RAYON_NUM_THREADS=1, torch/XLA one thread), at niceness NICE
+# (default 19): builds, tests and benchmarks on the same machine come first, and the runs take
+# what is left (the niceness changes no number, only the clock).
 #
 # The oac2 binary and libmujoco are copied once into RUNS/bin/<commit>/ and every later call uses
 # that copy, so a run that spans sessions is finished by the code that started it (the commit is
@@ -60,6 +62,9 @@ SMOOTH=${SMOOTH:-$((STEPS >= 200000 ? STEPS / 50000 : 1))}
 # Checkpoint every 5 epochs (5 000 steps) instead of 10: a killed run loses less. Checkpointing
 # never changes a number of the run.
 CKPT_EVERY=${CKPT_EVERY:-5}
+NICE=${NICE:-19}
+[[ $NICE =~ ^-?(0|[1-9][0-9]?)$ ]] && ((NICE >= -20 && NICE <= 19)) ||
+    { echo "NICE=$NICE: expected a niceness from -20 to 19" >&2; exit 2; }
 
 # The cells in the order they are started: the SB3 comparison on Hopper first (done, committed),
 # then one seed of every other cell before the next seed, so that a session cut short still
@@ -120,6 +125,8 @@ run_cell() {
     local log=$RUNS/logs/${env}_${algo}_s${seed}.log
     mkdir -p "$RUNS/logs"
     export RAYON_NUM_THREADS=1
+    # This cell's shell and all it starts (a niceness is inherited).
+    renice -n "$NICE" -p $$ >/dev/null
     # Collected already (docs/reproduction/ of the checkout): done, even on a new machine whose
     # RUNS is empty.
     local kept=$DOCS/${env}_${algo}_s${seed}
@@ -154,11 +161,14 @@ run_cell() {
     echo "$(date -u +%FT%TZ) end $env $algo s$seed" >>"$log"
 }
 
+# The dispatch below and the `exit` after it are one command, which bash reads whole before it
+# runs it: a checkout edited while a long `run` is going cannot feed the running script lines
+# from the new file (bash reads a script as it goes).
 case $cmd in
 run)
     freeze_binary
     export -f run_cell steps_of
-    export RUNS BIN STEPS CKPT_EVERY ROOT DOCS
+    export RUNS BIN STEPS CKPT_EVERY ROOT DOCS NICE
     cells | xargs -P "$JOBS" -L 1 bash -c 'run_cell "$@"' _
     ;;
 status)
@@ -274,4 +284,4 @@ unpause)
     echo "usage: $0 run|status|collect|report|pause|unpause [RUNS]" >&2
     exit 2
     ;;
-esac
+esac; exit

@@ -1,6 +1,6 @@
 //! `scripts/reproduce.sh`'s bookkeeping, without training anything: which cells a budget and
 //! `CELLS` select, where a budget's runs live, what `status` says of them, what `collect` copies
-//! (finished runs, or with `PARTIAL=1` unfinished ones too), and a bad `STEPS` refused.
+//! (finished runs, or with `PARTIAL=1` unfinished ones too), and a bad `STEPS` or `NICE` refused.
 
 use std::path::Path;
 use std::process::{Command, Output};
@@ -10,7 +10,7 @@ fn script(runs: &Path, cmd: &str, env: &[(&str, &str)]) -> Output {
     c.arg(concat!(env!("CARGO_MANIFEST_DIR"), "/scripts/reproduce.sh"))
         .arg(cmd)
         .arg(runs);
-    for var in ["STEPS", "CELLS", "PARTIAL", "DOCS", "SEEDS"] {
+    for var in ["STEPS", "CELLS", "PARTIAL", "DOCS", "SEEDS", "NICE"] {
         c.env_remove(var);
     }
     c.envs(env.iter().copied()).output().unwrap()
@@ -129,5 +129,28 @@ fn a_bad_budget_is_refused_by_name() {
             )),
             "{stderr}"
         );
+    }
+}
+
+#[test]
+fn a_bad_niceness_is_refused_by_name() {
+    let tmp = tempfile::tempdir().unwrap();
+    for bad in ["x", "20", "-21", "1.5", "08", ""] {
+        let out = script(tmp.path(), "status", &[("NICE", bad)]);
+        let stderr = String::from_utf8_lossy(&out.stderr);
+        if bad.is_empty() {
+            // Empty is unset: the default.
+            assert!(out.status.success(), "{stderr}");
+            continue;
+        }
+        assert_eq!(out.status.code(), Some(2), "{bad}: {stderr}");
+        assert!(
+            stderr.contains(&format!("NICE={bad}: expected a niceness from -20 to 19")),
+            "{stderr}"
+        );
+    }
+    for good in ["0", "19", "-20", "10"] {
+        let out = script(tmp.path(), "status", &[("NICE", good)]);
+        assert!(out.status.success(), "{good}: {out:?}");
     }
 }
