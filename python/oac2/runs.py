@@ -12,6 +12,7 @@ observations.
 
 from __future__ import annotations
 
+import collections
 import json
 import operator
 import os
@@ -73,25 +74,36 @@ def _duration(seconds: float) -> str:
     return f"{seconds / 3600:.1f} h"
 
 
+# How many of the latest epochs the speed and time left of ``progress=True`` are measured over
+# (the CLI's plain log does the same): a paused run or a machine shared for a while leaves the
+# estimate once these epochs have passed.
+_RATE_EPOCHS = 20
+
+
 class _EpochPrinter:
-    """``progress=True``: one line per epoch on stderr, with the speed since the first epoch
-    of this call and the time left at that speed."""
+    """``progress=True``: one line per epoch on stderr, with the speed over the last
+    ``_RATE_EPOCHS`` epochs of this call (never through the first epoch's fast warm-up steps)
+    and the time left at that speed."""
 
     def __init__(self) -> None:
-        self._start: tuple[float, int] | None = None
+        self._recent: collections.deque[tuple[float, int]] = collections.deque(
+            maxlen=_RATE_EPOCHS
+        )
 
-    def __call__(self, p: dict[str, Any]) -> None:
-        now, steps = time.monotonic(), int(p["env_steps"])
+    def __call__(self, p: dict[str, Any], now: float | None = None) -> None:
+        now = time.monotonic() if now is None else now
+        steps = int(p["env_steps"])
         line = (
             f"oac2: epoch {p['epoch']}/{p['epochs']}, {steps}/{p['total_steps']} steps, "
             f"eval return {p['eval_return_mean']:.1f}"
         )
-        if self._start is None:
-            self._start = (now, steps)
-        elif now > self._start[0] and steps > self._start[1]:
-            rate = (steps - self._start[1]) / (now - self._start[0])
-            left = (int(p["total_steps"]) - steps) / rate
-            line += f", {rate:.1f} steps/s, {_duration(left)} left"
+        if self._recent:
+            t0, s0 = self._recent[0]
+            if now > t0 and steps > s0:
+                rate = (steps - s0) / (now - t0)
+                left = (int(p["total_steps"]) - steps) / rate
+                line += f", {rate:.1f} steps/s, {_duration(left)} left"
+        self._recent.append((now, steps))
         print(line, file=sys.stderr, flush=True)
 
 

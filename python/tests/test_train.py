@@ -77,6 +77,34 @@ def test_progress_true_prints_a_line_per_epoch(tmp_path: pathlib.Path, capsys: p
     assert all(re.search(r"[0-9.]+ steps/s, [0-9.]+ (s|min|h) left$", l) for l in lines[1:]), lines
 
 
+def test_progress_speed_is_that_of_the_latest_epochs(capsys: pytest.CaptureFixture[str]) -> None:
+    from oac2.runs import _RATE_EPOCHS, _EpochPrinter
+
+    printer = _EpochPrinter()
+
+    def epoch(k: int, now: float) -> None:
+        p = {"epoch": k, "epochs": 100, "env_steps": 1000 * k, "total_steps": 100_000}
+        printer({**p, "eval_return_mean": 0.0}, now=now)
+
+    # Five epochs at 1 s each, a stop of an hour, then epochs of 10 s (100 steps/s).
+    t = 0.0
+    for k in range(1, 6):
+        epoch(k, t)
+        t += 1.0
+    t += 3600.0
+    for k in range(6, 6 + _RATE_EPOCHS + 5):
+        epoch(k, t)
+        t += 10.0
+    lines = capsys.readouterr().err.splitlines()
+    speeds = [float(m.group(1)) for l in lines if (m := re.search(r", ([0-9.]+) steps/s", l))]
+    assert len(speeds) == len(lines) - 1, lines
+    # While the stop is in the window the speed is far below 100; once the window holds only
+    # the latest epochs it is exactly theirs, whatever came before.
+    assert speeds[4] < 5.0, lines[5]
+    assert speeds[-1] == 100.0, lines[-1]
+    assert lines[-1].endswith(f"{(100 - (5 + _RATE_EPOCHS + 5)) * 10 / 60:.0f} min left"), lines[-1]
+
+
 def test_a_stop_from_python_checkpoints_and_resumes_exactly(
     reference_run: pathlib.Path, tmp_path: pathlib.Path
 ) -> None:

@@ -574,52 +574,58 @@ fn progress_bar(total: u64, start: u64) -> ProgressBar {
 
 /// Where stderr is not a terminal (a Slurm log, a sweep cell's log, `2> file`), the progress
 /// bar draws nothing; there a run prints one plain line per epoch instead, so a log shows how
-/// far a run of hours has got. Its rate and ETA count from the end of the first epoch it
+/// far a run of hours has got. Its rate and ETA are those of the last [`RATE_EPOCHS`] epochs it
 /// printed (as `oac2.train(progress=True)` does): a fresh run's first epoch holds the warm-up's
 /// random steps, which run about ten times faster than training steps, so a rate from the start
-/// promised a 1M-step run in 15 minutes that took hours.
+/// promised a 1M-step run in 15 minutes that took hours; and a rate over the whole log kept a
+/// run's slow or stopped hours (a paused run, a machine shared for a while) in its ETA long
+/// after they ended (a 1M run said "84/s, eta 3 hours" while it ran 225/s, one hour left).
 struct EpochLog {
     /// `false` when stderr is a terminal (the bar shows the same).
     plain: bool,
-    /// When the first epoch line was printed, and the steps done then.
-    since: std::cell::Cell<Option<(std::time::Instant, u64)>>,
+    /// When the last epoch lines were printed, and the steps done then (oldest first; at most
+    /// `RATE_EPOCHS + 1`).
+    recent: std::cell::RefCell<std::collections::VecDeque<(std::time::Instant, u64)>>,
 }
+
+/// How many of the latest epochs an [`EpochLog`] line's rate and ETA are measured over.
+const RATE_EPOCHS: usize = 20;
 
 impl EpochLog {
     fn new() -> Self {
         use std::io::IsTerminal;
         EpochLog {
             plain: !std::io::stderr().is_terminal(),
-            since: std::cell::Cell::new(None),
+            recent: Default::default(),
         }
     }
 
     /// After an epoch: `epoch 12/90: 22000/100000 steps, eval return 345.2, 118/s, eta 11m`.
     fn epoch(&self, p: &Progress) {
-        if let Some(line) = self.line(p) {
+        if let Some(line) = self.line(p, std::time::Instant::now()) {
             eprintln!("{line}");
         }
     }
 
-    /// The line [`EpochLog::epoch`] prints, if any (only at an epoch's end, only when plain).
-    fn line(&self, p: &Progress) -> Option<String> {
+    /// The line [`EpochLog::epoch`] prints at `now`, if any (only at an epoch's end, only
+    /// when plain).
+    fn line(&self, p: &Progress, now: std::time::Instant) -> Option<String> {
         if !self.plain || p.eval_return_mean.is_none() {
             return None;
         }
-        let (t0, s0) = match self.since.get() {
-            Some(since) => since,
-            None => {
-                let first = (std::time::Instant::now(), p.env_steps);
-                self.since.set(Some(first));
-                first
-            }
-        };
-        Some(epoch_line(p, t0.elapsed().as_secs_f64(), s0))
+        let mut recent = self.recent.borrow_mut();
+        let (t0, s0) = recent.front().copied().unwrap_or((now, p.env_steps));
+        recent.push_back((now, p.env_steps));
+        if recent.len() > RATE_EPOCHS + 1 {
+            recent.pop_front();
+        }
+        Some(epoch_line(p, now.duration_since(t0).as_secs_f64(), s0))
     }
 }
 
-/// The text of an [`EpochLog`] line after an epoch (`p.eval_return_mean` set): `secs` seconds
-/// since the log's first line, written at `start_steps` (no rate on that line itself).
+/// The text of an [`EpochLog`] line after an epoch (`p.eval_return_mean` set): the rate is
+/// that of the `secs` seconds since an earlier line, written at `start_steps` (no rate on the
+/// log's first line itself).
 fn epoch_line(p: &Progress, secs: f64, start_steps: u64) -> String {
     let mut line = format!(
         "epoch {}/{}: {}/{} steps, eval return {:.1}",
@@ -962,7 +968,7 @@ mod tests {
     fn the_log_counts_its_rate_from_its_first_line_not_through_the_warm_up() {
         let log = EpochLog {
             plain: true,
-            since: std::cell::Cell::new(None),
+            recent: Default::default(),
         };
         let at = |env_steps, epoch| Progress {
             env_steps,
@@ -971,32 +977,74 @@ mod tests {
             epochs: 990,
             eval_return_mean: Some(10.0),
         };
+        let t0 = std::time::Instant::now();
+        let secs = |s: f64| t0 + std::time::Duration::from_secs_f64(s);
         // The first epoch (10 000 warm-up steps and 1000 of training): no rate to give yet.
-        let first = log.line(&at(11_000, 1)).unwrap();
+        let first = log.line(&at(11_000, 1), t0).unwrap();
         assert_eq!(first, "epoch 1/990: 11000/1000000 steps, eval return 10.0");
-        std::thread::sleep(std::time::Duration::from_millis(20));
         // Mid-epoch progress prints nothing.
         let mid = Progress {
             eval_return_mean: None,
             ..at(11_500, 2)
         };
-        assert_eq!(log.line(&mid), None);
-        // The next: 1000 steps in ≥ 20 ms, so at most 50 000/s — a rate from the start
-        // (11 000 steps in the same time) would be above 500 000/s.
-        let second = log.line(&at(12_000, 2)).unwrap();
-        let per_sec: f64 = second
-            .split(", ")
-            .find_map(|part| part.strip_suffix("/s"))
-            .and_then(|r| r.parse().ok())
-            .unwrap_or_else(|| panic!("no rate in {second:?}"));
-        assert!(per_sec > 0.0 && per_sec <= 50_000.0, "{second}");
-        assert!(second.contains(", eta "), "{second}");
+        assert_eq!(log.line(&mid, secs(1.0)), None);
+        // The next, 2 s later: 1000 steps since the first line, 500/s — a rate from the start
+        // (11 000 steps in the same time) would be 5500/s; 988 000 left, 1976 s.
+        assert_eq!(
+            log.line(&at(12_000, 2), secs(2.0)).unwrap(),
+            "epoch 2/990: 12000/1000000 steps, eval return 10.0, 500/s, eta 33 minutes"
+        );
         // A terminal draws the bar instead: no lines.
         let terminal = EpochLog {
             plain: false,
-            since: std::cell::Cell::new(None),
+            recent: Default::default(),
         };
-        assert_eq!(terminal.line(&at(11_000, 1)), None);
+        assert_eq!(terminal.line(&at(11_000, 1), t0), None);
+    }
+
+    #[test]
+    fn the_log_rate_is_that_of_the_latest_epochs_not_of_a_stop_long_ago() {
+        let log = EpochLog {
+            plain: true,
+            recent: Default::default(),
+        };
+        let t0 = std::time::Instant::now();
+        let line = |epoch: u64, t: f64| {
+            let p = Progress {
+                env_steps: 10_000 + 1000 * epoch,
+                total_steps: 1_000_000,
+                epoch,
+                epochs: 990,
+                eval_return_mean: Some(0.0),
+            };
+            let at = t0 + std::time::Duration::from_secs_f64(t);
+            log.line(&p, at).unwrap()
+        };
+        let rate = |l: &str| -> f64 {
+            l.split(", ")
+                .find_map(|part| part.strip_suffix("/s"))
+                .and_then(|r| r.parse().ok())
+                .unwrap_or_else(|| panic!("no rate in {l:?}"))
+        };
+        // Epochs 1–5 at 4 s each (250/s), then a stop of an hour, then 10 s each (100/s).
+        let mut t = 0.0;
+        for e in 1..=5 {
+            line(e, t);
+            t += 4.0;
+        }
+        t += 3600.0;
+        let mut last = String::new();
+        for e in 6..=40 {
+            last = line(e, t);
+            if e == 7 {
+                // The stop is still in the window: 6000 steps in 3630 s.
+                assert!(rate(&last) < 2.0, "{last}");
+            }
+            t += 10.0;
+        }
+        // Epochs 20–40 are the window: exactly 100/s, 950 000 steps (9500 s) left.
+        assert_eq!(rate(&last), 100.0, "{last}");
+        assert!(last.contains("100/s, eta "), "{last}");
     }
 
     #[test]
