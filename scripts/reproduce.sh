@@ -8,7 +8,8 @@
 #   STEPS=1000000 CELLS='^Hopper-v5_(sac|oac2)_' scripts/reproduce.sh run
 #
 #   scripts/reproduce.sh run [RUNS]      run (or continue) every cell, JOBS at a time (default 2)
-#   scripts/reproduce.sh status [RUNS]   one line per cell: done / partial (steps) / not started
+#   scripts/reproduce.sh status [RUNS]   one line per cell: done / partial (steps, and the pace of
+#                                        its last 20 epochs with the time left) / not started
 #   scripts/reproduce.sh collect [RUNS]  copy the finished runs' small outputs into
 #                                        docs/reproduction/ (PARTIAL=1: the unfinished ones'
 #                                        too, so far as they have got)
@@ -118,6 +119,28 @@ steps_of() {
              c { s = $c } END { print (s ~ /^[0-9]+$/) ? s : 0 }' "$f"
 }
 
+# A run's recent pace from its timing.csv, for `status`: "; 201 steps/s over its last 20 epochs,
+# about 68 min left" (the epochs' own wall clock, so a stop between two runs of `run` does not
+# count; the first epoch, the warm-up's fast random steps, never does), or nothing.
+pace_of() {
+    local f=$1/timing.csv
+    [[ -f $f ]] || return 0
+    awk -F, -v total="$STEPS" '
+        NR == 1 { for (i = 1; i <= NF; i++) { if ($i == "env_steps") cs = i; if ($i == "wall_s") cw = i }; next }
+        cs && cw && $cs ~ /^[0-9]+$/ && $cw ~ /^[0-9.]+$/ { n++; s[n] = $cs; w[n] = $cw }
+        END {
+            k = (n - 1 < 20) ? n - 1 : 20
+            if (k < 1) exit
+            secs = 0; for (i = n - k + 1; i <= n; i++) secs += w[i]
+            if (secs <= 0) exit
+            rate = (s[n] - s[n - k]) / secs
+            if (rate <= 0) exit
+            left = (total - s[n]) / rate
+            when = (left < 5400) ? sprintf("%.0f min", left / 60) : sprintf("%.1f h", left / 3600)
+            printf "; %.0f steps/s over its last %d epochs, about %s left", rate, k, when
+        }' "$f"
+}
+
 # Runs one cell: `kind env algo seed` (called by xargs).
 run_cell() {
     local kind=$1 env=$2 algo=$3 seed=$4
@@ -180,7 +203,7 @@ status)
         elif [[ -f $kept/summary.json ]] || { [[ $kind == sb3 ]] && [[ -f $kept/metrics.csv ]]; }; then
             state="done (collected in ${kept#"$ROOT"/})"
         elif [[ -d $dir ]]; then
-            state="partial ($(steps_of "$dir") steps)"
+            state="partial ($(steps_of "$dir") steps$(pace_of "$dir"))"
         else
             state="not started"
         fi

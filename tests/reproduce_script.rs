@@ -154,3 +154,50 @@ fn a_bad_niceness_is_refused_by_name() {
         assert!(out.status.success(), "{good}: {out:?}");
     }
 }
+
+#[test]
+fn status_gives_a_partial_run_its_pace_over_its_last_epochs() {
+    let tmp = tempfile::tempdir().unwrap();
+    let runs = tmp.path().join("runs");
+    fake_run(&runs, "Hopper-v5_oac2_s0", 36_000, false);
+    fake_run(&runs, "Hopper-v5_sac_s0", 12_000, false);
+    // The warm-up epoch (1 s), five slow epochs (100 s each), then twenty at 5 s: the last
+    // twenty are 20 000 steps in 100 s, 200 steps/s; 964 000 left, 4820 s.
+    let mut timing = String::from("epoch,env_steps,wall_s,env_steps_per_s,updates_per_s\n");
+    timing.push_str("1,11000,1.0,11000,1000\n");
+    for e in 2..=26u64 {
+        let wall = if e <= 6 { 100.0 } else { 5.0 };
+        timing.push_str(&format!("{e},{},{wall},0,0\n", 10_000 + 1000 * e));
+    }
+    std::fs::write(runs.join("Hopper-v5_oac2_s0/timing.csv"), timing).unwrap();
+    // Only the warm-up epoch so far: no pace to give.
+    std::fs::write(
+        runs.join("Hopper-v5_sac_s0/timing.csv"),
+        "epoch,env_steps,wall_s,env_steps_per_s,updates_per_s\n1,11000,1.0,11000,1000\n",
+    )
+    .unwrap();
+    let docs = tmp.path().join("docs");
+    let env = [
+        ("STEPS", "1000000"),
+        ("CELLS", "^Hopper-v5_(sac|oac2)_s0$"),
+        ("DOCS", docs.to_str().unwrap()),
+    ];
+    let status = stdout(&script(&runs, "status", &env));
+    let line = |name: &str| {
+        status
+            .lines()
+            .find(|l| l.starts_with(name))
+            .unwrap_or_else(|| panic!("{name} not in {status}"))
+            .to_string()
+    };
+    assert!(
+        line("Hopper-v5_oac2_s0").ends_with(
+            " partial (36000 steps; 200 steps/s over its last 20 epochs, about 80 min left)"
+        ),
+        "{status}"
+    );
+    assert!(
+        line("Hopper-v5_sac_s0").ends_with(" partial (12000 steps)"),
+        "{status}"
+    );
+}
