@@ -9,8 +9,9 @@
 //!
 //! At `B = 1` the evaluator takes its lean row path (matrix–vector kernels); it is also printed
 //! as a ratio to the tape's blocked path (`QubEvaluator::tape_only`), to one read of both
-//! critics' weights (the memory floor), to itself on one thread and to an empty task handed to
-//! the partner thread (what the second core costs by itself), measured in the same run.
+//! critics' weights (the memory floor), to itself on one thread and to a bare round trip to the
+//! partner thread (a task it must run: what the second core costs by itself), measured in the
+//! same run.
 //!
 //! The first layer's two `B = 1` kernels are also printed on their own against their portable
 //! build (`RATIO matvec/…`), in the same run.
@@ -28,6 +29,7 @@ use oac2::nn::{Activation, Adam, AdamConfig, Init, Mlp, QubEvaluator, QubOutput}
 use oac2::rng::{self, Purpose};
 use rayon::prelude::*;
 use std::hint::black_box;
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Instant;
 
 const HIDDEN: usize = 256;
@@ -202,6 +204,29 @@ fn compare_as(
 
 /// Interleaves tape and bare runs (so both see the same machine load), prints the ratio and
 /// returns `(minimum, median)` in seconds of each side.
+/// One hand-off the partner thread must take: its half sets `flag`, which the caller's half
+/// waits for, so the call lasts from the posting until the caller sees the partner's `DONE`
+/// (an empty `join` mostly timed the caller taking its own posting back before the partner
+/// saw it). The wait is bounded: a parked partner leaves both halves to the caller, its own
+/// first, which then gives up after 100 µs instead of waiting for ever.
+fn partner_round_trip(flag: &AtomicBool) {
+    flag.store(false, Ordering::Relaxed);
+    oac2::nn::partner::join(
+        || flag.store(true, Ordering::Release),
+        || {
+            let t = Instant::now();
+            let mut spins = 0u32;
+            while !flag.load(Ordering::Acquire) {
+                std::hint::spin_loop();
+                spins += 1;
+                if spins.is_multiple_of(64) && t.elapsed() > std::time::Duration::from_micros(100) {
+                    break;
+                }
+            }
+        },
+    );
+}
+
 fn compare_on(
     name: &str,
     labels: (&str, &str),
@@ -406,17 +431,17 @@ fn qub_benches(c: &mut Criterion) {
                         &mut call,
                         &mut call_one,
                     );
-                    // What the second core costs by itself: an empty task handed to the
-                    // partner thread and back (two cache lines crossing between the cores
-                    // each way), beside the call in the same minutes. A two-core call takes
-                    // about half the one-thread time plus this, when the cores do not get in
-                    // each other's way otherwise.
+                    // What the second core costs by itself: a task the partner thread must
+                    // run, handed over and back (`partner_round_trip`), beside the call in the
+                    // same minutes. A two-core call takes at least half the one-thread time
+                    // plus this.
+                    let flag = AtomicBool::new(false);
                     let [_, (_, handoff)] = compare_on(
-                        &format!("{id} row path vs the bare hand-off to the partner thread"),
-                        ("row path", "empty partner::join"),
+                        &format!("{id} row path vs a bare round trip to the partner thread"),
+                        ("row path", "partner round trip"),
                         n,
                         &mut call,
-                        || oac2::nn::partner::join(|| {}, || black_box(())),
+                        || partner_round_trip(&flag),
                     );
                     println!("bench-record {id}/two_cores_us {}", two * 1e6);
                     println!("bench-record {id}/one_thread_us {}", one * 1e6);

@@ -905,7 +905,7 @@ fn row_qub(ctx: &Ctx) -> Result<Section, String> {
     })
 }
 
-/// A one-state call on two cores and on one thread, and an empty task handed to the partner
+/// A one-state call on two cores and on one thread, and a bare round trip to the partner
 /// thread and back (benches/tape.rs' interleaved medians, µs): what the second core brings and
 /// what handing work to it costs by itself, in this window.
 fn handoff_note(
@@ -918,8 +918,8 @@ fn handoff_note(
     Some(format!(
         "{env} at B = 1, in the same minutes (benches/tape.rs, interleaved, medians over the \
          passes): the call on two cores {} µs, on one thread {} µs ({}× on two; on one core \
-         the two critics' weights share its L2), an empty task handed to the second core and \
-         back {} µs",
+         the two critics' weights share its L2), a bare round trip to the second core (a task \
+         it must run, handed over and back) {} µs",
         fmt_sig(two),
         fmt_sig(one),
         fmt_sig(one / two),
@@ -2140,7 +2140,7 @@ mod tests {
     fn the_hand_off_note_splits_a_one_state_call() {
         let n = handoff_note("Ant", Some(9.0), Some(14.0), Some(0.5)).unwrap();
         assert!(
-            n.contains("on two cores 9.00 µs, on one thread 14.0 µs (1.56× on two; on one core the two critics' weights share its L2), an empty task handed to the second core and back 0.500 µs"),
+            n.contains("on two cores 9.00 µs, on one thread 14.0 µs (1.56× on two; on one core the two critics' weights share its L2), a bare round trip to the second core (a task it must run, handed over and back) 0.500 µs"),
             "{n}"
         );
         assert_eq!(handoff_note("Ant", Some(9.0), None, Some(0.5)), None);
