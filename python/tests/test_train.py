@@ -101,6 +101,10 @@ def test_progress_speed_is_that_of_the_latest_epochs(capsys: pytest.CaptureFixtu
     # While the stop is in the window the speed is far below 100; once the window holds only
     # the latest epochs it is exactly theirs, whatever came before.
     assert speeds[4] < 5.0, lines[5]
+    # speeds[i] is epoch i + 2's: at epoch 25 the window (the 20 epochs before) still reaches
+    # back to epoch 5, before the stop; at epoch 26 it starts at epoch 6, after it.
+    assert speeds[23] < 50.0, lines[24]
+    assert speeds[24] == 100.0, lines[25]
     assert speeds[-1] == 100.0, lines[-1]
     assert lines[-1].endswith(f"{(100 - (5 + _RATE_EPOCHS + 5)) * 10 / 60:.0f} min left"), lines[-1]
 

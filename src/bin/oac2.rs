@@ -584,7 +584,7 @@ struct EpochLog {
     /// `false` when stderr is a terminal (the bar shows the same).
     plain: bool,
     /// When the last epoch lines were printed, and the steps done then (oldest first; at most
-    /// `RATE_EPOCHS + 1`).
+    /// `RATE_EPOCHS`, so a line's rate spans the `RATE_EPOCHS` epochs before it).
     recent: std::cell::RefCell<std::collections::VecDeque<(std::time::Instant, u64)>>,
 }
 
@@ -616,7 +616,7 @@ impl EpochLog {
         let mut recent = self.recent.borrow_mut();
         let (t0, s0) = recent.front().copied().unwrap_or((now, p.env_steps));
         recent.push_back((now, p.env_steps));
-        if recent.len() > RATE_EPOCHS + 1 {
+        if recent.len() > RATE_EPOCHS {
             recent.pop_front();
         }
         Some(epoch_line(p, now.duration_since(t0).as_secs_f64(), s0))
@@ -1039,6 +1039,14 @@ mod tests {
             if e == 7 {
                 // The stop is still in the window: 6000 steps in 3630 s.
                 assert!(rate(&last) < 2.0, "{last}");
+            }
+            if e == 25 {
+                // Twenty epochs back is epoch 5, before the stop: still slow.
+                assert!(rate(&last) < 50.0, "{last}");
+            }
+            if e == 26 {
+                // Twenty epochs back is epoch 6, the first after the stop: exactly 100/s.
+                assert_eq!(rate(&last), 100.0, "{last}");
             }
             t += 10.0;
         }
