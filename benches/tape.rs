@@ -202,8 +202,6 @@ fn compare_as(
     t.0
 }
 
-/// Interleaves tape and bare runs (so both see the same machine load), prints the ratio and
-/// returns `(minimum, median)` in seconds of each side.
 /// One hand-off the partner thread must take: its half sets `flag`, which the caller's half
 /// waits for, so the call lasts from the posting until the caller sees the partner's `DONE`
 /// (an empty `join` mostly timed the caller taking its own posting back before the partner
@@ -227,6 +225,8 @@ fn partner_round_trip(flag: &AtomicBool) {
     );
 }
 
+/// Interleaves tape and bare runs (so both see the same machine load), prints the ratio and
+/// returns `(minimum, median)` in seconds of each side.
 fn compare_on(
     name: &str,
     labels: (&str, &str),

@@ -178,6 +178,8 @@ def main() -> None:
         "--threads", type=int, default=2, help="cores the ceiling assumes (oac2 uses 2 here)"
     )
     args = ap.parse_args()
+    if args.threads < 1:
+        ap.error(f"--threads {args.threads}: expected at least 1 core")
     print(f"load average before: {os.getloadavg()}")
     packages = ("oac2", "gymnasium", "mujoco", "envpool")
     print("versions:", ", ".join(f"{p} {_version(p)}" for p in packages))
@@ -201,7 +203,10 @@ def main() -> None:
                 for name, (step, _, _) in contenders.items():
                     rates[name].append(time_steps(step, shaped[name], n, args.seconds))
                 in_turn.append(physics_per_step(env_id, n, actions, args.seconds))
-                alone.append(physics_per_step(env_id, 1, actions, args.seconds))
+                # With one instance, Sync's layout is already the one alone.
+                alone.append(
+                    in_turn[-1] if n == 1 else physics_per_step(env_id, 1, actions, args.seconds)
+                )
             print(f"\n{env_id}, N = {n}: env steps/s (median of {args.reps}, min-max), oac2 / it")
             for name, r in rates.items():
                 ratio = statistics.median(a / b for a, b in zip(rates["oac2"], r, strict=True))
